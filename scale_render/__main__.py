@@ -1,0 +1,3 @@
+from scale_render.cli import main
+
+raise SystemExit(main())

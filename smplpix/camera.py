@@ -1,0 +1,92 @@
+"""Pinhole cameras: intrinsics, look-at extrinsics, turntable orbits, framing a bounding box.
+
+Convention (OpenCV): camera x right, y down, z forward; a world point X maps to camera
+coordinates ``R X + t`` and to pixels ``K (R X + t)`` after division by z. Continuous pixel
+coordinates: pixel column i covers [i, i + 1), so its centre is at i + 0.5 (row 0 at the top).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+
+@dataclass
+class Camera:
+    """A pinhole camera.
+
+    Attributes:
+        K: 3×3 intrinsics (fx, fy, cx, cy in pixels). R: 3×3 world→camera rotation.
+        t: 3 world→camera translation. width, height: image size in pixels.
+    """
+
+    K: torch.Tensor
+    R: torch.Tensor
+    t: torch.Tensor
+    width: int
+    height: int
+
+    def to_camera(self, points: torch.Tensor) -> torch.Tensor:
+        """World points N×3 → camera coordinates N×3 (z = depth along the view axis)."""
+        return points @ self.R.T + self.t
+
+    def project(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """World points N×3 → (pixel coordinates N×2 continuous, depth N). Depth ≤ 0 is behind."""
+        cam = self.to_camera(points)
+        z = cam[:, 2]
+        safe = torch.where(z.abs() < 1e-9, torch.full_like(z, 1e-9), z)
+        uv = (cam[:, :2] / safe[:, None]) @ self.K[:2, :2].T + self.K[:2, 2]
+        return uv, z
+
+    @property
+    def center(self) -> torch.Tensor:
+        """Camera position in the world (3)."""
+        return -self.R.T @ self.t
+
+
+def intrinsics(width: int, height: int, fov_y_degrees: float = 30.0) -> torch.Tensor:
+    """3×3 intrinsics with square pixels and the principal point at the image centre."""
+    f = 0.5 * height / math.tan(math.radians(fov_y_degrees) / 2)
+    return torch.tensor([[f, 0.0, width / 2], [0.0, f, height / 2], [0.0, 0.0, 1.0]])
+
+
+def look_at(eye: torch.Tensor, target: torch.Tensor, up: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """World→camera (R 3×3, t 3) for a camera at ``eye`` looking at ``target``; ``up`` defaults to +Z."""
+    up = torch.tensor([0.0, 0.0, 1.0]) if up is None else up
+    forward = target - eye
+    forward = forward / forward.norm()
+    right = torch.linalg.cross(forward, up)
+    right = right / right.norm()
+    down = torch.linalg.cross(forward, right)
+    R = torch.stack([right, down, forward])
+    return R, -R @ eye
+
+
+def frame_bounds(bounds_min: torch.Tensor, bounds_max: torch.Tensor, width: int, height: int,
+                 azimuth_degrees: float = 0.0, elevation_degrees: float = 5.0, fov_y_degrees: float = 30.0,
+                 margin: float = 1.1) -> Camera:
+    """A camera that orbits the box centre and fits the whole box in view.
+
+    Azimuth 0 looks at the front of a body facing −Y (the camera sits on −Y); positive azimuth
+    turns the camera counter-clockwise seen from above. The distance makes the box's bounding
+    sphere fit the narrower field of view, times ``margin``.
+    """
+    center = (bounds_min + bounds_max) / 2
+    radius = float((bounds_max - bounds_min).norm() / 2)
+    K = intrinsics(width, height, fov_y_degrees)
+    fov_x = 2 * math.atan(width / (2 * float(K[0, 0])))
+    half_fov = min(math.radians(fov_y_degrees), fov_x) / 2
+    distance = margin * radius / math.sin(half_fov)
+    az, el = math.radians(azimuth_degrees), math.radians(elevation_degrees)
+    direction = torch.tensor([math.sin(az) * math.cos(el), -math.cos(az) * math.cos(el), math.sin(el)])
+    R, t = look_at(center + distance * direction, center)
+    return Camera(K, R, t, width, height)
+
+
+def turntable(bounds_min: torch.Tensor, bounds_max: torch.Tensor, width: int, height: int, num_views: int,
+              **kwargs) -> list[Camera]:
+    """``num_views`` cameras evenly spaced over a full turn around the box."""
+    return [frame_bounds(bounds_min, bounds_max, width, height, azimuth_degrees=360.0 * i / num_views, **kwargs)
+            for i in range(num_views)]

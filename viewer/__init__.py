@@ -1,0 +1,1 @@
+"""The interactive pose-viewer window (uses scale_render and smplpix)."""
