@@ -75,15 +75,26 @@ def contact_sheet(images: list[np.ndarray], labels: list[str], columns: int = 4,
 
 def motion_contact_sheet(body, motion, num_frames: int = 8, size: tuple[int, int] = (240, 320),
                          azimuth_degrees: float = 35.0) -> Image.Image:
-    """8 evenly spaced frames of a motion on the shaded body, seen by one fixed camera."""
+    """Evenly spaced frames of a motion on the shaded body.
+
+    One camera direction and distance for all frames (so sizes compare), following the body
+    across the floor; the floor's checks (25 cm) show how far it travelled.
+    """
+    from pathlib import Path
+
     frames = np.linspace(0, motion.num_frames - 1, num_frames).round().astype(int)
     posed = body.pose_numpy(motion.poses[frames], motion.trans[frames])
     vertices = posed.vertices
-    lo = vertices.reshape(-1, 3).min(0).values
-    hi = vertices.reshape(-1, 3).max(0).values
-    lo[2] = min(float(lo[2]), 0.0)
-    camera = frame_bounds(lo, hi, size[0], size[1], azimuth_degrees=azimuth_degrees, elevation_degrees=12.0, margin=1.02)
-    faces = body.surface_faces
-    images = [render_shaded_mesh(v, faces, camera) for v in vertices]
-    labels = [f"frame {f}  t={f / motion.fps:.2f}s" for f in frames]
-    return contact_sheet(images, labels, columns=4, title=f"{motion.source}  ({motion.num_frames} frames, {motion.fps:g} fps)")
+    lo, hi = vertices.min(1).values, vertices.max(1).values  # per frame, F×3
+    lo[:, 2] = lo[:, 2].clamp(max=0.0)
+    half = ((hi - lo) / 2).max(0).values  # the largest extent of any frame, per axis
+    images = []
+    for f, v in enumerate(vertices):
+        centre = (lo[f] + hi[f]) / 2
+        camera = frame_bounds(centre - half, centre + half, size[0], size[1], azimuth_degrees=azimuth_degrees,
+                              elevation_degrees=12.0, margin=1.02)
+        images.append(render_shaded_mesh(v, body.surface_faces, camera))
+    labels = [f"frame {f}  t={f / motion.fps:.2f}s  pelvis ({motion.trans[f, 0]:+.2f}, {motion.trans[f, 1]:+.2f}) m"
+              for f in frames]
+    title = f"{Path(motion.source).name}: {motion.num_frames} frames at {motion.fps:g} fps, {body.name} body"
+    return contact_sheet(images, labels, columns=4, title=title)

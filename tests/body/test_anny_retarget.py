@@ -111,3 +111,14 @@ def test_anny_joints_agree_with_smpl_lbs_on_the_same_skeleton(anny_body, tmp_pat
     a = anny_body.pose(poses, trans).joints
     b = smpl.pose(poses, trans).joints
     assert (a - b).norm(dim=-1).max() < 1e-4
+
+
+def test_the_cache_holds_only_the_compact_data(anny_body):
+    """The one-time build leaves its compact files and nothing of anny's own 790 MB cache."""
+    from scale_render.body.anny_body import anny_cache_dir
+
+    names = sorted(p.name for p in anny_cache_dir().iterdir())
+    assert "anny_model_data_v1.safetensors" in names and "anny_rig_v1.safetensors" in names
+    assert not [n for n in names if n.startswith("anny_cache_") or n.endswith(".tmp")]
+    total = sum(p.stat().st_size for p in anny_cache_dir().iterdir())
+    assert total < 60e6
