@@ -122,3 +122,22 @@ def test_the_cache_holds_only_the_compact_data(anny_body):
     assert not [n for n in names if n.startswith("anny_cache_") or n.endswith(".tmp")]
     total = sum(p.stat().st_size for p in anny_cache_dir().iterdir())
     assert total < 60e6
+
+
+def test_an_amass_standing_frame_stands_upright_on_anny(anny_body, tmp_path):
+    """AMASS bodies live in a Z-up world with the Y-up→Z-up turn in the root rotation: on Anny the
+    person must stand upright, face −Y and keep the pelvis at trans + SMPL's rest pelvis offset."""
+    from scale_render.motion import load_motion
+    from scale_render.motion.amass import SMPL_REST_PELVIS
+
+    poses = np.zeros((2, 156))
+    poses[:, 0] = math.pi / 2
+    trans = np.array([[0.5, 0.2, 0.95], [0.6, 0.2, 0.95]])
+    np.savez(tmp_path / "walk_poses.npz", poses=poses, trans=trans, mocap_framerate=np.array(120.0), betas=np.zeros(16))
+    motion = load_motion(tmp_path / "walk_poses.npz")
+    posed = anny_body.pose_numpy(motion.poses, motion.trans)
+    assert np.allclose(posed.joints[:, J["pelvis"]].numpy(), trans + SMPL_REST_PELVIS, atol=1e-5)
+    assert angle_deg(direction(posed.joints, "pelvis", "head"), torch.tensor([0.0, 0.0, 1.0])) < 10.0
+    feet_z = posed.vertices[0, :, 2].min()
+    # near the floor: Anny (1.63 m) stands ~10 cm shorter than an average SMPL body at the same pelvis height
+    assert -0.05 < float(feet_z) < 0.15

@@ -16,7 +16,7 @@ from scale_render.uv.posmap import body_points, local_frames, normalise_by_root,
 def test_native_layout_pixel_counts_match_the_spec(anny_body, resolution, expected):
     layout = body_uv_layout(anny_body, resolution, "native")
     assert layout.num_pixels == expected
-    assert not anny_body.internal_face_mask[torch.from_numpy(layout.face_ids)].any()
+    assert not anny_body.internal_face_mask[torch.as_tensor(np.array(layout.face_ids))].any()
 
 
 def _density_spread(body, atlas):
