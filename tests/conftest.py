@@ -6,10 +6,6 @@ from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
-SHARED = REPO.parent / "shared"
-MOTION_DIR = SHARED / "data" / "motion"
-
 
 @pytest.fixture(scope="session")
 def anny_body():
@@ -21,7 +17,6 @@ def anny_body():
 @pytest.fixture(scope="session")
 def cmu_clips() -> dict[str, Path]:
     """The real CMU clips (from ../shared, else the copies shipped in the package)."""
-    from scale_render.assets import ASSETS
+    from tests.clips import CLIP_DIR
 
-    folder = MOTION_DIR if MOTION_DIR.is_dir() else ASSETS / "motion"
-    return {p.stem: p for p in sorted(folder.glob("*.bvh"))}
+    return {p.stem: p for p in sorted(CLIP_DIR.glob("*.bvh"))}

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import torch
 
 from scale_render.body.base import BODY_PARTS, BodyModel
 from scale_render.errors import InputError
@@ -73,3 +74,15 @@ def body_info_text(body: BodyModel, resolution: int = 32, atlas: str = "native")
     width = max(len(p) for p in BODY_PARTS)
     lines += [f"  {part:<{width}}  {count}" for part, count in per_part.items()]
     return "\n".join(lines)
+
+
+def normalised_posmap(body: BodyModel, layout: UVLayout, posed) -> torch.Tensor:
+    """The SCALE pose input of a posed batch: B×R×R×3 positional map, root-normalised.
+
+    Args:
+        posed: :class:`~scale_render.body.base.PosedBody` (B bodies).
+    """
+    from scale_render.uv.posmap import body_points, normalise_by_root, posmap_image
+
+    points = normalise_by_root(body_points(posed.vertices, body.faces, layout), posed.root_rotation, posed.root_position)
+    return posmap_image(points, layout).permute(0, 2, 3, 1)

@@ -14,8 +14,7 @@ from scale_render.errors import InputError
 from scale_render.motion import bvh, load_motion
 from scale_render.motion.skeleton import JOINT_INDEX, SMPL_PARENTS
 
-SHARED = Path(__file__).resolve().parents[2] / ".." / "shared"
-CLIPS = SHARED / "data" / "motion"
+from tests.clips import CLIP_DIR as CLIPS
 
 LEGS = ["left_hip", "right_hip", "left_knee", "right_knee", "left_ankle", "right_ankle", "left_foot", "right_foot"]
 ARMS = ["left_collar", "right_collar", "left_shoulder", "right_shoulder", "left_elbow", "right_elbow",
@@ -24,10 +23,7 @@ A = np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])  # +90° about X: Y-up → Z-
 
 
 def _clip(name: str):
-    path = CLIPS / name
-    if not path.exists():
-        pytest.skip(f"{path} not present")
-    return load_motion(path)
+    return load_motion(CLIPS / name)
 
 
 @pytest.fixture(scope="module")

@@ -11,10 +11,11 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from tests.clips import clip_path
 from scale_render.errors import InputError
 from scale_render.motion import load_motion
 
-CLIP = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "motion" / "02_04.bvh"
+CLIP = clip_path("02_04.bvh")
 ROWS = 20
 
 
@@ -88,7 +89,6 @@ def _check_result(path: str) -> None:
     assert motion.fps > 0 and np.isfinite(motion.fps)
 
 
-@pytest.mark.skipif(not CLIP.exists(), reason=f"{CLIP} not present")
 def test_seed_is_valid():
     with tempfile.TemporaryDirectory() as d:
         path = Path(d) / "seed.bvh"
@@ -97,7 +97,6 @@ def test_seed_is_valid():
     assert motion.num_frames == ROWS and motion.fps == 120.0
 
 
-@pytest.mark.skipif(not CLIP.exists(), reason=f"{CLIP} not present")
 @settings(max_examples=200, deadline=None, database=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.data())
 def test_mutated_bvh_is_motion_or_input_error(data):

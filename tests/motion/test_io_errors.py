@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.clips import clip_path
 from scale_render.errors import InputError
 from scale_render.motion import describe_motion, load_motion
 from scale_render.motion.io import main_motion_info
@@ -160,9 +161,7 @@ def test_main_motion_info_success(tmp_path, capsys):
 
 
 def test_describe_motion_lists_mapped_and_unmapped():
-    path = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "motion" / "02_04.bvh"
-    if not path.exists():
-        pytest.skip(f"{path} not present")
+    path = clip_path("02_04.bvh")
     text = describe_motion(load_motion(path))
     lines = text.splitlines()
     assert "format: bvh (CMU ASF units)" in lines and "frames: 484" in lines and "fps: 120" in lines

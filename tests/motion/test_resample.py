@@ -13,7 +13,7 @@ import torch
 from scale_render.errors import InputError
 from scale_render.motion import Motion, load_motion
 
-CLIPS = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "motion"
+from tests.clips import CLIP_DIR as CLIPS
 
 
 def _mats(poses: np.ndarray) -> np.ndarray:
@@ -22,8 +22,6 @@ def _mats(poses: np.ndarray) -> np.ndarray:
 
 def test_120_to_30_keeps_every_fourth_frame():
     path = CLIPS / "131_01.bvh"
-    if not path.exists():
-        pytest.skip(f"{path} not present")
     full = load_motion(path)
     low = load_motion(path, fps=30)
     assert low.fps == 30
