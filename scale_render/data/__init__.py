@@ -1,0 +1,1 @@
+"""Training data: the packed SCALE format, synthetic outfits, cloth simulation, user scans."""
