@@ -22,6 +22,7 @@ import torch
 from scale_render.body.base import BODY_PARTS, BodyModel, PosedBody
 from scale_render.body.lbs import pose_skeleton
 from scale_render.body.retarget import (
+    SMPL_REST_TO_ANNY_AXES,
     SMPL_JOINT_ON_ANNY,
     anny_global_rotations,
     driving_joints,
@@ -223,6 +224,7 @@ class AnnyBody(BodyModel):
         self.drivers = driving_joints(self.bone_names, self.bone_parents)
         self.alignment = tpose_alignment(self.rest_joints, self.bone_names, self.bone_parents)
         self.joint_bones = torch.tensor([self.bone_names.index(SMPL_JOINT_ON_ANNY[j]) for j in SMPL_JOINTS])
+        self.rest_frame_alignment = SMPL_REST_TO_ANNY_AXES.T @ self.alignment[0]
 
     def _face_parts(self) -> torch.Tensor:
         """Each face's body part: the part of the bone with the largest summed weight on its corners."""

@@ -72,6 +72,16 @@ class BodyModel(ABC):
             trans: B×3 pelvis world position (metres).
         """
 
+    def root_rotation(self, poses: torch.Tensor) -> torch.Tensor:
+        """The root joint's global rotation on the model's rest frame, from poses B×24×3 → B×3×3
+        (equals ``pose(...).root_rotation`` without posing the mesh)."""
+        from scale_render.rotations import rotvec_to_rotmat
+
+        return rotvec_to_rotmat(poses[:, 0]) @ self.rest_frame_alignment.to(poses)
+
+    rest_frame_alignment: torch.Tensor = torch.eye(3)
+    """Rotation from the model's rest frame to SMPL's rest frame (Anny: Aᵀ; SMPL: identity)."""
+
     def pose_numpy(self, poses: np.ndarray, trans: np.ndarray) -> PosedBody:
         """:meth:`pose` for numpy input (e.g. frames of a :class:`~scale_render.motion.Motion`)."""
         with torch.no_grad():

@@ -1,0 +1,1 @@
+"""SCALE: the pose encoder, the shared patch decoder, articulation and the losses."""

@@ -1,0 +1,117 @@
+"""The shared patch decoder g_w(u_k, p; z_k): an 8-layer MLP with an input skip into layer 4 and
+three heads (residual, normal, colour) from layer 6 (SCALE appendix, DeepSDF-style skip).
+
+Every point of patch k shares u_k and z_k, so the parts of layers 1 and 4 that read them are
+computed once per patch (K rows) and broadcast to its M points; only the p-dependent part is per
+point. That is the same function as the plain MLP on [u_k, p, z_k], with ~1.4 fewer GFLOP per
+frame at paper size.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+
+class PatchLinear(nn.Module):
+    """A linear layer on [per-patch input, per-point input], split so the patch part runs once per patch.
+
+    Args:
+        patch_features: size of the per-patch input (u_k, z_k; may be 0).
+        point_features: size of the per-point input (p and/or the previous layer).
+        out_features: output size.
+    """
+
+    def __init__(self, patch_features: int, point_features: int, out_features: int):
+        super().__init__()
+        self.point = nn.Linear(point_features, out_features)
+        self.patch = nn.Linear(patch_features, out_features, bias=False) if patch_features else None
+
+    def forward(self, patch_input: torch.Tensor | None, point_input: torch.Tensor) -> torch.Tensor:
+        """patch_input B×K×Cp (or None), point_input B×K×M×Cq (or 1×1×M×Cq) → B×K×M×out."""
+        out = self.point(point_input)
+        if self.patch is not None and patch_input is not None:
+            out = out + self.patch(patch_input)[:, :, None, :]
+        return out
+
+
+class NormAct(nn.Module):
+    """BatchNorm over all points, then Softplus(β=1)."""
+
+    def __init__(self, features: int):
+        super().__init__()
+        self.norm = nn.BatchNorm1d(features)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        shape = x.shape
+        return F.softplus(self.norm(x.reshape(-1, shape[-1])).reshape(shape))
+
+
+class Head(nn.Module):
+    """Layers 6–8 of one output branch: two [Linear, BN, Softplus] and a final Linear to 3."""
+
+    def __init__(self, width: int):
+        super().__init__()
+        self.l6, self.n6 = nn.Linear(width, width), NormAct(width)
+        self.l7, self.n7 = nn.Linear(width, width), NormAct(width)
+        self.l8 = nn.Linear(width, 3)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.l8(self.n7(self.l7(self.n6(self.l6(x)))))
+
+
+class PatchDecoder(nn.Module):
+    """g_w: (u_k, p, z_k) → residual r (3), normal n (3, unit), colour c (3, in [0, 1]).
+
+    Args:
+        feature_dim: size of z_k. width: MLP width. use_uv_coords: include u_k.
+        predict_normals, predict_colors: build those heads.
+    """
+
+    def __init__(self, feature_dim: int = 64, width: int = 256, use_uv_coords: bool = True,
+                 predict_normals: bool = True, predict_colors: bool = True):
+        super().__init__()
+        self.use_uv_coords = use_uv_coords
+        patch_in = feature_dim + (2 if use_uv_coords else 0)
+        self.l1, self.n1 = PatchLinear(patch_in, 2, width), NormAct(width)
+        self.l2, self.n2 = nn.Linear(width, width), NormAct(width)
+        self.l3, self.n3 = nn.Linear(width, width), NormAct(width)
+        self.l4, self.n4 = PatchLinear(patch_in, width + 2, width), NormAct(width)  # the input skip
+        self.l5, self.n5 = nn.Linear(width, width), NormAct(width)
+        self.residual = Head(width)
+        self.normal = Head(width) if predict_normals else None
+        self.color = Head(width) if predict_colors else None
+
+    def forward(self, features: torch.Tensor, uv: torch.Tensor, grid: torch.Tensor) -> dict[str, torch.Tensor]:
+        """
+        Args:
+            features: B×K×C local pose features z_k. uv: K×2 patch UV coordinates u_k in [0, 1].
+            grid: M×2 positions p inside a patch, in [0, 1]².
+        Returns:
+            dict with ``residuals`` B×K×M×3, and ``normals`` (unit) / ``colors`` ([0, 1]) B×K×M×3
+            when those heads exist.
+        """
+        batch, num_patches = features.shape[:2]
+        patch_input = features
+        if self.use_uv_coords:
+            patch_input = torch.cat([features, uv[None].expand(batch, -1, -1).to(features)], dim=-1)
+        p = grid.to(features)[None, None].expand(batch, num_patches, -1, -1)
+        h = self.n1(self.l1(patch_input, p))
+        h = self.n2(self.l2(h))
+        h = self.n3(self.l3(h))
+        h = self.n4(self.l4(patch_input, torch.cat([h, p], dim=-1)))
+        h = self.n5(self.l5(h))
+        out = {"residuals": self.residual(h)}
+        if self.normal is not None:
+            out["normals"] = F.normalize(self.normal(h), dim=-1)
+        if self.color is not None:
+            out["colors"] = torch.sigmoid(self.color(h))
+        return out
+
+
+def patch_grid(points_per_patch: int) -> torch.Tensor:
+    """The regular √M×√M grid of p inside a patch, cell centres in [0, 1]²: M×2 (M = 1 → the centre)."""
+    side = int(round(points_per_patch ** 0.5))
+    ticks = (torch.arange(side, dtype=torch.float32) + 0.5) / side
+    return torch.stack(torch.meshgrid(ticks, ticks, indexing="ij"), dim=-1).reshape(-1, 2)

@@ -1,0 +1,78 @@
+"""SCALE's losses (SPEC §6): Chamfer, normal, colour, residual; nearest neighbours without gradient.
+
+Nearest neighbours come from a KD-tree on CPU (scipy's cKDTree) or chunked ``torch.cdist`` on
+GPU; only indices are searched, the points are then gathered in torch so gradients flow through
+the predicted (and gathered) points.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from scipy.spatial import cKDTree
+
+
+def nearest_indices(queries: torch.Tensor, targets: torch.Tensor, chunk: int = 4096) -> torch.Tensor:
+    """Index of the nearest target for every query, no gradient.
+
+    Args:
+        queries: Q×3. targets: T×3 (same device).
+    Returns:
+        Q long on the queries' device.
+    """
+    with torch.no_grad():
+        if queries.device.type == "cpu":
+            tree = cKDTree(targets.detach().double().numpy())
+            _, index = tree.query(queries.detach().double().numpy(), k=1, workers=-1)
+            return torch.from_numpy(np.asarray(index, dtype=np.int64))
+        out = []
+        for start in range(0, queries.shape[0], chunk):
+            out.append(torch.cdist(queries[start:start + chunk].float(), targets.float()).argmin(dim=1))
+        return torch.cat(out)
+
+
+@dataclass
+class LossWeights:
+    """λ of each term (paper: λ_d = 2e4, λ_r = 2e3, λ_n = λ_c = 0 then 0.1)."""
+
+    chamfer: float = 2e4
+    residual: float = 2e3
+    normal: float = 0.0
+    color: float = 0.0
+
+
+def scale_losses(pred_points: torch.Tensor, pred_normals: torch.Tensor | None, pred_colors: torch.Tensor | None,
+                 residuals: torch.Tensor, gt_points: torch.Tensor, gt_normals: torch.Tensor,
+                 gt_colors: torch.Tensor, weights: LossWeights) -> dict[str, torch.Tensor]:
+    """The loss terms of a batch, each a mean over the batch.
+
+    Args:
+        pred_points: B×P×3. pred_normals, pred_colors: B×P×3 or None. residuals: B×P×3.
+        gt_points, gt_normals, gt_colors: B×N×3.
+    Returns:
+        dict ``chamfer`` (m², both directions summed), ``normal`` (L1), ``color`` (L1),
+        ``residual`` (mean squared norm), ``total`` (weighted sum).
+    """
+    chamfer, normal, color = [], [], []
+    for b in range(pred_points.shape[0]):
+        to_gt = nearest_indices(pred_points[b], gt_points[b])      # P
+        to_pred = nearest_indices(gt_points[b], pred_points[b])    # N
+        d_pred = (pred_points[b] - gt_points[b][to_gt]).pow(2).sum(-1).mean()
+        d_gt = (gt_points[b] - pred_points[b][to_pred]).pow(2).sum(-1).mean()
+        chamfer.append(d_pred + d_gt)
+        if pred_normals is not None:
+            normal.append((pred_normals[b] - gt_normals[b][to_gt]).abs().sum(-1).mean())
+        if pred_colors is not None:
+            color.append((pred_colors[b] - gt_colors[b][to_gt]).abs().sum(-1).mean())
+    zero = pred_points.new_zeros(())
+    terms = {
+        "chamfer": torch.stack(chamfer).mean(),
+        "normal": torch.stack(normal).mean() if normal else zero,
+        "color": torch.stack(color).mean() if color else zero,
+        "residual": residuals.pow(2).sum(-1).mean(),
+    }
+    terms["total"] = (weights.chamfer * terms["chamfer"] + weights.residual * terms["residual"]
+                      + weights.normal * terms["normal"] + weights.color * terms["color"])
+    return terms

@@ -1,0 +1,121 @@
+"""SCALE: pose features from the positional map, patches decoded as residuals in local frames.
+
+For K patches with M points each, the clothed points are x_{k,i} = T_k r_{k,i} + t_k (paper
+Eq. 3): t_k the body point, T_k its local frame, r_{k,i} the decoded residual. Everything lives
+in the root-normalised frame of the posmap; :func:`body_inputs` makes the inputs from a posed body.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from scale_render.model.config import ScaleModelConfig
+from scale_render.model.decoder import PatchDecoder, patch_grid
+from scale_render.model.unet import GlobalPoseEncoder, PointNetEncoder, PosmapUNet
+from scale_render.uv.posmap import (
+    UVLayout, body_points, gather_pixels, local_frames, normalise_by_root, normalise_frames, posmap_image,
+)
+
+
+@dataclass
+class BodyInputs:
+    """What SCALE reads of a posed body, in the root-normalised frame.
+
+    Attributes:
+        posmap: B×3×R×R. body_points: B×K×3 (t_k). frames: B×K×3×3 (T_k, columns e1 e2 e3).
+    """
+
+    posmap: torch.Tensor
+    body_points: torch.Tensor
+    frames: torch.Tensor
+
+
+def body_inputs(vertices: torch.Tensor, faces: torch.Tensor, layout: UVLayout, root_rotation: torch.Tensor,
+                root_position: torch.Tensor, frame_mode: str = "paper") -> BodyInputs:
+    """Posmap, body points and local frames of posed bodies, root-normalised.
+
+    Args:
+        vertices: B×V×3 posed (world). faces: F×3. layout: the UV layout. root_rotation: B×3×3.
+        root_position: B×3.
+    """
+    points = normalise_by_root(body_points(vertices, faces, layout), root_rotation, root_position)
+    frames = normalise_frames(local_frames(vertices, faces, layout, mode=frame_mode), root_rotation)
+    return BodyInputs(posmap_image(points, layout), points, frames)
+
+
+@dataclass
+class ScaleOutput:
+    """Decoded patches (root-normalised frame).
+
+    Attributes:
+        points: B×K×M×3. normals: B×K×M×3 unit (None without the normal head).
+        colors: B×K×M×3 in [0, 1] (None without the colour head). residuals: B×K×M×3 (local).
+    """
+
+    points: torch.Tensor
+    normals: torch.Tensor | None
+    colors: torch.Tensor | None
+    residuals: torch.Tensor
+
+    def flat(self) -> "ScaleOutput":
+        """The same with the patch and point axes merged: B×(K·M)×3."""
+        def f(x):
+            return None if x is None else x.reshape(x.shape[0], -1, 3)
+
+        return ScaleOutput(f(self.points), f(self.normals), f(self.colors), f(self.residuals))
+
+
+class ScaleModel(nn.Module):
+    """The SCALE network for one UV layout.
+
+    Args:
+        config: architecture and ablation flags. layout: the valid pixels (patches) of the UV map.
+    """
+
+    def __init__(self, config: ScaleModelConfig, layout: UVLayout):
+        super().__init__()
+        self.config = config
+        self.register_buffer("pixel_uv", torch.tensor(layout.uv, dtype=torch.float32), persistent=False)
+        self.register_buffer("grid", patch_grid(config.patch_points), persistent=False)
+        self.layout = layout
+        c = config
+        if c.encoder == "unet":
+            self.encoder = PosmapUNet(3, c.feature_dim, c.unet_width, c.uv_res)
+        elif c.encoder == "pointnet":
+            self.encoder = PointNetEncoder(c.feature_dim)
+        else:
+            self.encoder = GlobalPoseEncoder(c.feature_dim, c.unet_width, c.uv_res)
+        self.decoder = PatchDecoder(c.feature_dim, c.mlp_width, c.use_uv_coords, c.predict_normals, c.predict_colors)
+
+    @property
+    def num_patches(self) -> int:
+        return int(self.pixel_uv.shape[0])
+
+    def encode(self, inputs: BodyInputs) -> torch.Tensor:
+        """Local pose features z_k: B×K×C."""
+        if self.config.encoder == "unet":
+            return gather_pixels(self.encoder(inputs.posmap), self.layout)
+        if self.config.encoder == "pointnet":
+            return self.encoder(inputs.body_points)
+        code = self.encoder(inputs.posmap)
+        return code[:, None, :].expand(-1, self.num_patches, -1)
+
+    def forward(self, inputs: BodyInputs, grid: torch.Tensor | None = None) -> ScaleOutput:
+        """Decode every patch at the points ``grid`` (M×2 in [0, 1]²; default the training grid)."""
+        grid = self.grid if grid is None else grid
+        decoded = self.decoder(self.encode(inputs), self.pixel_uv, grid)
+        residuals = decoded["residuals"]
+        normals = decoded.get("normals")
+        t = inputs.body_points[:, :, None, :]
+        if self.config.articulation:
+            frames = inputs.frames[:, :, None]  # B×K×1×3×3
+            points = (frames @ residuals[..., None])[..., 0] + t
+            if normals is not None:
+                normals = F.normalize((frames @ normals[..., None])[..., 0], dim=-1)
+        else:
+            points = residuals + t
+        return ScaleOutput(points, normals, decoded.get("colors"), residuals)
