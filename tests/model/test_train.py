@@ -1,0 +1,50 @@
+"""SCALE training for real on a tiny dataset: the loss falls, checkpoints resume exactly."""
+
+import pytest
+import torch
+
+from scale_render.train import load_split, load_trained, make_config, train
+from smplpix.runs import CSVLog
+from tests.model.fake_data import write_fake_dataset
+
+
+@pytest.fixture(scope="module")
+def fake_data(anny_body, tmp_path_factory):
+    return write_fake_dataset(tmp_path_factory.mktemp("fake"), anny_body)
+
+
+def test_training_lowers_the_chamfer_distance(fake_data, tmp_path):
+    config = make_config("tiny", {"data": str(fake_data), "out": str(tmp_path / "run"), "epochs": 12,
+                                  "batch_size": 2, "lr": 3e-3, "normal_color_from": 6})
+    train(config, progress=False)
+    rows = CSVLog(tmp_path / "run" / "log.csv").rows()
+    first = sum(float(r["chamfer"]) for r in rows[:4]) / 4
+    last = sum(float(r["chamfer"]) for r in rows[-4:]) / 4
+    assert last < 0.5 * first, (first, last)
+    assert (tmp_path / "run" / "model.safetensors").exists() and (tmp_path / "run" / "config.json").exists()
+    model, loaded_config, _ = load_trained(tmp_path / "run")
+    assert loaded_config.model.uv_res == 16 and not model.training
+
+
+def test_resume_continues_exactly_where_it_stopped(anny_body, fake_data, tmp_path):
+    overrides = {"data": str(fake_data), "epochs": 3, "batch_size": 2}
+    straight = make_config("tiny", {**overrides, "out": str(tmp_path / "a")})
+    train(straight, progress=False)
+    interrupted = make_config("tiny", {**overrides, "out": str(tmp_path / "b")})
+    train(interrupted, progress=False, stop_after_steps=4)  # stops mid-epoch 1 (3 steps per epoch)
+    train(interrupted, resume=True, progress=False)
+    from safetensors.torch import load_file
+
+    wa, wb = load_file(str(tmp_path / "a" / "model.safetensors")), load_file(str(tmp_path / "b" / "model.safetensors"))
+    assert wa.keys() == wb.keys()
+    for key in wa:
+        assert torch.allclose(wa[key].float(), wb[key].float(), atol=1e-5), key
+
+
+def test_a_second_run_into_the_same_folder_is_refused(fake_data, tmp_path):
+    from scale_render.errors import InputError
+
+    config = make_config("tiny", {"data": str(fake_data), "out": str(tmp_path / "r"), "epochs": 1, "batch_size": 2})
+    train(config, progress=False, stop_after_steps=1)
+    with pytest.raises(InputError, match="--resume"):
+        train(config, progress=False)
