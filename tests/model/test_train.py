@@ -48,3 +48,13 @@ def test_a_second_run_into_the_same_folder_is_refused(fake_data, tmp_path):
     train(config, progress=False, stop_after_steps=1)
     with pytest.raises(InputError, match="--resume"):
         train(config, progress=False)
+
+
+def test_evaluation_reports_the_paper_metrics(fake_data, tmp_path):
+    from scale_render.evaluate import evaluate_run
+
+    config = make_config("tiny", {"data": str(fake_data), "out": str(tmp_path / "run"), "epochs": 1, "batch_size": 2})
+    train(config, progress=False)
+    result = evaluate_run(tmp_path / "run", fake_data, "test", seeds=2, progress=False)
+    assert result["frames"] > 0 and result["seeds"] == 2
+    assert result["chamfer_l2_1e4"] > 0 and 0 <= result["normal_diff_1e1"] <= 20 and 0 <= result["color_l1"] <= 1

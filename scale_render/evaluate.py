@@ -1,0 +1,71 @@
+"""``scale-render eval``: SCALE's metrics on held-out sequences, as the paper reports them.
+
+Chamfer-L2 (m², reported ×1e-4), normal difference (L1 between the predicted unit normal and the
+nearest ground-truth normal, reported ×1e-1) and colour L1 (mean absolute RGB error per channel,
+in [0, 1]) on the points the model generates at its training density (K × M). Each of
+``seeds`` rounds draws the M positions inside every patch uniformly at random with its own seed;
+the metrics are averaged over the rounds and over the frames.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+
+from scale_render.model.losses import nearest_indices
+
+
+def frame_metrics(pred_points: torch.Tensor, pred_normals: torch.Tensor | None, pred_colors: torch.Tensor | None,
+                  gt_points: torch.Tensor, gt_normals: torch.Tensor, gt_colors: torch.Tensor) -> dict[str, float]:
+    """Metrics of one frame. pred_*: P×3, gt_*: N×3 (same frame of reference)."""
+    to_gt = nearest_indices(pred_points, gt_points)
+    to_pred = nearest_indices(gt_points, pred_points)
+    chamfer = (pred_points - gt_points[to_gt]).pow(2).sum(-1).mean() + (gt_points - pred_points[to_pred]).pow(2).sum(-1).mean()
+    out = {"chamfer_l2": float(chamfer)}
+    if pred_normals is not None:
+        out["normal_diff"] = float((pred_normals - gt_normals[to_gt]).abs().sum(-1).mean())
+    if pred_colors is not None:
+        out["color_l1"] = float((pred_colors - gt_colors[to_gt]).abs().mean())
+    return out
+
+
+def random_patch_grid(points_per_patch: int, seed: int) -> torch.Tensor:
+    """M positions p drawn uniformly in [0, 1]² (the same for every patch of a round)."""
+    return torch.rand(points_per_patch, 2, generator=torch.Generator().manual_seed(seed))
+
+
+def evaluate_run(run: str | Path, data: str | Path, split: str = "test", seeds: int = 3, batch_size: int = 4,
+                 progress: bool = True, device: str = "cpu") -> dict:
+    """Evaluate a trained run on a split. Returns the paper-scaled numbers (and raw means)."""
+    from tqdm import tqdm
+
+    from scale_render.body import load_body
+    from scale_render.train import load_split, load_trained
+
+    body = load_body("anny")
+    model, config, layout = load_trained(run, body, device)
+    frames = load_split(data, split, body, layout, config.model.frame_mode, gt_points=10**9, seed=0, progress=progress)
+    sums: dict[str, float] = {}
+    count = 0
+    with torch.no_grad():
+        for seed in range(seeds):
+            grid = random_patch_grid(config.model.patch_points, seed).to(device)
+            for start in tqdm(range(0, len(frames), batch_size), desc=f"eval seed {seed}", disable=not progress):
+                index = torch.arange(start, min(start + batch_size, len(frames)))
+                inputs, gt_p, gt_n, gt_c = frames.batch(index, device)
+                out = model(inputs, grid).flat()
+                for b in range(index.shape[0]):
+                    m = frame_metrics(out.points[b], None if out.normals is None else out.normals[b],
+                                      None if out.colors is None else out.colors[b], gt_p[b], gt_n[b], gt_c[b])
+                    for k, v in m.items():
+                        sums[k] = sums.get(k, 0.0) + v
+                    count += 1
+    means = {k: v / count for k, v in sums.items()}
+    result = {"chamfer_l2_1e4": means["chamfer_l2"] * 1e4, "frames": len(frames), "seeds": seeds,
+              "points_per_frame": model.num_patches * config.model.patch_points, "run": str(run), "split": split}
+    if "normal_diff" in means:
+        result["normal_diff_1e1"] = means["normal_diff"] * 10
+    if "color_l1" in means:
+        result["color_l1"] = means["color_l1"]
+    return result
