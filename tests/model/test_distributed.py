@@ -1,0 +1,48 @@
+"""torchrun with 2 CPU processes (gloo) computes the same training as 1 process with the same
+global batch split into 2 micro-batches."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import torch
+
+from scale_render.train import make_config, train
+from tests.model.fake_data import write_fake_dataset
+
+
+def test_two_processes_equal_one_process_with_the_same_global_batch(anny_body, tmp_path):
+    data = write_fake_dataset(tmp_path / "data", anny_body, num_sequences=3, frames=4, points=1500)
+    common = {"data": str(data), "epochs": 2, "batch_size": 4}
+    single = make_config("tiny", {**common, "out": str(tmp_path / "one"), "micro_batches": 2})
+    train(single, progress=False)
+    torchrun = Path(sys.executable).with_name("torchrun")
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    result = subprocess.run(
+        [str(torchrun), "--nproc_per_node", "2", "--master_port", "29533", "-m", "scale_render", "train",
+         "--preset", "tiny", "--data", str(data), "--out", str(tmp_path / "two"), "--epochs", "2", "--batch-size", "4",
+         "--threads", "1"],
+        capture_output=True, text=True, timeout=600, env=env)
+    assert result.returncode == 0, result.stderr[-3000:]
+    # Compare what the models compute, in training mode (batch statistics): biases that feed a
+    # BatchNorm get no true gradient, so Adam turns round-off into lr-sized drift there, and the
+    # running statistics are rank 0's in a DDP job; neither changes the predictions.
+    from scale_render.train import load_split, load_trained
+
+    model_one, _, layout = load_trained(tmp_path / "one")
+    model_two, _, _ = load_trained(tmp_path / "two")
+    frames = load_split(data, "train", anny_body, layout, gt_points=100)
+    inputs = frames.batch(torch.arange(min(4, len(frames))))[0]
+    with torch.no_grad():
+        a, b = model_one.train()(inputs), model_two.train()(inputs)
+    untrained = make_config("tiny", {**common, "out": str(tmp_path / "fresh")})
+    from scale_render.train import build_model
+
+    fresh = build_model(untrained, anny_body)[0].train()
+    with torch.no_grad():
+        c = fresh(inputs)
+    moved = (a.points - c.points).abs().max()
+    assert moved > 1e-3  # training changed the model...
+    print(f"moved {float(moved):.4g}, difference {float((a.points - b.points).abs().max()):.4g}")
+    assert (a.points - b.points).abs().max() < 0.02 * moved  # ...and both jobs changed it the same way
