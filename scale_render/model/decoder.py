@@ -2,9 +2,10 @@
 three heads (residual, normal, colour) from layer 6 (SCALE appendix, DeepSDF-style skip).
 
 Every point of patch k shares u_k and z_k, so the parts of layers 1 and 4 that read them are
-computed once per patch (K rows) and broadcast to its M points; only the p-dependent part is per
+computed once per patch (K rows) and gathered for its points; only the p-dependent part is per
 point. That is the same function as the plain MLP on [u_k, p, z_k], with ~1.4 fewer GFLOP per
-frame at paper size.
+frame at paper size. Points are given as (patch index, p) pairs, so a patch may carry any number
+of points (the regular training grid, random positions, adaptive upsampling).
 """
 
 from __future__ import annotations
@@ -28,11 +29,12 @@ class PatchLinear(nn.Module):
         self.point = nn.Linear(point_features, out_features)
         self.patch = nn.Linear(patch_features, out_features, bias=False) if patch_features else None
 
-    def forward(self, patch_input: torch.Tensor | None, point_input: torch.Tensor) -> torch.Tensor:
-        """patch_input B×K×Cp (or None), point_input B×K×M×Cq (or 1×1×M×Cq) → B×K×M×out."""
+    def forward(self, patch_input: torch.Tensor | None, patch_index: torch.Tensor, point_input: torch.Tensor) -> torch.Tensor:
+        """patch_input B×K×Cp (or None), patch_index P (the patch of each point), point_input
+        B×P×Cq (or 1×P×Cq) → B×P×out."""
         out = self.point(point_input)
         if self.patch is not None and patch_input is not None:
-            out = out + self.patch(patch_input)[:, :, None, :]
+            out = out + self.patch(patch_input)[:, patch_index]
         return out
 
 
@@ -83,24 +85,25 @@ class PatchDecoder(nn.Module):
         self.normal = Head(width) if predict_normals else None
         self.color = Head(width) if predict_colors else None
 
-    def forward(self, features: torch.Tensor, uv: torch.Tensor, grid: torch.Tensor) -> dict[str, torch.Tensor]:
+    def forward(self, features: torch.Tensor, uv: torch.Tensor, patch_index: torch.Tensor,
+                positions: torch.Tensor) -> dict[str, torch.Tensor]:
         """
         Args:
             features: B×K×C local pose features z_k. uv: K×2 patch UV coordinates u_k in [0, 1].
-            grid: M×2 positions p inside a patch, in [0, 1]².
+            patch_index: P long, the patch of each point. positions: P×2, p inside its patch, in [0, 1]².
         Returns:
-            dict with ``residuals`` B×K×M×3, and ``normals`` (unit) / ``colors`` ([0, 1]) B×K×M×3
+            dict with ``residuals`` B×P×3, and ``normals`` (unit) / ``colors`` ([0, 1]) B×P×3
             when those heads exist.
         """
-        batch, num_patches = features.shape[:2]
+        batch = features.shape[0]
         patch_input = features
         if self.use_uv_coords:
             patch_input = torch.cat([features, uv[None].expand(batch, -1, -1).to(features)], dim=-1)
-        p = grid.to(features)[None, None].expand(batch, num_patches, -1, -1)
-        h = self.n1(self.l1(patch_input, p))
+        p = positions.to(features)[None].expand(batch, -1, -1)
+        h = self.n1(self.l1(patch_input, patch_index, p))
         h = self.n2(self.l2(h))
         h = self.n3(self.l3(h))
-        h = self.n4(self.l4(patch_input, torch.cat([h, p], dim=-1)))
+        h = self.n4(self.l4(patch_input, patch_index, torch.cat([h, p], dim=-1)))
         h = self.n5(self.l5(h))
         out = {"residuals": self.residual(h)}
         if self.normal is not None:
@@ -115,3 +118,9 @@ def patch_grid(points_per_patch: int) -> torch.Tensor:
     side = int(round(points_per_patch ** 0.5))
     ticks = (torch.arange(side, dtype=torch.float32) + 0.5) / side
     return torch.stack(torch.meshgrid(ticks, ticks, indexing="ij"), dim=-1).reshape(-1, 2)
+
+
+def grid_pairs(num_patches: int, grid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(patch index K·M, positions K·M×2) for the same M-point grid on every patch, patch-major."""
+    m = grid.shape[0]
+    return torch.arange(num_patches, device=grid.device).repeat_interleave(m), grid.repeat(num_patches, 1)

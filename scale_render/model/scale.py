@@ -14,7 +14,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from scale_render.model.config import ScaleModelConfig
-from scale_render.model.decoder import PatchDecoder, patch_grid
+from scale_render.model.decoder import PatchDecoder, grid_pairs, patch_grid
 from scale_render.model.unet import GlobalPoseEncoder, PointNetEncoder, PosmapUNet
 from scale_render.uv.posmap import (
     UVLayout, body_points, gather_pixels, local_frames, normalise_by_root, normalise_frames, posmap_image,
@@ -105,14 +105,26 @@ class ScaleModel(nn.Module):
         return code[:, None, :].expand(-1, self.num_patches, -1)
 
     def forward(self, inputs: BodyInputs, grid: torch.Tensor | None = None) -> ScaleOutput:
-        """Decode every patch at the points ``grid`` (M×2 in [0, 1]²; default the training grid)."""
+        """Decode every patch at the points ``grid`` (M×2 in [0, 1]²; default the training grid).
+        Returns B×K×M×3 fields."""
         grid = self.grid if grid is None else grid
-        decoded = self.decoder(self.encode(inputs), self.pixel_uv, grid)
+        patch_index, positions = grid_pairs(self.num_patches, grid.to(inputs.posmap.device))
+        out = self.decode_points(inputs, patch_index, positions)
+        shape = (out.points.shape[0], self.num_patches, grid.shape[0], 3)
+
+        def unflat(x):
+            return None if x is None else x.reshape(shape)
+
+        return ScaleOutput(unflat(out.points), unflat(out.normals), unflat(out.colors), unflat(out.residuals))
+
+    def decode_points(self, inputs: BodyInputs, patch_index: torch.Tensor, positions: torch.Tensor) -> ScaleOutput:
+        """Decode arbitrary points: ``patch_index`` P long, ``positions`` P×2 → B×P×3 fields."""
+        decoded = self.decoder(self.encode(inputs), self.pixel_uv, patch_index, positions)
         residuals = decoded["residuals"]
         normals = decoded.get("normals")
-        t = inputs.body_points[:, :, None, :]
+        t = inputs.body_points[:, patch_index]
         if self.config.articulation:
-            frames = inputs.frames[:, :, None]  # B×K×1×3×3
+            frames = inputs.frames[:, patch_index]  # B×P×3×3
             points = (frames @ residuals[..., None])[..., 0] + t
             if normals is not None:
                 normals = F.normalize((frames @ normals[..., None])[..., 0], dim=-1)

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from scale_render.model.config import ScaleModelConfig
-from scale_render.model.decoder import PatchDecoder, patch_grid
+from scale_render.model.decoder import PatchDecoder, grid_pairs, patch_grid
 from scale_render.model.losses import LossWeights, nearest_indices, scale_losses
 from scale_render.model.scale import ScaleModel, body_inputs
 from scale_render.uv.info import body_uv_layout
@@ -33,7 +33,7 @@ def test_factorised_decoder_equals_the_plain_mlp_on_concatenated_inputs():
     torch.manual_seed(0)
     decoder = PatchDecoder(feature_dim=8, width=32).eval()
     features, uv, grid = torch.randn(2, 5, 8), torch.rand(5, 2), patch_grid(4)
-    out = decoder(features, uv, grid)["residuals"]
+    out = decoder(features, uv, *grid_pairs(5, grid))["residuals"].reshape(2, 5, 4, 3)
     # the same layers applied to the explicit per-point input [z_k, u_k, p]
     full_in = torch.cat([features[:, :, None].expand(-1, -1, 4, -1), uv[None, :, None].expand(2, -1, 4, -1),
                          grid[None, None].expand(2, 5, -1, -1)], dim=-1)
