@@ -81,6 +81,114 @@ def cmd_demo(args) -> int:
     return 0
 
 
+def cmd_synth(args) -> int:
+    from scale_render.data.synth import SynthConfig, generate
+
+    config = SynthConfig(outfit=args.outfit, out=args.out, motions=args.motion or [], procedural=args.procedural,
+                         points=args.points, uv_res=args.uv_res, frames_per_seq=args.frames_per_seq, fps=args.fps,
+                         seed=args.seed)
+    summary = generate(config)
+    print(f"synth: {summary['written']} new frames, {summary['total']} in all, in {config.out}"
+          + (f" ({summary['frames_per_second']} frames/s)" if summary.get("frames_per_second") else ""))
+    return 0
+
+
+def cmd_show_data(args) -> int:
+    from scale_render.data.show import data_contact_sheet
+
+    _save_image_atomic(data_contact_sheet(args.data, args.frames), Path(args.out))
+    print(f"wrote {args.out}")
+    return 0
+
+
+def cmd_prepare(args) -> int:
+    from scale_render.data.prepare import prepare_scans
+
+    summary = prepare_scans(args.scans, args.poses, args.out, uv_res=args.uv_res, num_points=args.points, seed=args.seed)
+    print(f"prepare: {summary}")
+    return 0
+
+
+def cmd_train(args) -> int:
+    import json
+
+    from scale_render.train import make_config, train
+
+    overrides: dict = {}
+    if args.config:
+        try:
+            overrides = json.loads(Path(args.config).read_text())
+        except FileNotFoundError:
+            raise InputError(args.config, "config file not found") from None
+        except json.JSONDecodeError as err:
+            raise InputError(args.config, f"not valid JSON ({err})") from None
+    for key in ("data", "out", "device", "epochs", "batch_size", "micro_batches", "lr", "seed", "threads"):
+        value = getattr(args, key)
+        if value is not None:
+            overrides[key] = value
+    config = make_config(args.preset, overrides)
+    summary = train(config, resume=args.resume)
+    print(f"train: finished at step {summary.get('step')}; run in {config.out}")
+    return 0
+
+
+def cmd_eval(args) -> int:
+    import json
+
+    from scale_render.evaluate import evaluate_run
+
+    result = evaluate_run(args.run, args.data, args.split, args.seeds, device=args.device)
+    print(f"{result['frames']} {args.split} frames × {result['seeds']} seeds, {result['points_per_frame']} points each")
+    print(f"Chamfer-L2   {result['chamfer_l2_1e4']:.3f} ×1e-4 m²")
+    if "normal_diff_1e1" in result:
+        print(f"normal diff  {result['normal_diff_1e1']:.3f} ×1e-1")
+    if "color_l1" in result:
+        print(f"colour L1    {result['color_l1']:.4f}")
+    if args.json:
+        from smplpix.runs import atomic_write_text
+
+        atomic_write_text(Path(args.json), json.dumps(result, indent=2))
+    return 0
+
+
+def _frame_range(text: str | None) -> tuple[int, int] | None:
+    if not text:
+        return None
+    start, sep, stop = text.partition(":")
+    try:
+        if not sep:
+            raise ValueError
+        return int(start or 0), int(stop)
+    except ValueError:
+        raise InputError("--frames", f"expected START:END (e.g. 0:30), got '{text}'") from None
+
+
+def cmd_infer(args) -> int:
+    from scale_render.infer import infer_motion
+
+    summary = infer_motion(args.run, args.motion, args.out, per_patch=args.per_patch, points=args.points,
+                           adaptive=args.adaptive, patch_colors=args.patch_colors, mesh=args.mesh,
+                           frames=_frame_range(args.frames), fps=args.fps)
+    print(f"infer: {summary['frames']} frames of {summary['points_per_frame']} points in {summary['out']}")
+    return 0
+
+
+def _config_help(cls, indent: str = "  ") -> str:
+    """The fields of a config dataclass with their defaults, for --help."""
+    import dataclasses
+
+    lines = []
+    for f in dataclasses.fields(cls):
+        default = f.default if f.default is not dataclasses.MISSING else (
+            f.default_factory() if f.default_factory is not dataclasses.MISSING else None)
+        if dataclasses.is_dataclass(default):
+            lines.append(f"{indent}{f.name}:")
+            lines.append(_config_help(type(default), indent + "  "))
+        else:
+            lines.append(f"{indent}{f.name} = {default!r}")
+    return "\n".join(lines)
+
+
 def _save_image_atomic(image, path: Path) -> None:
     """Write a PIL image through a temporary file so nothing half-written is left at ``path``."""
     import os
@@ -113,6 +221,83 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", type=int, default=8, help="number of frames on the sheet")
     _add_body_options(p)
     p.set_defaults(func=cmd_preview)
+
+    from scale_render.data.synth import SynthConfig
+
+    synth_default = SynthConfig(outfit="", out="")
+    p = sub.add_parser("synth", help="generate the built-in synthetic clothed humans (packed SCALE format)",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--outfit", required=True, choices=["shortlong", "blazerlong", "skirt"],
+                   help="T-shirt + trousers, loose jacket + trousers, or a simulated skirt")
+    p.add_argument("--motion", nargs="+", metavar="FILE", help="motion files (clips are cut into sequences)")
+    p.add_argument("--procedural", type=int, default=synth_default.procedural, metavar="N", help="add N procedural motions")
+    p.add_argument("--out", required=True, help="dataset folder (train/, test/, meta.json); an existing one is resumed")
+    p.add_argument("--points", type=int, default=synth_default.points, help="ground-truth points per frame")
+    p.add_argument("--uv-res", type=int, default=synth_default.uv_res, choices=[16, 32, 64, 128],
+                   help="positional map resolution")
+    p.add_argument("--frames-per-seq", type=int, default=synth_default.frames_per_seq, help="frames per sequence")
+    p.add_argument("--fps", type=float, default=synth_default.fps, help="frame rate of the sequences")
+    p.add_argument("--seed", type=int, default=synth_default.seed, help="seed of everything random (and of the 70/30 split)")
+    p.set_defaults(func=cmd_synth)
+
+    from scale_render.train import PRESETS, TrainConfig
+
+    p = sub.add_parser("train", help="train SCALE on a packed dataset (torchrun for several processes)",
+                       formatter_class=argparse.RawDescriptionHelpFormatter,
+                       epilog="config (JSON keys of --config; the run saves it as config.json):\n"
+                              + _config_help(TrainConfig) + "\npresets: " + ", ".join(PRESETS))
+    p.add_argument("--data", help="packed dataset folder (train/ is used)")
+    p.add_argument("--out", required=True, help="run folder")
+    p.add_argument("--config", help="JSON file of config values (see below)")
+    p.add_argument("--preset", default="paper", choices=list(PRESETS), help="starting values")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
+    p.add_argument("--device", choices=["cpu", "cuda"], help="where to train")
+    p.add_argument("--epochs", type=int)
+    p.add_argument("--batch-size", type=int)
+    p.add_argument("--micro-batches", type=int)
+    p.add_argument("--lr", type=float)
+    p.add_argument("--seed", type=int)
+    p.add_argument("--threads", type=int)
+    p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("eval", help="Chamfer, normal and colour errors of a SCALE run on held-out sequences")
+    p.add_argument("--run", required=True, help="SCALE run folder")
+    p.add_argument("--data", required=True, help="packed dataset folder")
+    p.add_argument("--split", default="test", choices=["train", "test"])
+    p.add_argument("--seeds", type=int, default=3, help="sampling rounds to average")
+    p.add_argument("--json", help="also write the numbers here")
+    p.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
+    p.set_defaults(func=cmd_eval)
+
+    p = sub.add_parser("infer", help="dress a motion with a trained SCALE model: PLY points (and meshes) per frame")
+    p.add_argument("--run", required=True, help="SCALE run folder")
+    p.add_argument("--motion", required=True, help="motion file")
+    p.add_argument("--out", required=True, help="output folder")
+    budget = p.add_mutually_exclusive_group()
+    budget.add_argument("--points", type=int, help="points per frame in all")
+    budget.add_argument("--per-patch", type=int, help="points per patch (default: the training M)")
+    p.add_argument("--adaptive", action="store_true", help="spread --points over patches in proportion to their area")
+    p.add_argument("--patch-colors", action="store_true", help="also write clouds coloured by patch")
+    p.add_argument("--mesh", action="store_true", help="also write a Poisson mesh per frame (needs scale-render[mesh])")
+    p.add_argument("--frames", help="START:END frame range")
+    p.add_argument("--fps", type=float, help="resample the motion first")
+    p.set_defaults(func=cmd_infer)
+
+    p = sub.add_parser("show-data", help="contact sheet of a packed dataset's ground-truth points")
+    p.add_argument("data", help="dataset folder")
+    p.add_argument("--frames", type=int, default=8, help="frames on the sheet")
+    p.add_argument("--out", required=True, help="output PNG")
+    p.set_defaults(func=cmd_show_data)
+
+    p = sub.add_parser("prepare", help="pack your own scans (+ one pose per scan) for SCALE training",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--scans", required=True, help="folder of .ply/.obj meshes or oriented .ply point clouds")
+    p.add_argument("--poses", required=True, help="motion file with one frame per scan (scans sorted by name)")
+    p.add_argument("--out", required=True, help="dataset folder")
+    p.add_argument("--uv-res", type=int, default=32, choices=[16, 32, 64, 128], help="positional map resolution")
+    p.add_argument("--points", type=int, default=synth_default.points, help="points sampled per scan")
+    p.add_argument("--seed", type=int, default=0, help="sampling and split seed")
+    p.set_defaults(func=cmd_prepare)
 
     p = sub.add_parser("demo", help="the demo on the embedded defaults")
     p.add_argument("--out", default="out/demo", help="output folder")

@@ -1,0 +1,139 @@
+"""``scale-render bench scale``: SCALE's speed against the FLOP floor of this machine.
+
+Prints inference ms per frame at paper size (native 32² atlas, M = 16, decoder width 256, UNet
+width 32), the FLOPs of one frame, the fp32 matmul rate measured in the same run at the
+decoder's shape and the ratio of the measured time to the floor (FLOPs / rate); the bf16 path
+with its Chamfer difference to fp32; and a training step split into forward, backward and
+nearest-neighbour search.
+"""
+
+from __future__ import annotations
+
+import time
+from contextlib import nullcontext
+
+import torch
+from torch import nn
+
+
+def count_flops(model: nn.Module, run) -> float:
+    """Multiply-add FLOPs (2 per MAC) of the Linear and (transposed) convolution layers during ``run()``."""
+    total = [0.0]
+
+    def linear_hook(module, inputs, output):
+        total[0] += 2.0 * inputs[0].numel() / inputs[0].shape[-1] * module.in_features * module.out_features
+
+    def conv_hook(module, inputs, output):
+        kernel = module.kernel_size[0] * module.kernel_size[1]
+        if isinstance(module, nn.ConvTranspose2d):
+            total[0] += 2.0 * inputs[0].numel() * module.out_channels * kernel / module.groups
+        else:
+            total[0] += 2.0 * output.numel() * module.in_channels * kernel / module.groups
+
+    hooks = []
+    for m in model.modules():
+        if isinstance(m, nn.Linear):
+            hooks.append(m.register_forward_hook(linear_hook))
+        elif isinstance(m, (nn.Conv2d, nn.ConvTranspose2d)):
+            hooks.append(m.register_forward_hook(conv_hook))
+    try:
+        run()
+    finally:
+        for h in hooks:
+            h.remove()
+    return total[0]
+
+
+def median_ms(fn, repeats: int = 7, warmup: int = 2) -> float:
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    times.sort()
+    return 1000 * times[len(times) // 2]
+
+
+def matmul_gflops(rows: int, width: int, dtype=torch.float32) -> float:
+    """Measured GFLOP/s of a rows×width @ width×width product (the decoder's shape)."""
+    a, b = torch.randn(rows, width, dtype=dtype), torch.randn(width, width, dtype=dtype)
+    ms = median_ms(lambda: a @ b, repeats=9)
+    return 2.0 * rows * width * width / (ms / 1000) / 1e9
+
+
+def bench_scale(threads: int | None = None, batch: int = 4, gt_points: int = 40000) -> dict:
+    from scale_render.body import load_body
+    from scale_render.model.config import ScaleModelConfig
+    from scale_render.model.losses import LossWeights, nearest_indices, scale_losses
+    from scale_render.model.scale import ScaleModel, body_inputs
+    from scale_render.uv.info import body_uv_layout
+
+    if threads:
+        torch.set_num_threads(threads)
+    body = load_body("anny")
+    layout = body_uv_layout(body, 32, "native")
+    torch.manual_seed(0)
+    model = ScaleModel(ScaleModelConfig(), layout).eval()
+    poses = 0.2 * torch.randn(batch, 24, 3)
+    posed = body.pose(poses, torch.zeros(batch, 3))
+    inputs = body_inputs(posed.vertices, body.faces, layout, posed.root_rotation, posed.root_position)
+    one = type(inputs)(inputs.posmap[:1], inputs.body_points[:1], inputs.frames[:1])
+    points = model.num_patches * model.config.patch_points
+
+    def infer(dtype=None):
+        with torch.no_grad(), (torch.autocast("cpu", dtype=dtype) if dtype else nullcontext()):
+            return model(one)
+
+    flops = count_flops(model, infer)
+    rate = matmul_gflops(points, model.config.mlp_width)
+    ms = median_ms(infer)
+    floor_ms = flops / (rate * 1e9) * 1000
+    bf16_ms = median_ms(lambda: infer(torch.bfloat16))
+    with torch.no_grad():
+        gt = infer().flat()
+        low = infer(torch.bfloat16).flat()
+        target = gt.points[0] + 0.005 * torch.randn_like(gt.points[0])
+        c32 = scale_losses(gt.points, None, None, gt.residuals, target[None], target[None], target[None], LossWeights())["chamfer"]
+        c16 = scale_losses(low.points.float(), None, None, low.residuals.float(), target[None], target[None],
+                           target[None], LossWeights())["chamfer"]
+
+    # a training step at batch size `batch`
+    model.train()
+    optimizer = torch.optim.Adam(model.parameters(), lr=1e-4)
+    gt_p = inputs.body_points.repeat_interleave(gt_points // model.num_patches + 1, dim=1)[:, :gt_points] + 0.01
+    gt_n = torch.nn.functional.normalize(torch.randn_like(gt_p), dim=-1)
+    gt_c = torch.rand_like(gt_p)
+    timings = {"forward": [], "backward": [], "nn": []}
+    for repeat in range(4):
+        start = time.perf_counter()
+        out = model(inputs).flat()
+        t_forward = time.perf_counter()
+        nn_start = time.perf_counter()
+        for b in range(batch):
+            nearest_indices(out.points[b], gt_p[b])
+            nearest_indices(gt_p[b], out.points[b])
+        nn_time = time.perf_counter() - nn_start
+        terms = scale_losses(out.points, out.normals, out.colors, out.residuals, gt_p, gt_n, gt_c, LossWeights(normal=0.1, color=0.1))
+        t_loss = time.perf_counter()
+        optimizer.zero_grad()
+        terms["total"].backward()
+        optimizer.step()
+        t_end = time.perf_counter()
+        if repeat:  # the first step warms up
+            timings["forward"].append(t_forward - start)
+            timings["nn"].append(nn_time)
+            timings["backward"].append(t_end - t_loss)
+    mean = {k: 1000 * sum(v) / len(v) for k, v in timings.items()}
+    step_ms = mean["forward"] + mean["nn"] + mean["backward"]
+    return {
+        "ms_per_frame": round(ms, 2), "points": points, "gflop_per_frame": round(flops / 1e9, 3),
+        "matmul_gflops": round(rate, 1), "floor_ms": round(floor_ms, 2), "ratio_to_floor": round(ms / floor_ms, 3),
+        "bf16_ms_per_frame": round(bf16_ms, 2), "bf16_chamfer_change": round(float(abs(c16 - c32) / c32), 5),
+        "train_step_ms": round(step_ms, 1), "train_batch": batch,
+        "train_forward_ms": round(mean["forward"], 1), "train_backward_ms": round(mean["backward"], 1),
+        "train_nn_ms": round(mean["nn"], 1), "nn_share": round(mean["nn"] / step_ms, 3),
+        "threads": torch.get_num_threads(),
+        "reference": {"official_scale_ms_per_frame": 181.0, "official_train_batch4_s": 4.1},
+    }
