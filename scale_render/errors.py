@@ -22,3 +22,20 @@ class InputError(Exception):
         self.source = None if source is None else str(source)
         self.problem = problem
         super().__init__(f"{self.source}: {problem}" if self.source else problem)
+
+
+def read_user_bytes(path: str | Path, expected: str) -> bytes:
+    """The bytes of a file the user named, or an :class:`InputError` that says what went wrong.
+
+    Args:
+        expected: what the file should be, for the message (e.g. ``"a .bvh file"``).
+    """
+    try:
+        with open(path, "rb") as f:
+            return f.read()
+    except FileNotFoundError:
+        raise InputError(path, "no such file") from None
+    except IsADirectoryError:
+        raise InputError(path, f"is a directory, expected {expected}") from None
+    except OSError as exc:
+        raise InputError(path, f"cannot read: {exc.strerror or exc}") from None

@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from scale_render.errors import InputError
+from scale_render.errors import InputError, read_user_bytes
 
 # Dense copies of sparse matrices are made for the caller's convenience; past this many
 # elements a "sparse matrix" is more likely a memory bomb than an SMPL regressor (24×6890).
@@ -268,25 +268,18 @@ def safe_load_pickle(path: str | Path) -> Any:
             (``os.system``, ``builtins.eval``, ...), or holds a chumpy expression without a stored value.
     """
     path = str(path)
+    data = read_user_bytes(path, "a pickle file")
     try:
-        with open(path, "rb") as f:
-            data = f.read()
         _check_opcodes(data, path)
         obj = _RestrictedUnpickler(io.BytesIO(data), path).load()
     except InputError:
         raise
-    except FileNotFoundError:
-        raise InputError(path, "no such file") from None
-    except IsADirectoryError:
-        raise InputError(path, "is a directory, expected a pickle file") from None
     except RecursionError:
         raise InputError(path, "not a valid pickle: nested too deeply") from None
     except MemoryError:
         raise InputError(path, "not a valid pickle: it asks for more memory than is available") from None
     except _BadArray as exc:
         raise InputError(path, f"not a valid pickle: {exc}") from None
-    except OSError as exc:
-        raise InputError(path, f"cannot read: {exc.strerror or exc}") from None
     except Exception as exc:
         # Only whitelisted constructors can run, so whatever they raise (UnpicklingError,
         # ValueError from numpy, LookupError from _codecs.encode with a mangled codec name, ...)

@@ -44,7 +44,7 @@ import numpy as np
 import torch
 
 from scale_render import rotations
-from scale_render.errors import InputError
+from scale_render.errors import InputError, read_user_bytes
 from scale_render.motion.motion import Motion
 from scale_render.motion.skeleton import JOINT_INDEX, NUM_JOINTS, SMPL_JOINTS, SMPL_PARENTS
 
@@ -158,15 +158,7 @@ class BvhClip:
 def parse_bvh(path: str | Path) -> BvhClip:
     """Read a BVH file into a :class:`BvhClip`, raising :class:`InputError` (with a line number) on any defect."""
     path = str(path)
-    try:
-        with open(path, "rb") as f:
-            raw = f.read()
-    except FileNotFoundError:
-        raise InputError(path, "no such file") from None
-    except IsADirectoryError:
-        raise InputError(path, "is a directory, expected a .bvh file") from None
-    except OSError as exc:
-        raise InputError(path, f"cannot read: {exc.strerror or exc}") from None
+    raw = read_user_bytes(path, "a .bvh file")
     if not raw.strip():
         raise InputError(path, "file is empty, expected a BVH file (HIERARCHY ... MOTION ...)")
     lines = raw.decode("utf-8-sig", errors="replace").splitlines()
