@@ -15,16 +15,22 @@ from smplpix.camera import frame_bounds
 from smplpix.raster import rasterise_points
 
 
-def normal_colors(normals: torch.Tensor) -> torch.Tensor:
-    """The usual normal map colouring: (n + 1) / 2."""
-    return (normals + 1) / 2
+def normal_colors(normals: torch.Tensor, camera) -> torch.Tensor:
+    """The usual normal-map colouring in camera space: x right → red, y up → green, towards the
+    camera → blue, each (n + 1) / 2."""
+    n_cam = normals @ camera.R.T * torch.tensor([1.0, -1.0, -1.0])  # OpenCV (y down, z forward) → (y up, z to viewer)
+    return (n_cam + 1) / 2
 
 
-def render_points_view(points: torch.Tensor, colors: torch.Tensor, size=(240, 320), azimuth_degrees: float = 0.0,
-                       point_size: float = 2.0) -> np.ndarray:
-    """Points framed by their bounding box from one side. Returns H×W×3 uint8 on white."""
+def render_points_view(points: torch.Tensor, colors: torch.Tensor | None = None, size=(240, 320),
+                       azimuth_degrees: float = 0.0, point_size: float = 2.0,
+                       normals: torch.Tensor | None = None) -> np.ndarray:
+    """Points framed by their bounding box from one side, coloured by ``colors`` or, given
+    ``normals``, by their camera-space normals. Returns H×W×3 uint8 on white."""
     camera = frame_bounds(points.min(0).values, points.max(0).values, size[0], size[1],
                           azimuth_degrees=azimuth_degrees, elevation_degrees=8.0, margin=1.05)
+    if normals is not None:
+        colors = normal_colors(normals, camera)
     out = rasterise_points(points, colors, camera, point_size=point_size, background=(1.0, 1.0, 1.0))
     return (out.rgb.numpy() * 255 + 0.5).astype(np.uint8)
 
@@ -44,7 +50,7 @@ def data_contact_sheet(root: str | Path, num_frames: int = 8, azimuth_degrees: f
                                          azimuth_degrees=azimuth_degrees))
         labels.append(f"{sample.name}")
     for sample in samples:
-        images.append(render_points_view(torch.from_numpy(sample.points), normal_colors(torch.from_numpy(sample.normals)),
+        images.append(render_points_view(torch.from_numpy(sample.points), normals=torch.from_numpy(sample.normals),
                                          azimuth_degrees=azimuth_degrees))
         labels.append(f"{sample.name} normals")
     columns = len(samples)
