@@ -141,3 +141,14 @@ def test_an_amass_standing_frame_stands_upright_on_anny(anny_body, tmp_path):
     feet_z = posed.vertices[0, :, 2].min()
     # near the floor: Anny (1.63 m) stands ~10 cm shorter than an average SMPL body at the same pelvis height
     assert -0.05 < float(feet_z) < 0.15
+
+
+def test_root_rotation_without_posing_matches_the_posed_root(anny_body, tmp_path):
+    from scale_render.body.smpl_body import SMPLBody
+    from tests.body.smpl_fixture import synthetic_smpl_arrays, write_smpl_npz
+
+    poses = torch.randn(4, 24, 3)
+    smpl = SMPLBody(write_smpl_npz(tmp_path / "s.npz", synthetic_smpl_arrays(np.random.default_rng(0).normal(size=(24, 3)))))
+    for body in (anny_body, smpl):
+        posed = body.pose(poses, torch.zeros(4, 3))
+        assert torch.allclose(body.root_rotation(poses), posed.root_rotation, atol=1e-6)
