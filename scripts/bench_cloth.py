@@ -4,7 +4,7 @@ minimum of a hanging tube (the independent check of tests/data/test_cloth.py).
 
     .venv/bin/python scripts/bench_cloth.py                 # defaults, whole clip (249 frames)
     .venv/bin/python scripts/bench_cloth.py --substeps 16   # the cheaper setting
-    .venv/bin/python scripts/bench_cloth.py --frames 100 --garments skirt
+    .venv/bin/python scripts/bench_cloth.py --start 126 --frames 80 --garments skirt   # the tests' walk
 
 Seconds per frame are for ClothSim.step alone (posing the body, sampling and the metric are
 outside the clock); the pre-roll and settling of ``reset`` is reported separately. Timings on a
@@ -96,7 +96,8 @@ def bench_reference() -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--clip", default=str(ASSETS / "motion" / "131_01.bvh"))
-    parser.add_argument("--frames", type=int, default=0, help="first N frames (0: all)")
+    parser.add_argument("--start", type=int, default=0, help="first frame")
+    parser.add_argument("--frames", type=int, default=0, help="number of frames (0: to the end)")
     parser.add_argument("--substeps", type=int, default=C.SUBSTEPS)
     parser.add_argument("--iterations", type=int, default=1)
     parser.add_argument("--garments", nargs="+", default=["skirt", "jacket_hem"], choices=["skirt", "jacket_hem"])
@@ -107,10 +108,10 @@ def main() -> None:
     torch.set_num_threads(os.cpu_count() or 1)  # what the machine gives; the cloth itself runs on one
     body = AnnyBody()
     motion = load_motion(args.clip).resample(30)
-    poses, trans = motion.poses, motion.trans
-    if args.frames:
-        poses, trans = poses[:args.frames], trans[:args.frames]
-    print(f"{Path(args.clip).name}: {len(poses)} frames at 30 fps; substeps {args.substeps}, "
+    end = args.start + args.frames if args.frames else None
+    poses, trans = motion.poses[args.start:end], motion.trans[args.start:end]
+    print(f"{Path(args.clip).name}: frames {args.start}–{args.start + len(poses) - 1} at 30 fps; "
+          f"substeps {args.substeps}, "
           f"iterations {args.iterations}; load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
     for name in args.garments:
         tube = getattr(C, name)(body)

@@ -1,9 +1,10 @@
 """Simulated cloth for loose garments: a compact vectorised XPBD solver, hanging tubes, the inside test.
 
-Why this solver (measurements in ``docs/cloth.md``, SPEC §9): NVIDIA newton's VBD runs this
-scene at ~0.35 s/frame on the CPU after a ~55 s compile and leaves ~1 % of particles inside the
-legs; a small XPBD in torch is ~10× faster here and, because collisions are projections rather
-than penalties, leaves none inside the collision proxies.
+Why this solver (measurements in ``docs/cloth.md``, SPEC §9): NVIDIA newton's VBD runs a
+capsule-only skirt at ~0.35 s/frame on the CPU after a ~55 s compile and leaves ~1 % of particles
+inside the legs. This XPBD runs the skirt against the real Anny mesh at ~0.09 s/frame with
+nothing to compile, and since its collisions are projections rather than penalties, cloth
+vertices end each frame outside the trunk and legs (bar a few in tight creases).
 
 The pieces, bottom-up:
 
@@ -49,7 +50,7 @@ GRAVITY = 9.81
 
 SUBSTEPS = 32
 """Default XPBD substeps per frame (one constraint sweep each). docs/cloth.md: at 30 fps the skirt
-costs 0.089 s/frame with a mean edge strain of 2.3 %; 16 substeps cost 0.068 s and strain 3.8 %."""
+costs 0.092 s/frame with a mean edge strain of 2.4 %; 16 substeps cost 0.069 s and strain 3.9 %."""
 
 
 class torch_threads:
@@ -182,7 +183,7 @@ def solve_distance_group(x: torch.Tensor, ij: torch.Tensor, weights: torch.Tenso
                          alpha: torch.Tensor, inv_denominator: torch.Tensor, lam: torch.Tensor | None) -> None:
     """One XPBD projection of n independent distance constraints |x_j − x_i| = rest, in place.
 
-    Δλ = (−C − α̃λ) / (w_i + w_j + α̃), Δx_j = w_j Δλ n, Δx_i = −w_i Δλ n with n = (x_j − x_i)/|·|.
+    Δλ = (−C − α̃λ) / (w_i + w_j + α̃), Δx_j = w_j Δλ n, Δx_i = −w_i Δλ n, n = (x_j − x_i)/|·|.
 
     Args:
         x: P×3 positions (updated). ij: 2n particle indices (all i, then all j; no repeats).
@@ -326,7 +327,8 @@ class XPBDCloth:
         compliance = torch.cat([torch.full((len(stretch),), float(stretch_compliance)),
                                 torch.full((len(bend),), float(bend_compliance))])
         self.stretch_edges = stretch
-        self.stretch_rest = torch.linalg.vector_norm(rest_positions[stretch[:, 1]] - rest_positions[stretch[:, 0]], dim=1).float()
+        self.stretch_rest = torch.linalg.vector_norm(
+            rest_positions[stretch[:, 1]] - rest_positions[stretch[:, 0]], dim=1).float()
         keep = (self.inv_mass[pairs] > 0).any(1)  # constraints between two pins do nothing
         pairs, compliance = pairs[keep], compliance[keep]
         colour = cached_colouring(pairs, self.x.shape[0])
@@ -364,7 +366,8 @@ class XPBDCloth:
         lam = None if self.iterations == 1 else torch.zeros(self.num_constraints)
         for _ in range(self.iterations):
             for ij, weights, rest, alpha, inv_denominator, sl in self.groups:
-                solve_distance_group(self.x, ij, weights, rest, alpha, inv_denominator, None if lam is None else lam[sl])
+                solve_distance_group(self.x, ij, weights, rest, alpha, inv_denominator,
+                                     None if lam is None else lam[sl])
             if self.tethers is not None:
                 apply_tethers(self.x, *self.tethers)
             if collide is not None:
@@ -497,9 +500,11 @@ class BodySurface:
         corners = self.vertices[self.faces]
         normals = face_normals(self.vertices, self.faces)
         self.face_normal = torch.cat([normals, torch.zeros(1, 3)])  # row F: padding
-        self.edge_normal = torch.zeros(self.num_edges, 3).index_add_(0, self.face_edge.flatten(), normals.repeat_interleave(3, 0))
+        self.edge_normal = torch.zeros(self.num_edges, 3).index_add_(
+            0, self.face_edge.flatten(), normals.repeat_interleave(3, 0))
         weighted = corner_angles(self.vertices, self.faces)[..., None] * normals[:, None]
-        self.vertex_normal = torch.zeros_like(self.vertices).index_add_(0, self.faces.flatten(), weighted.reshape(-1, 3))
+        self.vertex_normal = torch.zeros_like(self.vertices).index_add_(
+            0, self.faces.flatten(), weighted.reshape(-1, 3))
         self.tree = cKDTree(self.vertices[self.used].numpy())
         self.corners = torch.cat([corners, torch.full((1, 3, 3), 1e6)])  # far padding triangle
         # Per vertex, the longest edge of the triangles around it: a point of those triangles is
@@ -568,7 +573,8 @@ def inside_body_fraction(points: torch.Tensor, body_vertices: torch.Tensor, body
     or self-intersecting shells; Anny has those only in the head (eyeballs inside the skull),
     which no garment reaches. Checked against the generalised winding number in the tests.
     """
-    surface = BodySurface(torch.as_tensor(body_faces), int(body_vertices.shape[0])).update(torch.as_tensor(body_vertices))
+    surface = BodySurface(torch.as_tensor(body_faces), int(body_vertices.shape[0]))
+    surface.update(torch.as_tensor(body_vertices))
     return float((surface.query(torch.as_tensor(points)).signed_distance < 0).float().mean())
 
 
@@ -717,6 +723,15 @@ def hull_polar_radius(points: np.ndarray, angles: np.ndarray) -> np.ndarray:
     return np.clip(hits.min(1), 0.0, None)
 
 
+def triangle_frames(corners: torch.Tensor) -> torch.Tensor:
+    """A frame that moves with each triangle: columns (edge ab, edge ac, unit normal).
+    corners: ...×3(corner)×3 → ...×3×3."""
+    ab, ac = corners[..., 1, :] - corners[..., 0, :], corners[..., 2, :] - corners[..., 0, :]
+    normal = torch.linalg.cross(ab, ac)
+    normal = normal / torch.linalg.vector_norm(normal, dim=-1, keepdim=True).clamp_min(1e-12)
+    return torch.stack([ab, ac, normal], -1)
+
+
 def closest_on_mesh_brute(points: torch.Tensor, vertices: torch.Tensor, faces: torch.Tensor
                           ) -> tuple[torch.Tensor, torch.Tensor]:
     """Closest triangle of a (small) mesh for a few points, by testing all triangles.
@@ -741,8 +756,9 @@ class HangingTube:
         name: e.g. ``"skirt"``. rings, segments: grid size.
         rest_positions: P×3 rest shape in the standing pose (P = rings × segments).
         faces: F×3 simulation triangles (closed around). inv_mass: P (0 on the top ring).
-        pin_faces, pin_barycentrics, pin_offsets: S, S×3, S — each top-ring particle is the
-            point ``Σ bary · corners + offset · face normal`` of a body triangle.
+        pin_faces, pin_barycentrics, pin_offsets: S, S×3, S×3 — each top-ring particle is the
+            nearest point of a body triangle (barycentrics) plus an offset in the triangle's
+            frame (:func:`triangle_frames`), so it rides on the posed body exactly as at rest.
         tether_length: P rest path length down the particle's column to its top-ring anchor.
         render_index: R(S+1) particle behind each render vertex. render_faces: outward F'×3.
         material_uv: R(S+1)×2 (arc length around the ring, path length down from the waist), m.
@@ -802,7 +818,8 @@ class HangingTube:
         radius = np.empty((rings, segments))
         for r, z in enumerate(heights):
             section = trunk_xyz[np.abs(trunk_xyz[:, 2] - z) < slab]
-            body_radius = hull_polar_radius(section[:, :2] - centre, angles) + (waist_clearance if r == 0 else clearance)
+            gap = waist_clearance if r == 0 else clearance
+            body_radius = hull_polar_radius(section[:, :2] - centre, angles) + gap
             radius[r] = np.maximum(waist_radius * (1 + (flare - 1) * r / max(rings - 1, 1)), body_radius)
         # A skirt falls from the widest part of the hips; it never tucks back in below.
         radius = np.maximum.accumulate(radius, axis=0)
@@ -814,12 +831,14 @@ class HangingTube:
         inv_mass = 1.0 / (density * vertex_areas(rest, faces))
         inv_mass[:segments] = 0.0
 
-        # Glue the top ring to the nearest torso triangles.
-        torso_faces = body.faces[body.face_parts == BODY_PARTS.index("torso")]
-        pin_local, pin_bary = closest_on_mesh_brute(rest[:segments], vertices, torso_faces)
-        pin_faces = torch.nonzero(body.face_parts == BODY_PARTS.index("torso")).flatten()[pin_local]
-        anchor = (pin_bary[..., None] * vertices[body.faces[pin_faces]]).sum(1)
-        pin_offsets = ((rest[:segments] - anchor) * face_normals(vertices, body.faces[pin_faces])).sum(1)
+        # Glue the top ring to the nearest trunk triangles (Anny's pelvis belongs to the thighs).
+        gluable = torch.nonzero(torch.isin(body.face_parts, torch.tensor(
+            [BODY_PARTS.index(p) for p in ("torso", "thigh.L", "thigh.R")]))).flatten()
+        pin_local, pin_bary = closest_on_mesh_brute(rest[:segments], vertices, body.faces[gluable])
+        pin_faces = gluable[pin_local]
+        corners = vertices[body.faces[pin_faces]]
+        anchors = (pin_bary[..., None] * corners).sum(1)
+        pin_offsets = torch.linalg.solve(triangle_frames(corners), rest[:segments] - anchors)
 
         grid = rest.view(rings, segments, 3)
         down = torch.linalg.vector_norm(grid[1:] - grid[:-1], dim=-1)
@@ -839,8 +858,8 @@ class HangingTube:
     def pin_targets(self, vertices: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
         """Where the top ring is on a posed body. vertices: V×3, faces: the body's F×3 → S×3."""
         corners = vertices[faces[self.pin_faces]]  # S×3×3
-        normal = face_normals(vertices, faces[self.pin_faces])
-        return (self.pin_barycentrics[..., None] * corners).sum(1) + self.pin_offsets[:, None] * normal
+        anchor = (self.pin_barycentrics[..., None] * corners).sum(1)
+        return anchor + (triangle_frames(corners) @ self.pin_offsets[..., None])[..., 0]
 
     def tethers(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(particles, top-ring anchors, max lengths) of every particle below the top ring."""
@@ -932,9 +951,10 @@ class ClothSim:
             synchronisation, which on a busy CPU costs milliseconds per operation).
     """
 
-    def __init__(self, body: BodyModel, tube: HangingTube, fps: float = 30.0, substeps: int = SUBSTEPS, iterations: int = 1,
-                 floor: float | None = 0.0, capsule_margin: float = 0.004, surface_margin: float = 0.005,
-                 contact_radius: float = 0.02, colliders: tuple[str, ...] | None = None, threads: int = 1):
+    def __init__(self, body: BodyModel, tube: HangingTube, fps: float = 30.0, substeps: int = SUBSTEPS,
+                 iterations: int = 1, floor: float | None = 0.0, capsule_margin: float = 0.004,
+                 surface_margin: float = 0.005, contact_radius: float = 0.02,
+                 colliders: tuple[str, ...] | None = None, threads: int = 1):
         self.body, self.tube, self.fps = body, tube, float(fps)
         self.substeps, self.iterations, self.threads = substeps, iterations, threads
         self.floor, self.capsule_margin, self.surface_margin = floor, capsule_margin, surface_margin
@@ -961,7 +981,8 @@ class ClothSim:
                          posed.joints[index, JOINT_INDEX["pelvis"]], rotation[:, 2])
 
     @torch.no_grad()
-    def reset(self, pose: torch.Tensor, trans: torch.Tensor, settle_frames: int = 30, transition_frames: int = 15) -> None:
+    def reset(self, pose: torch.Tensor, trans: torch.Tensor, settle_frames: int = 30,
+              transition_frames: int = 15) -> None:
         """Start a sequence at ``pose`` (24×3) and ``trans`` (3).
 
         The tube is placed on the body in the standing pose carried to the first frame's root
@@ -1010,8 +1031,8 @@ class ClothSim:
             pairs = self._capsule_pairs(start, target)
             for k in range(1, self.substeps + 1):
                 s = k / self.substeps
-                capsules = (torch.lerp(start.capsule_a, target.capsule_a, s), torch.lerp(start.capsule_b, target.capsule_b, s),
-                            radius_a, radius_b)
+                capsules = (torch.lerp(start.capsule_a, target.capsule_a, s),
+                            torch.lerp(start.capsule_b, target.capsule_b, s), radius_a, radius_b)
                 planes = plane_at(s)
 
                 def collide(x, capsules=capsules, planes=planes):
@@ -1085,11 +1106,19 @@ class ClothSim:
                 self.pushed += len(arm)
         hits = self.surface.query(cloth.x[movable], within=radius)
         inside = hits.signed_distance < 0.5 * margin  # contact planes leave ~margin; refresh the stragglers
-        moved, normal = movable[inside], hits.normal[inside]
-        cloth.x[moved] = hits.closest[inside] + normal * margin
-        cloth.v[moved] -= normal * (cloth.v[moved] * normal).sum(1).clamp(max=0)[:, None]
-        hits.signed_distance[inside] = margin
         self.pushed += int(inside.sum())
+        index = torch.nonzero(inside).flatten()
+        for _ in range(3):  # in a crease, out along one side's normal can be into the other side
+            moved, normal = movable[index], hits.normal[index]
+            cloth.x[moved] = hits.closest[index] + normal * margin
+            cloth.v[moved] -= normal * (cloth.v[moved] * normal).sum(1).clamp(max=0)[:, None]
+            again = self.surface.query(cloth.x[moved], within=radius)
+            still = again.signed_distance < 0.5 * margin
+            for field in ("signed_distance", "closest", "normal", "face", "barycentrics", "region"):
+                getattr(hits, field)[index] = getattr(again, field)
+            index = index[still]
+            if len(index) == 0:
+                break
         near = hits.signed_distance < radius
         self.contacts = Contacts(movable[near], hits.subset(near))
         if self.arm_surface is not None:

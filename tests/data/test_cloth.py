@@ -112,8 +112,8 @@ def test_closest_point_on_triangles_matches_dense_samples():
     p = torch.randn(200, 3, generator=g, dtype=torch.float64) * 1.5
     bary, region = C.closest_point_on_triangles(p, tri[:, 0], tri[:, 1], tri[:, 2])
     closest = (bary[..., None] * tri).sum(1)
-    u, v = torch.meshgrid(torch.linspace(0, 1, 201, dtype=torch.float64), torch.linspace(0, 1, 201, dtype=torch.float64),
-                          indexing="ij")
+    ticks = torch.linspace(0, 1, 201, dtype=torch.float64)
+    u, v = torch.meshgrid(ticks, ticks, indexing="ij")
     keep = (u + v) <= 1
     w = torch.stack([1 - u[keep] - v[keep], u[keep], v[keep]], -1)  # M×3 dense barycentric grid
     samples = torch.einsum("mk,nkc->nmc", w, tri)
@@ -176,7 +176,7 @@ def test_skirt_rest_shape(anny_body, standing, skirt):
     vertices, faces, uv = skirt.rest_positions[skirt.render_index], skirt.render_faces, skirt.material_uv
     assert C.inside_body_fraction(vertices, standing.vertices[0], anny_body.faces) == 0.0
     pins = skirt.pin_targets(standing.vertices[0], anny_body.faces)
-    assert (pins - skirt.rest_positions[:skirt.segments]).norm(dim=1).max() < 1e-3
+    assert (pins - skirt.rest_positions[:skirt.segments]).norm(dim=1).max() < 1e-5
     # Faces point away from the tube's axis, material coordinates grow around and down.
     centre = vertices.view(skirt.rings, -1, 3).mean(1)  # R×3
     face_centre = vertices[faces].mean(1)
@@ -233,7 +233,8 @@ def test_tube_around_leg_capsule_never_inside(interpolate: bool = True):
         for k in range(1, substeps + 1):
             s = k / substeps if interpolate else 1.0
             now = (torch.lerp(previous[0], a, s), torch.lerp(previous[1], b, s))
-            cloth.substep(rest_t[pinned], lambda x, now=now: C.project_capsules(x, *pairs, *now, radius_a, radius_b, 0.004))
+            cloth.substep(rest_t[pinned],
+                          lambda x, now=now: C.project_capsules(x, *pairs, *now, radius_a, radius_b, 0.004))
         previous = (a, b)
         worst = min(worst, float(capsule_gap(cloth.x, a, b, radius_a, radius_b).min()))
         assert not torch.isnan(cloth.x).any()
