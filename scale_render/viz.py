@@ -17,9 +17,7 @@ LIGHT_DIRECTION = torch.tensor([0.35, -0.8, 0.5])
 def shade_lambert(normals: torch.Tensor, albedo: torch.Tensor, camera: Camera) -> torch.Tensor:
     """Two-light Lambert shading (a key light and a head light). normals N×3 unit, albedo 3 or N×3 → N×3 in [0, 1]."""
     key = LIGHT_DIRECTION / LIGHT_DIRECTION.norm()
-    view = camera.center / camera.center.norm()
     head = -camera.R[2]  # towards the camera
-    del view
     intensity = 0.25 + 0.55 * (normals @ key).clamp_min(0) + 0.35 * (normals @ head).clamp_min(0)
     return (albedo * intensity[:, None]).clamp(0, 1)
 

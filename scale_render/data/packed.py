@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from scale_render.errors import InputError
+from smplpix.runs import atomic_write_text
 
 FORMAT_VERSION = 1
 SPLITS = ("train", "test")
@@ -151,10 +152,7 @@ def split_sequences(sequences: list[str], test_fraction: float = 0.3, seed: int 
 
 def write_meta(root: Path, meta: dict) -> None:
     """``meta.json`` beside the splits, written atomically."""
-    root.mkdir(parents=True, exist_ok=True)
-    tmp = root / ".meta.json.tmp"
-    tmp.write_text(json.dumps({"format_version": FORMAT_VERSION, **meta}, indent=2, sort_keys=True))
-    os.replace(tmp, root / "meta.json")
+    atomic_write_text(Path(root) / "meta.json", json.dumps({"format_version": FORMAT_VERSION, **meta}, indent=2, sort_keys=True))
 
 
 def read_meta(root: str | Path) -> dict:
