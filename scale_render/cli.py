@@ -173,6 +173,29 @@ def cmd_infer(args) -> int:
     return 0
 
 
+def cmd_bench(args) -> int:
+    import json
+
+    if args.what != "scale":
+        raise InputError("bench", f"'{args.what}' is not benchmarked yet: available: scale")
+    from scale_render.bench import bench_scale
+
+    result = bench_scale(threads=args.threads)
+    print(f"SCALE inference (paper size, {result['points']} points): {result['ms_per_frame']} ms/frame fp32, "
+          f"{result['bf16_ms_per_frame']} ms bf16")
+    print(f"  {result['gflop_per_frame']} GFLOP/frame, matmul {result['matmul_gflops']} GFLOP/s measured now, "
+          f"floor {result['floor_ms']} ms, ratio {result['ratio_to_floor']}")
+    print(f"  official SCALE here: 181 ms/frame → {181.0 / result['ms_per_frame']:.2f}× faster")
+    print(f"training step, batch {result['train_batch']}: {result['train_step_ms']} ms (forward {result['train_forward_ms']}, "
+          f"backward {result['train_backward_ms']}, nearest neighbours {result['train_nn_ms']} = "
+          f"{100 * result['nn_share']:.1f} %); official: 4,100 ms")
+    if args.json:
+        from smplpix.runs import atomic_write_text
+
+        atomic_write_text(Path(args.json), json.dumps(result, indent=2))
+    return 0
+
+
 def _config_help(cls, indent: str = "  ") -> str:
     """The fields of a config dataclass with their defaults, for --help."""
     import dataclasses
@@ -282,6 +305,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", help="START:END frame range")
     p.add_argument("--fps", type=float, help="resample the motion first")
     p.set_defaults(func=cmd_infer)
+
+    p = sub.add_parser("bench", help="speed figures against this machine's FLOP floor")
+    p.add_argument("what", choices=["scale"], help="what to benchmark")
+    p.add_argument("--json", help="also write the numbers here")
+    p.add_argument("--threads", type=int, help="torch threads (default: all cores)")
+    p.set_defaults(func=cmd_bench)
 
     p = sub.add_parser("show-data", help="contact sheet of a packed dataset's ground-truth points")
     p.add_argument("data", help="dataset folder")
