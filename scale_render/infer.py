@@ -75,31 +75,6 @@ def patch_palette(num_patches: int) -> torch.Tensor:
     return table[i, torch.arange(num_patches)].float()
 
 
-def write_ply(path: Path, points: np.ndarray, normals: np.ndarray | None = None, colors: np.ndarray | None = None) -> None:
-    """Binary little-endian PLY point cloud (float xyz, float normals, uchar RGB), written atomically."""
-    fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
-    if normals is not None:
-        fields += [("nx", "<f4"), ("ny", "<f4"), ("nz", "<f4")]
-    if colors is not None:
-        fields += [("red", "u1"), ("green", "u1"), ("blue", "u1")]
-    data = np.empty(points.shape[0], dtype=fields)
-    data["x"], data["y"], data["z"] = points.T
-    if normals is not None:
-        data["nx"], data["ny"], data["nz"] = normals.T
-    if colors is not None:
-        rgb = np.clip(np.rint(colors * 255), 0, 255).astype(np.uint8)
-        data["red"], data["green"], data["blue"] = rgb.T
-    ply_types = {"<f4": "float", "u1": "uchar"}
-    header = ["ply", "format binary_little_endian 1.0", f"element vertex {points.shape[0]}"]
-    header += [f"property {ply_types[t]} {name}" for name, t in fields] + ["end_header"]
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "wb") as f:
-        f.write(("\n".join(header) + "\n").encode("ascii"))
-        f.write(data.tobytes())
-    os.replace(tmp, path)
-
-
 def poisson_mesh(points: np.ndarray, normals: np.ndarray, colors: np.ndarray, depth: int = 8):
     """Screened Poisson reconstruction through Open3D (the optional ``mesh`` extra)."""
     try:
@@ -147,6 +122,7 @@ def infer_motion(run: str | Path, motion_path: str | Path, out_dir: str | Path, 
     from tqdm import tqdm
 
     from scale_render.body import load_body
+    from scale_render.data.prepare import export_scan_ply
     from scale_render.motion import load_motion
     from scale_render.train import load_trained
 
@@ -168,9 +144,9 @@ def infer_motion(run: str | Path, motion_path: str | Path, out_dir: str | Path, 
             world = denormalise_by_root(out.points, posed.root_rotation, posed.root_position)[0].numpy()
             normals = None if out.normals is None else (out.normals[0] @ posed.root_rotation[0].T).numpy()
             colors = None if out.colors is None else out.colors[0].numpy()
-            write_ply(out_dir / f"frame_{f:05d}.ply", world, normals, colors)
+            export_scan_ply(out_dir / f"frame_{f:05d}.ply", world, normals, colors)
             if patch_colors:
-                write_ply(out_dir / f"frame_{f:05d}_patches.ply", world, normals, palette[index].numpy())
+                export_scan_ply(out_dir / f"frame_{f:05d}_patches.ply", world, normals, palette[index].numpy())
             if mesh:
                 if normals is None:
                     raise InputError("--mesh", "this model predicts no normals; Poisson meshing needs them")

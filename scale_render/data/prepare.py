@@ -83,32 +83,37 @@ def _write_atomic(path: Path, data: bytes) -> None:
     os.replace(tmp, path)
 
 
-def export_scan_ply(path: str | Path, points, normals, colors) -> None:
-    """Write an oriented, coloured point cloud as binary PLY (atomically).
+def export_scan_ply(path: str | Path, points, normals=None, colors=None) -> None:
+    """Write a point cloud as binary PLY (atomically), with normals and colours when given.
 
     Args:
-        points: N×3, normals: N×3 (written as given), colors: N×3 floats in [0, 1] or uint8.
+        points: N×3, normals: N×3 (written as given) or None, colors: N×3 floats in [0, 1],
+            uint8, or None.
     """
     path = Path(path)
     points = np.asarray(points, dtype=np.float32)
-    normals = np.asarray(normals, dtype=np.float32)
-    if points.ndim != 2 or points.shape[1] != 3 or normals.shape != points.shape:
-        raise ValueError(f"{path}: points and normals must both be N×3, got {points.shape} and {normals.shape}")
-    rgb = _as_uint8_colors(colors, points.shape[0], str(path))
-    record = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("nx", "<f4"), ("ny", "<f4"), ("nz", "<f4"),
-                       ("red", "u1"), ("green", "u1"), ("blue", "u1")])
-    table = np.empty(points.shape[0], dtype=record)
-    for i, key in enumerate(("x", "y", "z")):
-        table[key] = points[:, i]
-    for i, key in enumerate(("nx", "ny", "nz")):
-        table[key] = normals[:, i]
-    for i, key in enumerate(("red", "green", "blue")):
-        table[key] = rgb[:, i]
-    header = ("ply\nformat binary_little_endian 1.0\ncomment scale-render scan\n"
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise ValueError(f"{path}: points must be N×3, got {points.shape}")
+    fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
+    columns = [points]
+    if normals is not None:
+        normals = np.asarray(normals, dtype=np.float32)
+        if normals.shape != points.shape:
+            raise ValueError(f"{path}: points and normals must both be N×3, got {points.shape} and {normals.shape}")
+        fields += [("nx", "<f4"), ("ny", "<f4"), ("nz", "<f4")]
+        columns.append(normals)
+    if colors is not None:
+        fields += [("red", "u1"), ("green", "u1"), ("blue", "u1")]
+        columns.append(_as_uint8_colors(colors, points.shape[0], str(path)))
+    table = np.empty(points.shape[0], dtype=np.dtype(fields))
+    names = iter(name for name, _ in fields)
+    for column in columns:
+        for i in range(3):
+            table[next(names)] = column[:, i]
+    ply_type = {"<f4": "float", "u1": "uchar"}
+    header = ("ply\nformat binary_little_endian 1.0\ncomment scale-render\n"
               f"element vertex {points.shape[0]}\n"
-              "property float x\nproperty float y\nproperty float z\n"
-              "property float nx\nproperty float ny\nproperty float nz\n"
-              "property uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n")
+              + "".join(f"property {ply_type[t]} {name}\n" for name, t in fields) + "end_header\n")
     _write_atomic(path, header.encode("ascii") + table.tobytes())
 
 

@@ -5,7 +5,8 @@ import pytest
 import torch
 import trimesh
 
-from scale_render.infer import adaptive_counts, grid_patch_areas, infer_motion, patch_palette, write_ply
+from scale_render.data.prepare import export_scan_ply
+from scale_render.infer import adaptive_counts, grid_patch_areas, infer_motion, patch_palette
 from scale_render.train import make_config, train
 from tests.model.fake_data import write_fake_dataset
 
@@ -29,7 +30,7 @@ def test_ply_round_trip_through_trimesh(tmp_path):
     rng = np.random.default_rng(0)
     points, colors = rng.normal(size=(50, 3)).astype(np.float32), rng.random((50, 3))
     normals = points / np.linalg.norm(points, axis=1, keepdims=True)
-    write_ply(tmp_path / "a.ply", points, normals, colors)
+    export_scan_ply(tmp_path / "a.ply", points, normals, colors)
     cloud = trimesh.load(tmp_path / "a.ply", process=False)
     assert np.allclose(np.asarray(cloud.vertices), points, atol=1e-6)
     assert np.abs(np.asarray(cloud.colors)[:, :3] / 255.0 - colors).max() <= 0.5 / 255 + 1e-9
