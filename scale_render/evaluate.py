@@ -13,20 +13,18 @@ from pathlib import Path
 
 import torch
 
-from scale_render.model.losses import nearest_indices
+from scale_render.model.losses import frame_errors
 
 
 def frame_metrics(pred_points: torch.Tensor, pred_normals: torch.Tensor | None, pred_colors: torch.Tensor | None,
                   gt_points: torch.Tensor, gt_normals: torch.Tensor, gt_colors: torch.Tensor) -> dict[str, float]:
     """Metrics of one frame. pred_*: P×3, gt_*: N×3 (same frame of reference)."""
-    to_gt = nearest_indices(pred_points, gt_points)
-    to_pred = nearest_indices(gt_points, pred_points)
-    chamfer = (pred_points - gt_points[to_gt]).pow(2).sum(-1).mean() + (gt_points - pred_points[to_pred]).pow(2).sum(-1).mean()
-    out = {"chamfer_l2": float(chamfer)}
-    if pred_normals is not None:
-        out["normal_diff"] = float((pred_normals - gt_normals[to_gt]).abs().sum(-1).mean())
-    if pred_colors is not None:
-        out["color_l1"] = float((pred_colors - gt_colors[to_gt]).abs().mean())
+    errors = frame_errors(pred_points, pred_normals, pred_colors, gt_points, gt_normals, gt_colors)
+    out = {"chamfer_l2": float(errors["chamfer"])}
+    if "normal" in errors:
+        out["normal_diff"] = float(errors["normal"])
+    if "color" in errors:
+        out["color_l1"] = float(errors["color"]) / 3  # per channel
     return out
 
 

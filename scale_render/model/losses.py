@@ -43,6 +43,27 @@ class LossWeights:
     color: float = 0.0
 
 
+def frame_errors(pred_points: torch.Tensor, pred_normals: torch.Tensor | None, pred_colors: torch.Tensor | None,
+                 gt_points: torch.Tensor, gt_normals: torch.Tensor, gt_colors: torch.Tensor) -> dict[str, torch.Tensor]:
+    """Chamfer, normal and colour errors of one frame (shared by the losses and the evaluation).
+
+    Args:
+        pred_points: P×3. pred_normals, pred_colors: P×3 or None. gt_*: N×3.
+    Returns:
+        ``chamfer`` (m², both directions summed), and when predicted ``normal`` (L1 of unit
+        normals to the nearest ground truth's) and ``color`` (L1 over RGB, summed over channels).
+    """
+    to_gt = nearest_indices(pred_points, gt_points)      # P
+    to_pred = nearest_indices(gt_points, pred_points)    # N
+    errors = {"chamfer": (pred_points - gt_points[to_gt]).pow(2).sum(-1).mean()
+              + (gt_points - pred_points[to_pred]).pow(2).sum(-1).mean()}
+    if pred_normals is not None:
+        errors["normal"] = (pred_normals - gt_normals[to_gt]).abs().sum(-1).mean()
+    if pred_colors is not None:
+        errors["color"] = (pred_colors - gt_colors[to_gt]).abs().sum(-1).mean()
+    return errors
+
+
 def scale_losses(pred_points: torch.Tensor, pred_normals: torch.Tensor | None, pred_colors: torch.Tensor | None,
                  residuals: torch.Tensor, gt_points: torch.Tensor, gt_normals: torch.Tensor,
                  gt_colors: torch.Tensor, weights: LossWeights) -> dict[str, torch.Tensor]:
@@ -55,24 +76,13 @@ def scale_losses(pred_points: torch.Tensor, pred_normals: torch.Tensor | None, p
         dict ``chamfer`` (m², both directions summed), ``normal`` (L1), ``color`` (L1),
         ``residual`` (mean squared norm), ``total`` (weighted sum).
     """
-    chamfer, normal, color = [], [], []
-    for b in range(pred_points.shape[0]):
-        to_gt = nearest_indices(pred_points[b], gt_points[b])      # P
-        to_pred = nearest_indices(gt_points[b], pred_points[b])    # N
-        d_pred = (pred_points[b] - gt_points[b][to_gt]).pow(2).sum(-1).mean()
-        d_gt = (gt_points[b] - pred_points[b][to_pred]).pow(2).sum(-1).mean()
-        chamfer.append(d_pred + d_gt)
-        if pred_normals is not None:
-            normal.append((pred_normals[b] - gt_normals[b][to_gt]).abs().sum(-1).mean())
-        if pred_colors is not None:
-            color.append((pred_colors[b] - gt_colors[b][to_gt]).abs().sum(-1).mean())
+    frames = [frame_errors(pred_points[b], None if pred_normals is None else pred_normals[b],
+                           None if pred_colors is None else pred_colors[b], gt_points[b], gt_normals[b], gt_colors[b])
+              for b in range(pred_points.shape[0])]
     zero = pred_points.new_zeros(())
-    terms = {
-        "chamfer": torch.stack(chamfer).mean(),
-        "normal": torch.stack(normal).mean() if normal else zero,
-        "color": torch.stack(color).mean() if color else zero,
-        "residual": residuals.pow(2).sum(-1).mean(),
-    }
+    terms = {key: torch.stack([f[key] for f in frames]).mean() if key in frames[0] else zero
+             for key in ("chamfer", "normal", "color")}
+    terms["residual"] = residuals.pow(2).sum(-1).mean()
     terms["total"] = (weights.chamfer * terms["chamfer"] + weights.residual * terms["residual"]
                       + weights.normal * terms["normal"] + weights.color * terms["color"])
     return terms
