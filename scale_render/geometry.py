@@ -44,10 +44,14 @@ def sample_surface(vertices: torch.Tensor, faces: torch.Tensor, num_points: int,
     """
     areas = face_areas(vertices, faces)
     face_ids = torch.multinomial(areas / areas.sum(), num_points, replacement=True, generator=generator)
+    return face_ids, random_barycentrics(num_points, generator)
+
+
+def random_barycentrics(num_points: int, generator: torch.Generator | None = None) -> torch.Tensor:
+    """N×3 barycentric coordinates uniformly distributed over a triangle (the square-root trick)."""
     r1 = torch.rand(num_points, generator=generator).sqrt()
     r2 = torch.rand(num_points, generator=generator)
-    barycentrics = torch.stack([1 - r1, r1 * (1 - r2), r1 * r2], dim=-1)
-    return face_ids, barycentrics
+    return torch.stack([1 - r1, r1 * (1 - r2), r1 * r2], dim=-1)
 
 
 def interpolate(values: torch.Tensor, faces: torch.Tensor, face_ids: torch.Tensor, barycentrics: torch.Tensor) -> torch.Tensor:

@@ -16,7 +16,7 @@ from typing import Callable
 import torch
 
 from scale_render.body.base import BodyModel, PosedBody
-from scale_render.geometry import face_areas, face_normals
+from scale_render.geometry import face_areas, face_normals, random_barycentrics
 
 Pattern = Callable[[torch.Tensor], torch.Tensor]
 """Material coordinates N×2 (metres) → colours N×3 in [0, 1]."""
@@ -73,9 +73,7 @@ def sample_pieces(pieces: list[SurfacePiece], num_points: int, generator: torch.
     owner = torch.cat([torch.full((p.faces.shape[0],), i, dtype=torch.long) for i, p in enumerate(pieces)])
     local = torch.cat([torch.arange(p.faces.shape[0]) for p in pieces])
     chosen = torch.multinomial(areas / areas.sum(), num_points, replacement=True, generator=generator)
-    r1 = torch.rand(num_points, generator=generator).sqrt()
-    r2 = torch.rand(num_points, generator=generator)
-    bary = torch.stack([1 - r1, r1 * (1 - r2), r1 * r2], dim=-1)
+    bary = random_barycentrics(num_points, generator)
     points = torch.empty(num_points, 3)
     normals = torch.empty(num_points, 3)
     colors = torch.empty(num_points, 3)
