@@ -214,12 +214,9 @@ def _config_help(cls, indent: str = "  ") -> str:
 
 def _save_image_atomic(image, path: Path) -> None:
     """Write a PIL image through a temporary file so nothing half-written is left at ``path``."""
-    import os
+    from smplpix.runs import atomic_write
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    image.save(tmp, format=(path.suffix.lstrip(".") or "png").upper().replace("JPG", "JPEG"))
-    os.replace(tmp, path)
+    atomic_write(path, lambda tmp: image.save(tmp, format=(path.suffix.lstrip(".") or "png").upper().replace("JPG", "JPEG")))
 
 
 def build_parser() -> argparse.ArgumentParser:

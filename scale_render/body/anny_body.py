@@ -32,6 +32,7 @@ from scale_render.body.retarget import (
 from scale_render.cache import cache_dir
 from scale_render.errors import InputError
 from scale_render.motion.skeleton import SMPL_JOINTS
+from smplpix.runs import atomic_write
 
 ANNY_DATA_VERSION = 1
 PHENOTYPE_LABELS = ("gender", "age", "muscle", "weight", "height", "proportions")
@@ -97,21 +98,14 @@ def build_anny_model_data(out_dir: Path) -> None:
     rig_meta = {"bone_names": json.dumps(list(model.bone_labels)),
                 "bone_parents": json.dumps([int(p) for p in model.bone_parents])}
     paths = _cache_files(out_dir)
-    _atomic(paths["model_data"], lambda tmp: data32.save_safetensors(tmp))
-    _atomic(paths["rig"], lambda tmp: save_file({k: v.contiguous() for k, v in rig.items()}, tmp, metadata=rig_meta))
+    atomic_write(paths["model_data"], lambda tmp: data32.save_safetensors(tmp))
+    atomic_write(paths["rig"], lambda tmp: save_file({k: v.contiguous() for k, v in rig.items()}, tmp, metadata=rig_meta))
     _save_rest(_rest_shape(data32, parse_phenotype(None)), rest_cache_path(parse_phenotype(None)))
 
 
 def _cache_files(root: Path) -> dict[str, Path]:
     return {"model_data": root / f"anny_model_data_v{ANNY_DATA_VERSION}.safetensors",
             "rig": root / f"anny_rig_v{ANNY_DATA_VERSION}.safetensors"}
-
-
-def _atomic(path: Path, write) -> None:
-    """Write through a temporary file in the same folder, then rename: never a half-written file."""
-    tmp = path.with_name(path.name + ".tmp")
-    write(tmp)
-    os.replace(tmp, path)
 
 
 def rest_cache_path(phenotype: dict[str, float]) -> Path:
@@ -133,7 +127,7 @@ def _rest_shape(model_data, phenotype: dict[str, float]) -> dict[str, torch.Tens
 def _save_rest(rest: dict[str, torch.Tensor], path: Path) -> None:
     from safetensors.torch import save_file
 
-    _atomic(path, lambda tmp: save_file(rest, tmp))
+    atomic_write(path, lambda tmp: save_file(rest, tmp))
 
 
 def anny_cache_dir() -> Path:

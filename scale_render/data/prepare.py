@@ -49,6 +49,7 @@ from scale_render.data.packed import (
 )
 from scale_render.errors import InputError
 from scale_render.motion.motion import Motion
+from smplpix.runs import atomic_write
 
 PREPARE_VERSION = 1
 SCAN_EXTENSIONS = (".ply", ".obj")
@@ -76,11 +77,7 @@ def _as_uint8_colors(colors, count: int, source: str) -> np.ndarray:
 
 
 def _write_atomic(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "wb") as f:
-        f.write(data)
-    os.replace(tmp, path)
+    atomic_write(path, lambda tmp: tmp.write_bytes(data))
 
 
 def export_scan_ply(path: str | Path, points, normals=None, colors=None) -> None:
