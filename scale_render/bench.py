@@ -86,7 +86,8 @@ def bench_scale(threads: int | None = None, batch: int = 4, gt_points: int = 400
         with torch.no_grad(), (torch.autocast("cpu", dtype=dtype) if dtype else nullcontext()):
             return model(one)
 
-    flops = count_flops(model, infer)
+    with torch.enable_grad():  # the unfolded layers (same matmul FLOPs as the folded inference path)
+        flops = count_flops(model, lambda: model(one))
     rate = matmul_gflops(points, model.config.mlp_width)
     ms = median_ms(infer)
     floor_ms = flops / (rate * 1e9) * 1000

@@ -13,7 +13,6 @@ is derived from (seed, epoch), so the remaining steps are exactly those a clean 
 from __future__ import annotations
 
 import dataclasses
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -25,8 +24,7 @@ from scale_render.model.config import ScaleModelConfig
 from scale_render.model.losses import LossWeights, scale_losses
 from scale_render.model.scale import BodyInputs, ScaleModel, body_inputs
 from smplpix.runs import (
-    CSVLog, Distributed, init_distributed, load_checkpoint, load_config_dict, save_checkpoint, save_config,
-    shutdown_distributed,
+    LoopState, init_distributed, keep_freed_memory, load_checkpoint, load_config_dict, run_epochs, save_config,
 )
 
 
@@ -76,7 +74,7 @@ class TrainConfig:
 PRESETS: dict[str, dict] = {
     "paper": {},
     # What this 2-core CPU trains in hours: a narrower decoder and UNet, fewer ground-truth points.
-    "cpu": {"epochs": 60, "batch_size": 8, "normal_color_from": 20, "gt_points": 16384,
+    "cpu": {"epochs": 4, "batch_size": 8, "normal_color_from": 1, "gt_points": 8192,
             "model": {"mlp_width": 128, "unet_width": 16}},
     # Seconds: for tests and smoke runs.
     "tiny": {"epochs": 2, "batch_size": 4, "normal_color_from": 1, "gt_points": 2048, "checkpoint_minutes": 0.0,
@@ -183,16 +181,6 @@ def load_split(data: str | Path, split: str, body, layout, frame_mode: str = "pa
     return FrameTensors(**{k: torch.stack(v) for k, v in fields.items()}, names=names)
 
 
-def epoch_order(num_frames: int, seed: int, epoch: int) -> torch.Tensor:
-    """The frames of an epoch in their seeded order (the same on every process)."""
-    return torch.randperm(num_frames, generator=torch.Generator().manual_seed(seed * 100003 + epoch))
-
-
-def steps_per_epoch(num_frames: int, batch_size: int) -> int:
-    """Full global batches per epoch (the remainder is dropped so every step has the same size)."""
-    return max(1, num_frames // batch_size)
-
-
 # ---------------------------------------------------------------------------------------------
 # The loop
 # ---------------------------------------------------------------------------------------------
@@ -211,11 +199,10 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, stop
     Args:
         stop_after_steps: stop after this many steps in this call (tests use it to interrupt).
     """
-    from tqdm import tqdm
-
     from scale_render.body import load_body
 
     dist_info = init_distributed(config.device)
+    keep_freed_memory()
     if config.threads:
         torch.set_num_threads(config.threads)
     out = Path(config.out)
@@ -235,70 +222,29 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, stop
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
     data = load_split(config.data, "train", body, layout, config.model.frame_mode, config.gt_points, config.seed,
                       progress=progress and dist_info.is_main)
-    start_epoch, start_step, global_step = 0, 0, 0
+    state = LoopState()
     if resume:
         info = load_checkpoint(checkpoint, model, optimizer, config.device)
-        start_epoch, start_step, global_step = info["epoch"], info["step_in_epoch"], info["global_step"]
+        state = LoopState(info["epoch"], info["step_in_epoch"], info["global_step"])
     elif dist_info.is_main:
         save_config(out, config)
-    trainable = model
-    if dist_info.enabled:
-        trainable = torch.nn.parallel.DistributedDataParallel(model)
-    log = CSVLog(out / "log.csv")
-    per_epoch = steps_per_epoch(len(data), config.batch_size)
-    local = config.batch_size // dist_info.world_size
-    micro = local // config.micro_batches
-    last_save = time.monotonic()
-    summary: dict = {}
-    steps_done = 0
-    bar = tqdm(total=config.epochs * per_epoch, initial=start_epoch * per_epoch + start_step, unit="step",
-               desc="train SCALE", disable=not (progress and dist_info.is_main), dynamic_ncols=True)
-    for epoch in range(start_epoch, config.epochs):
-        order = epoch_order(len(data), config.seed, epoch)
-        weights = config.weights(epoch)
-        model.train()
-        for step in range(start_step if epoch == start_epoch else 0, per_epoch):
-            started = time.perf_counter()
-            batch = order[step * config.batch_size:(step + 1) * config.batch_size]
-            mine = batch[dist_info.rank * local:(dist_info.rank + 1) * local]
-            optimizer.zero_grad(set_to_none=True)
-            totals: dict[str, float] = {}
-            for m in range(config.micro_batches):
-                inputs, gt_p, gt_n, gt_c = data.batch(mine[m * micro:(m + 1) * micro], config.device)
-                out_ = trainable(inputs).flat()
-                terms = scale_losses(out_.points, out_.normals, out_.colors, out_.residuals, gt_p, gt_n, gt_c, weights)
-                (terms["total"] / config.micro_batches).backward()
-                for k, v in terms.items():
-                    totals[k] = totals.get(k, 0.0) + float(v.detach()) / config.micro_batches
-            optimizer.step()
-            global_step += 1
-            steps_done += 1
-            summary = {"epoch": epoch, "step": global_step, **{k: round(v, 8) for k, v in totals.items()},
-                       "step_seconds": round(time.perf_counter() - started, 4)}
-            if dist_info.is_main:
-                log.write(summary)
-                bar.update(1)
-                bar.set_postfix(cd=f"{totals['chamfer'] * 1e4:.2f}e-4", n=f"{totals['normal']:.3f}",
-                                c=f"{totals['color']:.3f}", ep=epoch)
-            finished_epoch = step + 1 == per_epoch
-            due = config.checkpoint_minutes > 0 and time.monotonic() - last_save > 60 * config.checkpoint_minutes
-            stopping = stop_after_steps is not None and steps_done >= stop_after_steps
-            if dist_info.is_main and (finished_epoch or due or stopping):
-                next_epoch, next_step = (epoch + 1, 0) if finished_epoch else (epoch, step + 1)
-                save_checkpoint(checkpoint, model, optimizer, {"epoch": next_epoch, "step_in_epoch": next_step,
-                                                               "global_step": global_step,
-                                                               "config": dataclasses.asdict(config)})
-                last_save = time.monotonic()
-            if stopping:
-                bar.close()
-                shutdown_distributed(dist_info)
-                return summary
-    bar.close()
-    if dist_info.is_main:
-        save_checkpoint(out / "model.safetensors", model, None, {"epoch": config.epochs, "global_step": global_step,
-                                                                   "config": dataclasses.asdict(config)})
-    shutdown_distributed(dist_info)
-    return summary
+    trainable = torch.nn.parallel.DistributedDataParallel(model) if dist_info.enabled else model
+
+    def step_losses(indices, epoch, micro_index, global_step):
+        inputs, gt_p, gt_n, gt_c = data.batch(indices, config.device)
+        out_ = trainable(inputs).flat()
+        terms = scale_losses(out_.points, out_.normals, out_.colors, out_.residuals, gt_p, gt_n, gt_c,
+                             config.weights(epoch))
+        return terms.pop("total"), terms
+
+    def postfix(totals):
+        return {"cd": f"{totals['chamfer'] * 1e4:.2f}e-4", "n": f"{totals['normal']:.3f}", "c": f"{totals['color']:.3f}"}
+
+    return run_epochs(model=model, optimizer=optimizer, out=out, config=config, num_items=len(data),
+                      epochs=config.epochs, batch_size=config.batch_size, micro_batches=config.micro_batches,
+                      seed=config.seed, checkpoint_minutes=config.checkpoint_minutes, dist_info=dist_info,
+                      state=state, step_losses=step_losses, postfix=postfix, desc="train SCALE", progress=progress,
+                      stop_after_steps=stop_after_steps)
 
 
 def load_trained(run: str | Path, body=None, device: str = "cpu") -> tuple[ScaleModel, TrainConfig, object]:

@@ -30,12 +30,12 @@ LABELS = {
 }
 
 
-def run_variant(name: str, data: str, out: Path, preset: str, epochs: int | None) -> dict:
+def run_variant(name: str, data: str, out: Path, preset: str, epochs: int | None, extra: dict | None = None) -> dict:
     from scale_render.evaluate import evaluate_run
     from scale_render.train import make_config, train
 
     run = out / name
-    overrides = {"data": data, "out": str(run), "model": dict(VARIANTS[name])}
+    overrides = {**(extra or {}), "data": data, "out": str(run), "model": dict(VARIANTS[name])}
     if epochs:
         overrides["epochs"] = epochs
     config = make_config(preset, overrides)

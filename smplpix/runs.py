@@ -12,6 +12,7 @@ import csv
 import dataclasses
 import json
 import os
+import time
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +20,28 @@ import torch
 from safetensors.torch import load_file, save_file
 
 CHECKPOINT_VERSION = 1
+
+
+def keep_freed_memory(threshold_bytes: int = 1 << 30) -> bool:
+    """Make glibc keep freed blocks up to ``threshold_bytes`` in the heap instead of unmapping them.
+
+    torch's CPU allocator does not cache: every activation above glibc's default mmap threshold
+    is a fresh mmap whose pages fault in and are zeroed, which cost a SCALE training step 1.7 s
+    of kernel time out of 2.6 s here. Returns False where glibc's mallopt is not available.
+    """
+    import ctypes
+    import ctypes.util
+
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):
+        return False
+    m_trim_threshold, m_top_pad, m_mmap_threshold = -1, -2, -3
+    ok = mallopt(m_mmap_threshold, threshold_bytes) == 1
+    ok &= mallopt(m_trim_threshold, 4 * threshold_bytes) == 1
+    ok &= mallopt(m_top_pad, 64 << 20) == 1
+    return bool(ok)
 
 
 def atomic_write(path: Path, write) -> None:
@@ -99,6 +122,16 @@ def load_checkpoint(path: Path, model: torch.nn.Module, optimizer: torch.optim.O
     return info
 
 
+def epoch_order(num_items: int, seed: int, epoch: int) -> torch.Tensor:
+    """The items of an epoch in their seeded order (the same on every process, and after a resume)."""
+    return torch.randperm(num_items, generator=torch.Generator().manual_seed(seed * 100003 + epoch))
+
+
+def steps_per_epoch(num_items: int, batch_size: int) -> int:
+    """Full global batches per epoch (the remainder is dropped so every step has the same size)."""
+    return max(1, num_items // batch_size)
+
+
 class CSVLog:
     """Append-only CSV of training rows; columns fixed by the first row written."""
 
@@ -160,3 +193,92 @@ def shutdown_distributed(dist_info: Distributed) -> None:
 
         dist.barrier()
         dist.destroy_process_group()
+
+
+@dataclasses.dataclass
+class LoopState:
+    """Where a run stands: the next (epoch, step in epoch) and the steps taken so far."""
+
+    epoch: int = 0
+    step_in_epoch: int = 0
+    global_step: int = 0
+
+
+def run_epochs(*, model: torch.nn.Module, optimizer: torch.optim.Optimizer, out: Path, config: Any, num_items: int,
+               epochs: int, batch_size: int, micro_batches: int, seed: int, checkpoint_minutes: float,
+               dist_info: Distributed, state: LoopState, step_losses, postfix, desc: str, progress: bool = True,
+               stop_after_steps: int | None = None) -> dict:
+    """The training loop both trainers share: seeded epochs, global batches split over processes
+    and micro-batches, a CSV log, a progress bar, atomic checkpoints (at each epoch end, every
+    ``checkpoint_minutes`` and when stopping early) and the final ``model.safetensors``.
+
+    Args:
+        step_losses: ``(indices, epoch, micro_index, global_step) -> (total, {name: term})`` for
+            one micro-batch of item indices; the loop backpropagates ``total / micro_batches``.
+        postfix: ``{name: mean term} -> dict`` shown on the progress bar.
+        state: where to start (from the checkpoint when resuming).
+    Returns:
+        the last step's summary row.
+    """
+    from tqdm import tqdm
+
+    out = Path(out)
+    checkpoint = out / "checkpoint.safetensors"
+    log = CSVLog(out / "log.csv")
+    per_epoch = steps_per_epoch(num_items, batch_size)
+    local = batch_size // dist_info.world_size
+    micro = local // micro_batches
+    last_save = time.monotonic()
+    summary: dict = {}
+    steps_done = 0
+    bar = tqdm(total=epochs * per_epoch, initial=state.epoch * per_epoch + state.step_in_epoch, unit="step",
+               desc=desc, disable=not (progress and dist_info.is_main), dynamic_ncols=True)
+    global_step = state.global_step
+
+    def save(path: Path, with_optimizer: bool, epoch: int, step_in_epoch: int) -> None:
+        save_checkpoint(path, model, optimizer if with_optimizer else None,
+                        {"epoch": epoch, "step_in_epoch": step_in_epoch, "global_step": global_step,
+                         "config": dataclasses.asdict(config)})
+
+    try:
+        for epoch in range(state.epoch, epochs):
+            order = epoch_order(num_items, seed, epoch)
+            model.train()
+            for step in range(state.step_in_epoch if epoch == state.epoch else 0, per_epoch):
+                started = time.perf_counter()
+                batch = order[step * batch_size:(step + 1) * batch_size]
+                mine = batch[dist_info.rank * local:(dist_info.rank + 1) * local]
+                optimizer.zero_grad(set_to_none=True)
+                totals: dict[str, float] = {}
+                for m in range(micro_batches):
+                    total, terms = step_losses(mine[m * micro:(m + 1) * micro], epoch, m, global_step)
+                    (total / micro_batches).backward()
+                    for k, v in {"total": total, **terms}.items():
+                        totals[k] = totals.get(k, 0.0) + float(v.detach()) / micro_batches
+                optimizer.step()
+                global_step += 1
+                steps_done += 1
+                summary = {"epoch": epoch, "step": global_step, **{k: round(v, 8) for k, v in totals.items()},
+                           "step_seconds": round(time.perf_counter() - started, 4)}
+                if dist_info.is_main:
+                    log.write(summary)
+                    bar.update(1)
+                    bar.set_postfix(**postfix(totals), ep=epoch)
+                finished_epoch = step + 1 == per_epoch
+                due = checkpoint_minutes > 0 and time.monotonic() - last_save > 60 * checkpoint_minutes
+                stopping = stop_after_steps is not None and steps_done >= stop_after_steps
+                if dist_info.is_main and (finished_epoch or due or stopping):
+                    save(checkpoint, True, *((epoch + 1, 0) if finished_epoch else (epoch, step + 1)))
+                    last_save = time.monotonic()
+                if stopping:
+                    break
+            else:
+                continue
+            break
+        else:
+            if dist_info.is_main:
+                save(out / "model.safetensors", False, epochs, 0)
+    finally:
+        bar.close()
+    shutdown_distributed(dist_info)
+    return summary

@@ -1,7 +1,8 @@
 """The SMPLpix-style renderer: a UNet from an RGB-D point projection to a complete RGB image.
 
-Input channels: RGB (3) + normalised depth (1) + coverage mask (1); output RGB through a
-Sigmoid. Five levels of [Conv 3×3, BatchNorm, ReLU] × 2 with max-pool down, bilinear resize +
+Input channels: RGB (3) + normalised depth (1) + coverage mask (1) + optionally the pull-push
+filled RGB (3, :mod:`smplpix.fill`), so the network starts from a hole-free guess and learns
+the correction; output RGB through a Sigmoid. Five levels of [Conv 3×3, BatchNorm, ReLU] × 2 with max-pool down, bilinear resize +
 convolution up (SMPLpix's choice, free of checkerboard artefacts) and concatenated skips. The
 width and depth are configurable: SMPLpix's own is 32 → 512 channels over five levels (8.6 M
 parameters); a CPU-sized one is far narrower.
@@ -15,6 +16,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from smplpix.fill import pull_push
+
 
 @dataclass
 class RendererConfig:
@@ -23,22 +26,24 @@ class RendererConfig:
     Attributes:
         width: channels of the first level (SMPLpix: 32). levels: number of resolutions (SMPLpix: 5).
         max_width: channel cap per level (SMPLpix: 512). use_mask: feed the coverage mask.
-        in_channels: RGB + depth (+ mask).
+        prefill: also feed the pull-push filled RGB (SMPLpix: no).
+        in_channels: RGB + depth (+ mask) (+ filled RGB).
     """
 
     width: int = 16
     levels: int = 5
     max_width: int = 128
     use_mask: bool = True
+    prefill: bool = True
 
     @property
     def in_channels(self) -> int:
-        return 5 if self.use_mask else 4
+        return 4 + int(self.use_mask) + 3 * int(self.prefill)
 
     @classmethod
     def smplpix(cls) -> "RendererConfig":
-        """The official SMPLpix size (for comparisons)."""
-        return cls(width=32, levels=5, max_width=512)
+        """The official SMPLpix size and inputs (for comparisons)."""
+        return cls(width=32, levels=5, max_width=512, prefill=False)
 
 
 def conv_block(in_channels: int, out_channels: int) -> nn.Sequential:
@@ -84,7 +89,8 @@ class RendererUNet(nn.Module):
         return torch.sigmoid(self.out(x))
 
 
-def network_input(rgb: torch.Tensor, depth: torch.Tensor, mask: torch.Tensor, use_mask: bool = True) -> torch.Tensor:
+def network_input(rgb: torch.Tensor, depth: torch.Tensor, mask: torch.Tensor, use_mask: bool = True,
+                  prefill: bool = False) -> torch.Tensor:
     """Pack an RGB-D projection for the network.
 
     Depth is normalised per image over its covered pixels to [0, 1] (near → 0, far → 1, empty 0),
@@ -93,7 +99,7 @@ def network_input(rgb: torch.Tensor, depth: torch.Tensor, mask: torch.Tensor, us
     Args:
         rgb: B×H×W×3 in [0, 1]. depth: B×H×W (0 where empty). mask: B×H×W bool.
     Returns:
-        B×(4|5)×H×W.
+        B×(4 + use_mask + 3·prefill)×H×W.
     """
     m = mask.float()
     big = torch.where(mask, depth, torch.full_like(depth, float("inf"))).flatten(1).min(1).values
@@ -101,7 +107,10 @@ def network_input(rgb: torch.Tensor, depth: torch.Tensor, mask: torch.Tensor, us
     near = torch.where(torch.isfinite(big), big, torch.zeros_like(big))[:, None, None]
     far = torch.where(torch.isfinite(small), small, torch.ones_like(small))[:, None, None]
     normalised = ((depth - near) / (far - near).clamp_min(1e-6)).clamp(0, 1) * m
-    channels = [rgb.permute(0, 3, 1, 2), normalised[:, None]]
+    colour = rgb.permute(0, 3, 1, 2)
+    channels = [colour, normalised[:, None]]
     if use_mask:
         channels.append(m[:, None])
+    if prefill:
+        channels.append(pull_push(colour, mask))
     return torch.cat(channels, dim=1)

@@ -15,6 +15,10 @@ from torch import nn
 from torch.nn import functional as F
 
 
+# Points per chunk of the folded inference path: a 1024×256 fp32 activation (1 MB) stays in L2.
+INFERENCE_CHUNK = 1024
+
+
 class PatchLinear(nn.Module):
     """A linear layer on [per-patch input, per-point input], split so the patch part runs once per patch.
 
@@ -99,6 +103,8 @@ class PatchDecoder(nn.Module):
         patch_input = features
         if self.use_uv_coords:
             patch_input = torch.cat([features, uv[None].expand(batch, -1, -1).to(features)], dim=-1)
+        if not self.training and not torch.is_grad_enabled():
+            return self._forward_folded(patch_input, patch_index, positions.to(features))
         p = positions.to(features)[None].expand(batch, -1, -1)
         h = self.n1(self.l1(patch_input, patch_index, p))
         h = self.n2(self.l2(h))
@@ -111,6 +117,62 @@ class PatchDecoder(nn.Module):
         if self.color is not None:
             out["colors"] = torch.sigmoid(self.color(h))
         return out
+
+
+    def _forward_folded(self, patch_input: torch.Tensor, patch_index: torch.Tensor, positions: torch.Tensor,
+                        chunk: int = INFERENCE_CHUNK) -> dict[str, torch.Tensor]:
+        """Inference: the same function with each BatchNorm folded into its Linear, run over
+        chunks of points so the activations stay in cache (Softplus on a cache-resident chunk
+        is twice as fast here as on the whole 10 MB activation)."""
+        trunk = [fold_linear_norm(self.l2, self.n2), fold_linear_norm(self.l3, self.n3)]
+        w1_point, b1, w1_patch = fold_patch_linear(self.l1, self.n1)
+        w4_point, b4, w4_patch = fold_patch_linear(self.l4, self.n4)
+        w5 = fold_linear_norm(self.l5, self.n5)
+        heads = {name: head for name, head in (("residuals", self.residual), ("normals", self.normal),
+                                               ("colors", self.color)) if head is not None}
+        folded_heads = {name: (fold_linear_norm(h.l6, h.n6), fold_linear_norm(h.l7, h.n7), (h.l8.weight, h.l8.bias))
+                        for name, h in heads.items()}
+        patch1 = patch_input @ w1_patch.T if w1_patch is not None else None  # B×K×W, once per patch
+        patch4 = patch_input @ w4_patch.T if w4_patch is not None else None
+        batch, total = patch_input.shape[0], patch_index.shape[0]
+        out = {name: patch_input.new_empty(batch, total, 3) for name in heads}
+        for start in range(0, total, chunk):
+            index = patch_index[start:start + chunk]
+            p = positions[start:start + chunk][None].expand(batch, -1, -1)
+            h = F.linear(p, w1_point, b1)
+            if patch1 is not None:
+                h += patch1[:, index]
+            h = F.softplus(h)
+            for w, b in trunk:
+                h = F.softplus(F.linear(h, w, b))
+            h = F.linear(torch.cat([h, p], dim=-1), w4_point, b4)
+            if patch4 is not None:
+                h += patch4[:, index]
+            h = F.softplus(h)
+            h = F.softplus(F.linear(h, *w5))
+            for name, (l6, l7, l8) in folded_heads.items():
+                out[name][:, start:start + chunk] = F.linear(F.softplus(F.linear(F.softplus(F.linear(h, *l6)), *l7)), *l8)
+        if "normals" in out:
+            out["normals"] = F.normalize(out["normals"], dim=-1)
+        if "colors" in out:
+            out["colors"] = torch.sigmoid(out["colors"])
+        return out
+
+
+def fold_linear_norm(linear: nn.Linear, norm: NormAct) -> tuple[torch.Tensor, torch.Tensor]:
+    """(weight, bias) of Linear followed by an eval-mode BatchNorm, as one Linear."""
+    bn = norm.norm
+    scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
+    return linear.weight * scale[:, None], (linear.bias - bn.running_mean) * scale + bn.bias
+
+
+def fold_patch_linear(layer: PatchLinear, norm: NormAct) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    """(point weight, bias, patch weight or None) of a PatchLinear followed by an eval-mode BatchNorm."""
+    w_point, bias = fold_linear_norm(layer.point, norm)
+    if layer.patch is None:
+        return w_point, bias, None
+    bn = norm.norm
+    return w_point, bias, layer.patch.weight * (bn.weight / torch.sqrt(bn.running_var + bn.eps))[:, None]
 
 
 def patch_grid(points_per_patch: int) -> torch.Tensor:

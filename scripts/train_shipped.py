@@ -1,0 +1,116 @@
+"""Make the shipped SCALE models: data, training with equal budgets, evaluation, the docs table.
+
+    .venv/bin/python scripts/train_shipped.py [--work /work/shipped] [--outfits blazerlong,shortlong,skirt]
+
+For each built-in outfit it generates the synthetic set (``scale-render synth``, the command is
+printed and stored), trains the full model and the two ablations the shipped table compares
+against (no articulation; global pose code + PCN-style decoder) with the same preset and
+epochs, evaluates them on the held-out sequences with 3 sampling seeds, copies the full model
+into ``scale_render/assets/models/<outfit>/`` and writes ``docs/scale_models.md``. Every stage
+resumes: finished data, runs and evaluations are kept, an interrupted run continues from its
+checkpoint.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "scripts"))
+
+from ablate import LABELS, run_variant  # noqa: E402
+
+OUTFITS = ("blazerlong", "shortlong", "skirt")
+COMPARED = ("full", "no_articulation", "global_pcn")
+MOTIONS = ("scale_render/assets/motion/131_01.bvh", "scale_render/assets/motion/02_04.bvh")
+SYNTH_ARGS = ("--procedural", "6", "--frames-per-seq", "40", "--points", "20000")
+PRESET = "cpu"
+
+
+def synth_command(outfit: str, data: Path) -> list[str]:
+    return [str(REPO / ".venv/bin/scale-render"), "synth", "--outfit", outfit, "--motion", *MOTIONS, *SYNTH_ARGS,
+            "--out", str(data)]
+
+
+def make_data(outfit: str, work: Path) -> Path:
+    data = work / "data" / outfit
+    subprocess.run(synth_command(outfit, data), cwd=REPO, check=True)
+    return data
+
+
+def ship(outfit: str, run: Path) -> Path:
+    """Copy a finished run's weights, config and evaluation into the package assets."""
+    target = REPO / "scale_render" / "assets" / "models" / outfit
+    target.mkdir(parents=True, exist_ok=True)
+    for name in ("model.safetensors", "config.json", "eval_test.json"):
+        shutil.copy2(run / name, target / name)
+    return target
+
+
+def table(results: dict[str, dict[str, dict]], epochs: int) -> str:
+    lines = ["| outfit | variant | Chamfer-L2 (×1e-4 m²) ↓ | normal diff. (×1e-1) ↓ | colour L1 ↓ | full model's Chamfer gain |",
+             "|---|---|---|---|---|---|"]
+    for outfit, variants in results.items():
+        full = variants["full"]["chamfer_l2_1e4"]
+        for name, r in variants.items():
+            gain = "–" if name == "full" else f"{100 * (1 - full / r['chamfer_l2_1e4']):+.1f} %"
+            normal = f"{r['normal_diff_1e1']:.3f}" if "normal_diff_1e1" in r else "–"
+            lines.append(f"| {outfit} | {LABELS[name]} | {r['chamfer_l2_1e4']:.3f} | {normal} | {r['color_l1']:.4f} | {gain} |")
+    frames = {o: v["full"]["frames"] for o, v in results.items()}
+    return "\n".join(lines) + f"\n\nTest frames per outfit: {frames}; preset `{PRESET}`, {epochs} epochs per variant, 3 sampling seeds.\n"
+
+
+def write_docs(results: dict[str, dict[str, dict]], epochs: int, work: Path) -> None:
+    commands = "\n".join(" ".join(synth_command(o, Path(f"{work}/data/{o}"))[1:]).replace(str(REPO) + "/", "")
+                         for o in results)
+    text = f"""# Shipped SCALE models
+
+One model per built-in outfit, in `scale_render/assets/models/<outfit>/` (weights as
+safetensors, `config.json` with the exact training config, `eval_test.json`). They were made by
+
+    .venv/bin/python scripts/train_shipped.py --work {work} --epochs {epochs}
+
+which runs, per outfit, the data command (`.venv/bin/scale-render` + the line below), trains
+the full model and two ablations with the same preset and budget, and evaluates each on the
+held-out sequences (`scale-render eval --run RUN --data DATA --split test --seeds 3`):
+
+    {commands.replace(chr(10), chr(10) + "    ")}
+
+## Held-out evaluation
+
+{table(results, epochs)}
+The gain column is how much lower the full model's Chamfer distance is than the variant's.
+These are small CPU models trained for minutes on short synthetic sets (see `docs/synth.md`),
+not the paper's 800-epoch runs; the comparison is between equal budgets.
+"""
+    (REPO / "docs" / "scale_models.md").write_text(text)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--work", default="/work/shipped", help="data and run folders (not committed)")
+    parser.add_argument("--outfits", default=",".join(OUTFITS))
+    parser.add_argument("--epochs", type=int, default=4)
+    parser.add_argument("--threads", type=int, default=0, help="torch threads per run (0 = all cores)")
+    args = parser.parse_args()
+    work = Path(args.work)
+    results: dict[str, dict[str, dict]] = {}
+    for outfit in args.outfits.split(","):
+        data = make_data(outfit, work)
+        results[outfit] = {}
+        for variant in COMPARED:
+            results[outfit][variant] = run_variant(variant, str(data), work / "runs" / outfit, PRESET, args.epochs,
+                                                   {"threads": args.threads})
+            print(json.dumps({outfit: {variant: results[outfit][variant]}}), flush=True)
+        print("shipped", ship(outfit, work / "runs" / outfit / "full"), flush=True)
+        write_docs(results, args.epochs, work)
+    print(table(results, args.epochs))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,124 @@
+"""Training the renderer network on image pairs, with the conventions of the SCALE trainer.
+
+A dataclass config saved beside the run, safetensors checkpoints written atomically, exact
+mid-epoch resume (the epoch order derives from (seed, epoch)), a CSV log, a progress bar with
+the loss terms and ``torchrun`` data parallelism (the global batch is split over processes).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+
+from smplpix.losses import ImageLoss, ImageLossWeights
+from smplpix.pairs import ImagePairs
+from smplpix.runs import LoopState, init_distributed, keep_freed_memory, load_checkpoint, load_config_dict, run_epochs, save_config
+from smplpix.unet import RendererConfig, RendererUNet
+
+
+class ConfigError(ValueError):
+    """A renderer config names an unknown setting or an impossible value."""
+
+
+@dataclass
+class RendererTrainConfig:
+    """A renderer training run (saved as ``config.json`` in the run folder).
+
+    Attributes:
+        pairs: the training pairs file (:class:`~smplpix.pairs.ImagePairs`). out: run folder.
+        network: the architecture. loss: weights of the image loss terms.
+        epochs: passes over the pairs. batch_size: pairs per optimizer step (global).
+        micro_batches: per-process gradient-accumulation chunks. lr: Adam learning rate.
+        augment: random flips and brightness gains. seed: order, initialisation, augmentation.
+        device: cpu or cuda. checkpoint_minutes: also checkpoint mid-epoch this often.
+        threads: torch CPU threads (0 = all cores).
+    """
+
+    pairs: str = ""
+    out: str = ""
+    network: RendererConfig = field(default_factory=RendererConfig)
+    loss: ImageLossWeights = field(default_factory=ImageLossWeights)
+    epochs: int = 10
+    batch_size: int = 4
+    micro_batches: int = 1
+    lr: float = 1e-3
+    augment: bool = True
+    seed: int = 0
+    device: str = "cpu"
+    checkpoint_minutes: float = 5.0
+    threads: int = 0
+
+
+def renderer_config_from_dict(values: dict) -> RendererTrainConfig:
+    """Build the config from plain values (nested dicts for ``network`` and ``loss``), naming unknown keys."""
+    nested = {"network": RendererConfig, "loss": ImageLossWeights}
+    known = {f.name for f in dataclasses.fields(RendererTrainConfig)}
+    unknown = [k for k in values if k not in known]
+    for key, cls in nested.items():
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown += [f"{key}.{k}" for k in values.get(key, {}) if k not in names]
+    if unknown:
+        raise ConfigError(f"unknown renderer setting(s): {', '.join(unknown)}")
+    parts = {key: cls(**values.get(key, {})) for key, cls in nested.items()}
+    return RendererTrainConfig(**{**{k: v for k, v in values.items() if k not in nested}, **parts})
+
+
+def train_renderer(config: RendererTrainConfig, resume: bool = False, progress: bool = True,
+                   stop_after_steps: int | None = None) -> dict:
+    """Train (or continue) the run ``config.out`` on ``config.pairs``. Returns the last step's summary."""
+    dist_info = init_distributed(config.device)
+    keep_freed_memory()
+    if config.threads:
+        torch.set_num_threads(config.threads)
+    out = Path(config.out)
+    checkpoint = out / "checkpoint.safetensors"
+    if resume:
+        if not checkpoint.exists():
+            raise FileNotFoundError(f"{checkpoint}: no checkpoint to resume from")
+        config = renderer_config_from_dict(load_config_dict(out))
+    elif checkpoint.exists():
+        raise FileExistsError(f"{out}: already holds a run (resume it, or choose another folder)")
+    if config.batch_size % (dist_info.world_size * config.micro_batches):
+        raise ConfigError(f"batch_size {config.batch_size} is not divisible by processes × micro-batches "
+                          f"({dist_info.world_size} × {config.micro_batches})")
+    pairs = ImagePairs.load(config.pairs)
+    torch.manual_seed(config.seed)
+    model = RendererUNet(config.network).to(config.device)
+    optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
+    loss_fn = ImageLoss(config.loss).to(config.device)
+    state = LoopState()
+    if resume:
+        info = load_checkpoint(checkpoint, model, optimizer, config.device)
+        state = LoopState(info["epoch"], info["step_in_epoch"], info["global_step"])
+    elif dist_info.is_main:
+        save_config(out, config)
+    trainable = torch.nn.parallel.DistributedDataParallel(model) if dist_info.enabled else model
+
+    def step_losses(indices, epoch, micro_index, global_step):
+        # augmentation drawn from (seed, step, rank, micro-batch): identical after a resume
+        generator = torch.Generator().manual_seed(
+            ((config.seed * 7919 + global_step) * 31 + dist_info.rank) * 17 + micro_index) if config.augment else None
+        x, target, _ = pairs.batch(indices, config.network.use_mask, config.network.prefill, generator)
+        return loss_fn(trainable(x.to(config.device)), target.to(config.device))
+
+    def postfix(totals):
+        return {"loss": f"{totals['total']:.4f}", "l1": f"{totals['l1']:.4f}"}
+
+    return run_epochs(model=model, optimizer=optimizer, out=out, config=config, num_items=len(pairs),
+                      epochs=config.epochs, batch_size=config.batch_size, micro_batches=config.micro_batches,
+                      seed=config.seed, checkpoint_minutes=config.checkpoint_minutes, dist_info=dist_info,
+                      state=state, step_losses=step_losses, postfix=postfix, desc="train renderer",
+                      progress=progress, stop_after_steps=stop_after_steps)
+
+
+def load_renderer(run: str | Path, device: str = "cpu") -> tuple[RendererUNet, RendererTrainConfig]:
+    """The network of a renderer run (final weights, else the last checkpoint), in eval mode."""
+    run = Path(run)
+    config = renderer_config_from_dict(load_config_dict(run))
+    model = RendererUNet(config.network)
+    weights = run / "model.safetensors"
+    load_checkpoint(weights if weights.exists() else run / "checkpoint.safetensors", model, None, device)
+    return model.to(device).eval(), config
