@@ -151,6 +151,53 @@ def cmd_eval(args) -> int:
     return 0
 
 
+def cmd_train_renderer(args) -> int:
+    import json
+
+    from scale_render.neural import PairConfig, train_renderer_run
+
+    overrides: dict = {}
+    if args.config:
+        try:
+            overrides = json.loads(Path(args.config).read_text())
+        except FileNotFoundError:
+            raise InputError(args.config, "config file not found") from None
+        except json.JSONDecodeError as err:
+            raise InputError(args.config, f"not valid JSON ({err})") from None
+    for key in ("epochs", "batch_size", "micro_batches", "lr", "seed", "threads", "device"):
+        value = getattr(args, key)
+        if value is not None:
+            overrides[key] = value
+    if args.smplpix_size:
+        overrides["network"] = {**overrides.get("network", {}), "width": 32, "levels": 5, "max_width": 512,
+                                "prefill": False}
+    pair_config = None
+    if not args.resume:
+        if not (args.scale_run and args.data):
+            raise InputError("train-renderer", "--scale-run and --data are needed to start a run")
+        pair_config = PairConfig(scale_runs=args.scale_run, datas=args.data, size=args.size, views=args.views,
+                                 color_source=args.color_source, raster=args.raster)
+    summary = train_renderer_run(pair_config, args.out, overrides, resume=args.resume)
+    print(f"train-renderer: finished at step {summary.get('step')}; run in {args.out}")
+    return 0
+
+
+def cmd_eval_renderer(args) -> int:
+    import json
+
+    from scale_render.neural import evaluate_renderer, renderer_table
+
+    result = evaluate_renderer(args.run, args.data, args.scale_run, args.split, max_frames=args.max_frames,
+                               strip=args.strip)
+    print(f"{result['frames']} {args.split} frames × {result['views']} held-out views at {result['size']}²")
+    print(renderer_table(result))
+    if args.json:
+        from smplpix.runs import atomic_write_text
+
+        atomic_write_text(Path(args.json), json.dumps(result, indent=2))
+    return 0
+
+
 def _frame_range(text: str | None) -> tuple[int, int] | None:
     if not text:
         return None
@@ -302,6 +349,42 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", help="START:END frame range")
     p.add_argument("--fps", type=float, help="resample the motion first")
     p.set_defaults(func=cmd_infer)
+
+    from smplpix.train import RendererTrainConfig
+
+    p = sub.add_parser("train-renderer", help="train the SMPLpix-style renderer on projections of a SCALE run",
+                       formatter_class=argparse.RawDescriptionHelpFormatter,
+                       epilog="config (JSON keys of --config; the run saves it as config.json):\n"
+                              + _config_help(RendererTrainConfig))
+    p.add_argument("--scale-run", nargs="+", help="SCALE run folder(s) whose predictions are the inputs")
+    p.add_argument("--data", nargs="+", help="packed dataset of each SCALE run (their train/ frames give the pairs)")
+    p.add_argument("--out", required=True, help="renderer run folder")
+    p.add_argument("--size", type=int, default=256, help="image side in pixels")
+    p.add_argument("--views", type=int, default=2, help="random cameras per training frame")
+    p.add_argument("--color-source", default="rgb", choices=["rgb", "normals"],
+                   help="colours to learn: the data's, or camera-space normals (for untextured scans)")
+    p.add_argument("--raster", default="auto", choices=["auto", "gl", "cpu"], help="point rasteriser")
+    p.add_argument("--config", help="JSON file of config values (see below)")
+    p.add_argument("--smplpix-size", action="store_true", help="the official SMPLpix network size (for comparison)")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
+    p.add_argument("--device", choices=["cpu", "cuda"])
+    p.add_argument("--epochs", type=int)
+    p.add_argument("--batch-size", type=int)
+    p.add_argument("--micro-batches", type=int)
+    p.add_argument("--lr", type=float)
+    p.add_argument("--seed", type=int)
+    p.add_argument("--threads", type=int)
+    p.set_defaults(func=cmd_train_renderer)
+
+    p = sub.add_parser("eval-renderer", help="PSNR/SSIM of a renderer run against splat and pull-push baselines")
+    p.add_argument("--run", required=True, help="renderer run folder")
+    p.add_argument("--data", nargs="+", help="packed dataset(s) (default: the run's)")
+    p.add_argument("--scale-run", nargs="+", help="SCALE run of each --data (default: the run's)")
+    p.add_argument("--split", default="test", choices=["train", "test"])
+    p.add_argument("--max-frames", type=int, help="evaluate at most this many frames (evenly spread)")
+    p.add_argument("--strip", help="also write a picture strip PNG here")
+    p.add_argument("--json", help="also write the numbers here")
+    p.set_defaults(func=cmd_eval_renderer)
 
     p = sub.add_parser("bench", help="speed figures against this machine's FLOP floor")
     p.add_argument("what", choices=["scale"], help="what to benchmark")

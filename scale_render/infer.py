@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import os
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -115,6 +116,42 @@ def decode_frame(model: ScaleModel, inputs, per_patch: int | None, points: int |
     return model.decode_points(inputs, index, positions), index
 
 
+@dataclass
+class DressedBodies:
+    """SCALE's clothed points for a batch of posed bodies, in world coordinates.
+
+    Attributes:
+        points: B×P×3. normals: B×P×3 unit (None without the normal head).
+        colors: B×P×3 in [0, 1] (None without the colour head). patch_index: P, each point's patch.
+        vertices: B×V×3 the posed body.
+    """
+
+    points: torch.Tensor
+    normals: torch.Tensor | None
+    colors: torch.Tensor | None
+    patch_index: torch.Tensor
+    vertices: torch.Tensor
+
+
+def dress(model: ScaleModel, layout, body, poses: torch.Tensor | np.ndarray, trans: torch.Tensor | np.ndarray,
+          per_patch: int | None = None, points: int | None = None, adaptive: bool = False, seed: int = 0,
+          frame_mode: str = "paper") -> DressedBodies:
+    """Pose the body and decode SCALE's points, back in the world frame.
+
+    Args:
+        poses: B×24×3 axis-angle (canonical, as :class:`~scale_render.motion.Motion` holds them).
+        trans: B×3 pelvis positions. per_patch, points, adaptive, seed: the point budget
+            (see :func:`decode_frame`).
+    """
+    posed = body.pose_numpy(poses, trans)
+    inputs = body_inputs(posed.vertices, body.faces, layout, posed.root_rotation, posed.root_position, frame_mode)
+    with torch.no_grad():
+        out, index = decode_frame(model, inputs, per_patch, points, adaptive, seed=seed)
+    world = denormalise_by_root(out.points, posed.root_rotation, posed.root_position)
+    normals = None if out.normals is None else out.normals @ posed.root_rotation.transpose(1, 2)
+    return DressedBodies(world, normals, out.colors, index, posed.vertices)
+
+
 def infer_motion(run: str | Path, motion_path: str | Path, out_dir: str | Path, per_patch: int | None = None,
                  points: int | None = None, adaptive: bool = False, patch_colors: bool = False, mesh: bool = False,
                  frames: tuple[int, int] | None = None, fps: float | None = None, progress: bool = True) -> dict:
@@ -137,13 +174,12 @@ def infer_motion(run: str | Path, motion_path: str | Path, out_dir: str | Path, 
     written = 0
     with torch.no_grad():
         for f in tqdm(range(start, stop), desc="infer", unit="frame", disable=not progress):
-            posed = body.pose_numpy(motion.poses[f:f + 1], motion.trans[f:f + 1])
-            inputs = body_inputs(posed.vertices, body.faces, layout, posed.root_rotation, posed.root_position,
-                                 config.model.frame_mode)
-            out, index = decode_frame(model, inputs, per_patch, points, adaptive, seed=f)
-            world = denormalise_by_root(out.points, posed.root_rotation, posed.root_position)[0].numpy()
-            normals = None if out.normals is None else (out.normals[0] @ posed.root_rotation[0].T).numpy()
-            colors = None if out.colors is None else out.colors[0].numpy()
+            dressed = dress(model, layout, body, motion.poses[f:f + 1], motion.trans[f:f + 1], per_patch, points,
+                            adaptive, seed=f, frame_mode=config.model.frame_mode)
+            index = dressed.patch_index
+            world = dressed.points[0].numpy()
+            normals = None if dressed.normals is None else dressed.normals[0].numpy()
+            colors = None if dressed.colors is None else dressed.colors[0].numpy()
             export_scan_ply(out_dir / f"frame_{f:05d}.ply", world, normals, colors)
             if patch_colors:
                 export_scan_ply(out_dir / f"frame_{f:05d}_patches.ply", world, normals, palette[index].numpy())

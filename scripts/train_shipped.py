@@ -44,10 +44,17 @@ def make_data(outfit: str, work: Path) -> Path:
 
 
 def ship(outfit: str, run: Path) -> Path:
-    """Copy a finished run's weights, config and evaluation into the package assets."""
+    """Copy a finished run's weights (as float16: half the size; loading casts them back),
+    config and evaluation into the package assets."""
+    from safetensors.torch import load_file, save_file
+
+    from smplpix.runs import atomic_write
+
     target = REPO / "scale_render" / "assets" / "models" / outfit
     target.mkdir(parents=True, exist_ok=True)
-    for name in ("model.safetensors", "config.json", "eval_test.json"):
+    tensors = {k: v.half() if v.is_floating_point() else v for k, v in load_file(str(run / "model.safetensors")).items()}
+    atomic_write(target / "model.safetensors", lambda tmp: save_file(tensors, str(tmp), metadata={"format": "scale-render"}))
+    for name in ("model.json", "config.json", "eval_test.json"):
         shutil.copy2(run / name, target / name)
     return target
 
@@ -99,16 +106,20 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=0, help="torch threads per run (0 = all cores)")
     args = parser.parse_args()
     work = Path(args.work)
-    results: dict[str, dict[str, dict]] = {}
-    for outfit in args.outfits.split(","):
-        data = make_data(outfit, work)
-        results[outfit] = {}
-        for variant in COMPARED:
-            results[outfit][variant] = run_variant(variant, str(data), work / "runs" / outfit, PRESET, args.epochs,
-                                                   {"threads": args.threads})
-            print(json.dumps({outfit: {variant: results[outfit][variant]}}), flush=True)
-        print("shipped", ship(outfit, work / "runs" / outfit / "full"), flush=True)
-        write_docs(results, args.epochs, work)
+    outfits = args.outfits.split(",")
+    results: dict[str, dict[str, dict]] = {o: {} for o in outfits}
+    # the full models first (the renderer trains on them), then the comparisons
+    for variants in (COMPARED[:1], COMPARED[1:]):
+        for outfit in outfits:
+            data = make_data(outfit, work)
+            for variant in variants:
+                results[outfit][variant] = run_variant(variant, str(data), work / "runs" / outfit, PRESET, args.epochs,
+                                                       {"threads": args.threads})
+                print(json.dumps({outfit: {variant: results[outfit][variant]}}), flush=True)
+            if variants[0] == "full":
+                print("shipped", ship(outfit, work / "runs" / outfit / "full"), flush=True)
+            else:
+                write_docs(results, args.epochs, work)
     print(table(results, args.epochs))
 
 

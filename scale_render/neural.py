@@ -1,0 +1,334 @@
+"""The neural renderer on SCALE's output: training pairs, ``train-renderer`` and ``eval-renderer``.
+
+A pair is (the RGB-D projection of SCALE's prediction for a frame, the projection of that
+frame's dense ground truth from the same camera). Training cameras circle the body at random
+azimuths outside four ±15° bands around the diagonals (45°, 135°, 225°, 315°); evaluation uses
+exactly those diagonals on held-out sequences, so it measures unseen poses and unseen angles.
+
+The input is SCALE's points at one pixel each (holes included: that is what the network learns
+to fill), with a random share of them dropped during training; the target splats the ground
+truth with a radius from its own point spacing so it is closed. Data without colours
+(``color_source="normals"``) uses camera-space normals as colours on both sides.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from scale_render.errors import InputError
+from smplpix.camera import Camera, frame_bounds
+from smplpix.pairs import ImagePairs
+from smplpix.raster import RasterOutput
+
+EVAL_AZIMUTHS = (45.0, 135.0, 225.0, 315.0)
+"""Camera azimuths (degrees) of the evaluation; training keeps 15° away from them."""
+HELD_OUT_BAND = 15.0
+BASE_SIZE = 256
+"""Image size the point density is set for: at size S, SCALE decodes 16·(S/256)² points per patch."""
+
+
+@dataclass
+class PairConfig:
+    """How renderer pairs are made (saved as ``pairs.json`` in the renderer run).
+
+    Attributes:
+        scale_runs, datas: SCALE run folders and the packed dataset of each (paired; one
+            renderer learns from all of them). size: image side in pixels.
+        views: cameras per training frame. per_patch: SCALE points per patch (0: 16·(size/256)²).
+        input_dropout: largest share of SCALE points dropped from a training input (uniform in [0, it]).
+        target_radius: ground-truth splat radius as a multiple of its median point spacing.
+        color_source: ``rgb`` or ``normals`` (camera-space normals as colours).
+        seed: cameras and dropout. raster: auto, gl or cpu.
+    """
+
+    scale_runs: list[str] = dataclasses.field(default_factory=list)
+    datas: list[str] = dataclasses.field(default_factory=list)
+    size: int = 256
+    views: int = 2
+    per_patch: int = 0
+    input_dropout: float = 0.3
+    target_radius: float = 1.0
+    color_source: str = "rgb"
+    seed: int = 0
+    raster: str = "auto"
+
+    def __post_init__(self) -> None:
+        if len(self.scale_runs) != len(self.datas) or not self.scale_runs:
+            raise InputError("--scale-run/--data", f"expected one dataset per SCALE run, got {len(self.scale_runs)} "
+                                                   f"run(s) and {len(self.datas)} dataset(s)")
+        if self.size % 16:
+            raise InputError("--size", f"expected a multiple of 16 (the network halves it 4 times), got {self.size}")
+        if self.color_source not in ("rgb", "normals"):
+            raise InputError("--color-source", f"expected rgb or normals, got '{self.color_source}'")
+
+    def points_per_patch(self) -> int:
+        if self.per_patch:
+            return self.per_patch
+        side = max(1, round(4 * self.size / BASE_SIZE))
+        return side * side
+
+
+def training_azimuth(generator: torch.Generator) -> float:
+    """A uniform azimuth in [0°, 360°) outside the held-out bands around :data:`EVAL_AZIMUTHS`."""
+    while True:
+        azimuth = 360.0 * float(torch.rand((), generator=generator))
+        if all(abs((azimuth - a + 180) % 360 - 180) > HELD_OUT_BAND for a in EVAL_AZIMUTHS):
+            return azimuth
+
+
+def frame_camera(vertices: torch.Tensor, size: int, azimuth: float, elevation: float = 10.0,
+                 margin: float = 1.0) -> Camera:
+    """A camera on the body's bounding box (V×3 world vertices), padded 8 cm for the clothing."""
+    pad = torch.tensor([0.08, 0.08, 0.08])
+    return frame_bounds(vertices.min(0).values - pad, vertices.max(0).values + pad, size, size,
+                        azimuth_degrees=azimuth, elevation_degrees=elevation, margin=margin)
+
+
+def median_spacing(points: np.ndarray) -> float:
+    """Median distance from a point to its nearest neighbour (m)."""
+    from scipy.spatial import cKDTree
+
+    distances, _ = cKDTree(points).query(points, k=2)
+    return float(np.median(distances[:, 1]))
+
+
+def normal_colors(normals: torch.Tensor, camera: Camera) -> torch.Tensor:
+    """Unit normals N×3 (world) → colours (n_cam + 1) / 2 in the camera frame."""
+    return ((normals @ camera.R.T) + 1) / 2
+
+
+class PairMaker:
+    """Projects SCALE's prediction and the ground truth of packed frames for the renderer.
+
+    Args:
+        config: :class:`PairConfig`. scale_run: one of its SCALE runs.
+        rasteriser: from :func:`smplpix.raster_select.make_rasteriser`.
+    """
+
+    def __init__(self, config: PairConfig, scale_run: str, rasteriser, body=None):
+        from scale_render.body import load_body
+        from scale_render.train import load_trained
+
+        self.config = config
+        self.scale_run = scale_run
+        self.body = body or load_body("anny")
+        self.model, self.scale_config, self.layout = load_trained(scale_run, self.body)
+        self.rasteriser = rasteriser
+
+    def colours(self, colors: torch.Tensor | None, normals: torch.Tensor | None, camera: Camera) -> torch.Tensor:
+        if self.config.color_source == "normals":
+            if normals is None:
+                raise InputError(self.scale_run, "color_source 'normals' needs a model with the normal head")
+            return normal_colors(normals, camera)
+        if colors is None:
+            raise InputError(self.scale_run, "this SCALE model predicts no colours: use color_source 'normals'")
+        return colors
+
+    def frame(self, sample, cameras: list[Camera] | None, generator: torch.Generator | None,
+              extra_point_sizes: tuple[float, ...] = ()) -> list[dict[str, RasterOutput]]:
+        """The projections of one packed frame: per camera ``input``, ``target`` and ``splat_<size>``.
+
+        With ``cameras`` None, ``views`` training cameras are drawn from ``generator``, which also
+        draws the input dropout; with given cameras nothing is dropped.
+        """
+        from scale_render.infer import dress
+
+        c = self.config
+        dressed = dress(self.model, self.layout, self.body, sample.pose[None], sample.trans[None],
+                        per_patch=c.points_per_patch(), frame_mode=self.scale_config.model.frame_mode)
+        points = dressed.points[0]
+        normals = None if dressed.normals is None else dressed.normals[0]
+        colors = None if dressed.colors is None else dressed.colors[0]
+        gt_points = torch.as_tensor(sample.points, dtype=torch.float32)
+        gt_normals = torch.as_tensor(sample.normals, dtype=torch.float32)
+        gt_colors = torch.as_tensor(sample.colors, dtype=torch.float32)
+        radius = c.target_radius * median_spacing(sample.points)
+        vertices = dressed.vertices[0]
+        if cameras is None:
+            cameras = [frame_camera(vertices, c.size, training_azimuth(generator),
+                                    elevation=float(-5 + 30 * torch.rand((), generator=generator)),
+                                    margin=float(0.95 + 0.25 * torch.rand((), generator=generator)))
+                       for _ in range(c.views)]
+        result = []
+        for camera in cameras:
+            keep = slice(None)
+            if generator is not None and c.input_dropout > 0:
+                share = c.input_dropout * float(torch.rand((), generator=generator))
+                keep = torch.rand(points.shape[0], generator=generator) >= share
+            pred_colours = self.colours(colors, normals, camera)
+            images = {
+                "input": self.rasteriser.rasterise(points[keep], pred_colours[keep], camera, 1.0),
+                "target": self.rasteriser.rasterise(gt_points, self.colours(gt_colors, gt_normals, camera), camera,
+                                                    radius_m=radius),
+            }
+            for size in extra_point_sizes:
+                images[f"splat_{size:g}"] = self.rasteriser.rasterise(points, pred_colours, camera, size)
+            result.append(images)
+        return result
+
+
+def make_pairs(config: PairConfig, split: str = "train", progress: bool = True) -> ImagePairs:
+    """Training pairs for every frame of a split (``views`` random cameras each)."""
+    from tqdm import tqdm
+
+    from scale_render.data.packed import list_samples, read_sample
+    from smplpix.raster_select import make_rasteriser
+
+    generator = torch.Generator().manual_seed(config.seed)
+    inputs, targets = [], []
+    with make_rasteriser(config.raster) as rasteriser:
+        for scale_run, data in zip(config.scale_runs, config.datas):
+            paths = list_samples(data, split)
+            if not paths:
+                raise InputError(data, f"no {split} frames")
+            maker = PairMaker(config, scale_run, rasteriser)
+            for path in tqdm(paths, desc=f"renderer pairs ({Path(data).name}, {split})", unit="frame",
+                             disable=not progress):
+                for images in maker.frame(read_sample(path), None, generator):
+                    inputs.append(images["input"])
+                    targets.append(images["target"])
+    return ImagePairs.from_rasters(inputs, targets)
+
+
+# ---------------------------------------------------------------------------------------------
+# train-renderer / eval-renderer
+# ---------------------------------------------------------------------------------------------
+
+def train_renderer_run(pair_config: PairConfig | None, out: str | Path, overrides: dict | None = None, resume: bool = False,
+                       progress: bool = True, stop_after_steps: int | None = None) -> dict:
+    """Make (or reuse) the run's training pairs, then train the renderer in ``out``."""
+    from smplpix.runs import atomic_write_text, load_config_dict
+    from smplpix.train import ConfigError, renderer_config_from_dict, train_renderer
+
+    out = Path(out)
+    pairs_json = out / "pairs.json"
+    if resume:
+        if not pairs_json.exists():
+            raise InputError(out, "not a renderer run to resume (no pairs.json)")
+        pair_config = PairConfig(**json.loads(pairs_json.read_text()))
+    elif pair_config is None:
+        raise InputError("train-renderer", "--scale-run and --data are needed to start a run")
+    elif (out / "checkpoint.safetensors").exists():
+        raise InputError(out, "already holds a run: pass --resume to continue it, or choose another --out")
+    pairs_file = out / "pairs_train.safetensors"
+    if not pairs_file.exists():
+        out.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(pairs_json, json.dumps(dataclasses.asdict(pair_config), indent=2))
+        make_pairs(pair_config, "train", progress).save(pairs_file)
+    try:
+        config = renderer_config_from_dict({**(overrides or {}), "pairs": str(pairs_file), "out": str(out)}) \
+            if not resume else renderer_config_from_dict(load_config_dict(out))
+    except (ConfigError, TypeError) as err:
+        raise InputError("renderer config", str(err)) from None
+    return train_renderer(config, resume=resume, progress=progress, stop_after_steps=stop_after_steps)
+
+
+METHODS = ("network", "raw_splat", "large_splat", "pull_push")
+LARGE_SPLAT = 3.0
+"""Point size in pixels of the "larger splat" baseline (at 256²; scaled with the image size)."""
+
+
+def evaluate_renderer(run: str | Path, datas: list[str] | None = None, scale_runs: list[str] | None = None,
+                      split: str = "test", max_frames: int | None = None, progress: bool = True,
+                      strip: str | Path | None = None) -> dict:
+    """PSNR and SSIM (whole image and inside the body mask) of the network and the three baselines.
+
+    Frames of ``split`` (held-out sequences) of every dataset of the run (or of ``datas``, with
+    the run's SCALE models or ``scale_runs``) seen from :data:`EVAL_AZIMUTHS`. Returns the
+    ``eval-renderer`` JSON: ``{"methods": {name: {psnr, ssim, psnr_masked, ssim_masked}}, "frames", "views"}``.
+    With ``strip`` it also writes a picture strip (input splat, pull-push, network, ground truth).
+    """
+    from tqdm import tqdm
+
+    from scale_render.data.packed import list_samples, read_sample
+    from smplpix.fill import pull_push
+    from smplpix.metrics import psnr, ssim
+    from smplpix.raster_select import make_rasteriser
+    from smplpix.train import load_renderer
+    from smplpix.unet import network_input
+
+    run = Path(run)
+    if not (run / "pairs.json").exists():
+        raise InputError(run, "not a renderer run (no pairs.json)")
+    pair_config = PairConfig(**json.loads((run / "pairs.json").read_text()))
+    if datas:
+        runs = scale_runs or (pair_config.scale_runs if len(pair_config.scale_runs) == len(datas) else None)
+        if runs is None:
+            raise InputError("--data", f"the run has {len(pair_config.scale_runs)} SCALE models: give as many datasets, "
+                                       "or --scale-run for each")
+        pair_config = dataclasses.replace(pair_config, datas=list(datas), scale_runs=list(runs))
+    network, config = load_renderer(run)
+    sources = []
+    for scale_run, data in zip(pair_config.scale_runs, pair_config.datas):
+        paths = list_samples(data, split)
+        if not paths:
+            raise InputError(data, f"no {split} frames")
+        if max_frames:
+            paths = paths[::max(1, len(paths) // max_frames)][:max_frames]
+        sources.append((scale_run, paths))
+    large = LARGE_SPLAT * pair_config.size / BASE_SIZE
+    sums = {m: {"psnr": 0.0, "ssim": 0.0, "psnr_masked": 0.0, "ssim_masked": 0.0} for m in METHODS}
+    count = 0
+    strip_images = []
+    frames = [(scale_run, path) for scale_run, paths in sources for path in paths]
+    makers: dict[str, PairMaker] = {}
+    with make_rasteriser(pair_config.raster) as rasteriser, torch.no_grad():
+        for i, (scale_run, path) in enumerate(tqdm(frames, desc="eval renderer", unit="frame", disable=not progress)):
+            if scale_run not in makers:
+                makers[scale_run] = PairMaker(pair_config, scale_run, rasteriser, body=next(iter(makers.values())).body
+                                              if makers else None)
+            maker = makers[scale_run]
+            sample = read_sample(path)
+            vertices = maker.body.pose_numpy(sample.pose[None], sample.trans[None]).vertices[0]
+            cameras = [frame_camera(vertices, pair_config.size, a) for a in EVAL_AZIMUTHS]
+            views = maker.frame(sample, cameras, None, extra_point_sizes=(large,))
+            stack = {k: torch.stack([v[k].rgb for v in views]).permute(0, 3, 1, 2) for k in views[0]}
+            masks = {k: torch.stack([v[k].mask for v in views]) for k in views[0]}
+            depth = torch.stack([v["input"].depth for v in views])
+            x = network_input(stack["input"].permute(0, 2, 3, 1), depth, masks["input"], config.network.use_mask,
+                              config.network.prefill)
+            outputs = {"network": network(x), "raw_splat": stack["input"], "large_splat": stack[f"splat_{large:g}"],
+                       "pull_push": pull_push(stack["input"], masks["input"]).clamp(0, 1)}
+            target, body_mask = stack["target"], masks["target"]
+            for name, image in outputs.items():
+                for key, value in (("psnr", psnr(image, target)), ("ssim", ssim(image, target)),
+                                   ("psnr_masked", psnr(image, target, body_mask)),
+                                   ("ssim_masked", ssim(image, target, body_mask))):
+                    sums[name][key] += float(value.sum())
+            count += len(views)
+            if strip and any(i == start for start in np.cumsum([0] + [len(p) for _, p in sources[:-1]])):
+                strip_images.append(torch.cat([stack["input"][:2], outputs["pull_push"][:2], outputs["network"][:2],
+                                               target[:2]], dim=3))
+    if strip and strip_images:
+        save_strip(torch.cat(strip_images, dim=0), Path(strip))
+    return {"methods": {m: {k: round(v / count, 4) for k, v in values.items()} for m, values in sums.items()},
+            "frames": len(frames), "views": len(EVAL_AZIMUTHS), "images": count, "split": split,
+            "size": pair_config.size, "run": str(run)}
+
+
+def save_strip(rows: torch.Tensor, path: Path) -> None:
+    """Rows B×3×H×W' (each a horizontal strip) stacked into one PNG, written atomically."""
+    from PIL import Image
+
+    from smplpix.runs import atomic_write
+
+    image = torch.cat(list(rows), dim=1).permute(1, 2, 0).clamp(0, 1).mul(255).round().to(torch.uint8).numpy()
+    atomic_write(path, lambda tmp: Image.fromarray(image).save(tmp, format="PNG"))
+
+
+def renderer_table(result: dict) -> str:
+    """A markdown table of an ``eval-renderer`` result."""
+    labels = {"network": "network (ours)", "raw_splat": "raw point splat (1 px)",
+              "large_splat": f"larger splat ({LARGE_SPLAT:g} px at 256²)", "pull_push": "pull-push hole filling"}
+    lines = ["| method | PSNR (dB) ↑ | SSIM ↑ | PSNR in body mask ↑ | SSIM in body mask ↑ |", "|---|---|---|---|---|"]
+    for name, m in result["methods"].items():
+        lines.append(f"| {labels.get(name, name)} | {m['psnr']:.2f} | {m['ssim']:.4f} | {m['psnr_masked']:.2f} | "
+                     f"{m['ssim_masked']:.4f} |")
+    return "\n".join(lines)
+

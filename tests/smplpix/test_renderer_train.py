@@ -1,0 +1,86 @@
+"""The renderer network learns: on one fixed pair the loss falls and the PSNR passes the raw splat."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from smplpix.camera import frame_bounds
+from smplpix.fill import pull_push
+from smplpix.metrics import psnr, ssim
+from smplpix.pairs import ImagePairs
+from smplpix.raster import rasterise_points
+from smplpix.runs import CSVLog
+from smplpix.train import RendererTrainConfig, load_renderer, renderer_config_from_dict, train_renderer
+from smplpix.unet import RendererConfig
+
+
+def sphere_pair(size: int = 64, dense: int = 20000, sparse: int = 1200, seed: int = 0):
+    """A striped sphere: the dense cloud splatted wide is the target, a sparse subset at 1 px the input."""
+    g = torch.Generator().manual_seed(seed)
+    points = torch.nn.functional.normalize(torch.randn(dense, 3, generator=g), dim=-1) * 0.5
+    colors = torch.stack([0.5 + 0.5 * torch.sin(12 * points[:, 2]), 0.4 + 0.3 * points[:, 0], 0.6 - 0.3 * points[:, 1]], -1)
+    camera = frame_bounds(torch.full((3,), -0.5), torch.full((3,), 0.5), size, size)
+    target = rasterise_points(points, colors.clamp(0, 1), camera, 3.0)
+    source = rasterise_points(points[:sparse], colors[:sparse].clamp(0, 1), camera, 1.0)
+    return ImagePairs.from_rasters([source], [target])
+
+
+def test_pull_push_keeps_covered_pixels_and_fills_smooth_holes():
+    y, x = torch.meshgrid(torch.linspace(0, 1, 48), torch.linspace(0, 1, 40), indexing="ij")
+    image = torch.stack([x, y, x * y])[None]
+    mask = torch.rand(1, 48, 40, generator=torch.Generator().manual_seed(1)) > 0.8
+    filled = pull_push(image, mask)
+    holes = ~mask[:, None].expand_as(image)
+    assert torch.equal(filled[~holes], image[~holes])
+    assert (filled - image)[holes].abs().mean() < 0.02  # zero-filled holes would be off by ~0.4
+
+
+def test_masked_metrics_ignore_the_outside():
+    a = torch.rand(1, 3, 32, 32)
+    b = a.clone()
+    b[..., :16] = 1 - b[..., :16]
+    mask = torch.zeros(1, 32, 32, dtype=torch.bool)
+    mask[..., 22:] = True  # beyond the 11-pixel SSIM window of the changed half
+    assert math.isinf(psnr(a, b, mask).item()) or psnr(a, b, mask).item() > 90
+    assert ssim(a, b, mask).item() > 0.99 > 0.9 > ssim(a, b).item()
+
+
+def test_tiny_renderer_learns_one_pair(tmp_path):
+    pairs = sphere_pair()
+    ImagePairs.concat([pairs] * 150).save(tmp_path / "pairs.safetensors")  # one epoch of 150 steps on the same pair
+    x, target, mask = ImagePairs.load(tmp_path / "pairs.safetensors").batch(torch.tensor([0]), prefill=True)
+    raw = psnr(x[:, :3], target).item()
+    config = RendererTrainConfig(pairs=str(tmp_path / "pairs.safetensors"), out=str(tmp_path / "run"),
+                                 network=RendererConfig(width=8, levels=3, max_width=16), epochs=1, batch_size=1,
+                                 lr=3e-3, augment=False, checkpoint_minutes=0.0)
+    train_renderer(config, progress=False)
+    losses = [float(r["total"]) for r in CSVLog(tmp_path / "run" / "log.csv").rows()]
+    assert sum(losses[-10:]) / 10 < 0.5 * sum(losses[:10]) / 10
+    model, _ = load_renderer(tmp_path / "run")
+    with torch.no_grad():
+        learned = psnr(model(x), target).item()
+    assert learned > raw + 3, (learned, raw)
+
+
+def test_resume_equals_a_clean_run(tmp_path):
+    pairs = ImagePairs.concat([sphere_pair(seed=s) for s in range(4)])
+    pairs.save(tmp_path / "pairs.safetensors")
+    base = dict(pairs=str(tmp_path / "pairs.safetensors"), network={"width": 4, "levels": 3, "max_width": 8},
+                epochs=2, batch_size=2, checkpoint_minutes=0.0)
+    clean = renderer_config_from_dict({**base, "out": str(tmp_path / "clean")})
+    train_renderer(clean, progress=False)
+    cut = renderer_config_from_dict({**base, "out": str(tmp_path / "cut")})
+    train_renderer(cut, progress=False, stop_after_steps=3)
+    train_renderer(cut, resume=True, progress=False)
+    a, _ = load_renderer(tmp_path / "clean")
+    b, _ = load_renderer(tmp_path / "cut")
+    for (name, p), q in zip(a.state_dict().items(), b.state_dict().values()):
+        assert torch.allclose(p.float(), q.float(), atol=1e-6), name
+
+
+def test_unknown_setting_is_named():
+    with pytest.raises(ValueError, match="network.depth"):
+        renderer_config_from_dict({"network": {"depth": 3}})
