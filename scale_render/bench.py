@@ -138,3 +138,81 @@ def bench_scale(threads: int | None = None, batch: int = 4, gt_points: int = 400
         "threads": torch.get_num_threads(),
         "reference": {"official_scale_ms_per_frame": 181.0, "official_train_batch4_s": 4.1},
     }
+
+
+def conv_gflops(channels: int = 64, size: int = 128) -> float:
+    """Measured GFLOP/s of a 3×3 convolution, channels→channels at size² (channels-last, fp32)."""
+    conv = nn.Conv2d(channels, channels, 3, padding=1).eval().to(memory_format=torch.channels_last)
+    x = torch.rand(1, channels, size, size).to(memory_format=torch.channels_last)
+    with torch.no_grad():
+        ms = median_ms(lambda: conv(x), repeats=9)
+    return 2.0 * size * size * channels * channels * 9 / (ms / 1000) / 1e9
+
+
+def _standing_cloud(num_points: int):
+    """Points and colours on the posed default body standing, and a camera framing it."""
+    from scale_render.body import load_body
+    from scale_render.geometry import sample_surface
+    from scale_render.neural import frame_camera
+
+    body = load_body("anny")
+    posed = body.pose(torch.zeros(1, 24, 3), torch.tensor([[0.0, 0.0, 0.95]]))
+    vertices = posed.vertices[0]
+    faces = body.surface_faces
+    face_ids, bary = sample_surface(vertices, faces, num_points, torch.Generator().manual_seed(0))
+    points = (bary[..., None] * vertices[faces[face_ids]]).sum(1)
+    colors = (points - points.min(0).values) / (points.max(0).values - points.min(0).values)
+    return points, colors, vertices
+
+
+def bench_render(threads: int | None = None, renderer_run: str | None = None) -> dict:
+    """Rasteriser backends and the renderer network, in ms per frame (see ``scale-render bench render``)."""
+    from scale_render.neural import frame_camera
+    from smplpix.raster_select import RasteriserUnavailable, make_rasteriser
+    from smplpix.unet import RendererConfig, RendererUNet
+
+    if threads:
+        torch.set_num_threads(threads)
+    raster: dict = {}
+    clouds = {n: _standing_cloud(n) for n in (13_000, 100_000)}
+    for kind in ("gl", "cpu"):
+        try:
+            rasteriser = make_rasteriser(kind)
+        except RasteriserUnavailable as err:
+            raster[kind] = {"unavailable": str(err)}
+            continue
+        with rasteriser:
+            figures = {}
+            for size in (256, 512):
+                for n, (points, colors, vertices) in clouds.items():
+                    camera = frame_camera(vertices, size, 20.0)
+                    figures[f"ms_{size}_{n // 1000}k"] = round(median_ms(
+                        lambda: rasteriser.rasterise(points, colors, camera, 1.0), repeats=7), 2)
+            raster[kind] = figures
+    network: dict = {}
+    rate = conv_gflops()
+    for name, config in (("network", RendererConfig()), ("smplpix_size", RendererConfig.smplpix())):
+        model = RendererUNet(config).eval().to(memory_format=torch.channels_last)
+        if name == "network" and renderer_run:
+            from smplpix.train import load_renderer
+
+            model, _ = load_renderer(renderer_run)
+            model = model.to(memory_format=torch.channels_last)
+            config = model.config
+        figures = {"params_m": round(sum(p.numel() for p in model.parameters()) / 1e6, 3)}
+        for size in (256, 512):
+            x = torch.rand(1, config.in_channels, size, size).to(memory_format=torch.channels_last)
+            with torch.no_grad():
+                flops = count_flops(model, lambda: model(x))
+                figures[f"ms_{size}"] = round(median_ms(lambda: model(x), repeats=5), 1)
+                with torch.autocast("cpu", dtype=torch.bfloat16):
+                    figures[f"bf16_ms_{size}"] = round(median_ms(lambda: model(x), repeats=5), 1)
+            figures[f"gflop_{size}"] = round(flops / 1e9, 3)
+        figures["ratio_to_floor"] = round(figures["ms_512"] / (figures["gflop_512"] / rate * 1000), 3)
+        network[name] = figures
+    result = {"raster": raster, "network": {**network.pop("network"), "smplpix_size": network["smplpix_size"],
+                                            "conv_gflops": round(rate, 1)},
+              "threads": torch.get_num_threads(),
+              "reference": {"official_smplpix_ms_256": 210.0, "official_smplpix_ms_512": 1100.0}}
+    result["network"]["speedup_512_vs_official_smplpix"] = round(1100.0 / result["network"]["ms_512"], 2)
+    return result

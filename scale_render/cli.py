@@ -198,6 +198,23 @@ def cmd_eval_renderer(args) -> int:
     return 0
 
 
+def cmd_render(args) -> int:
+    from scale_render.render import RenderConfig, render_motion
+
+    modes = args.grid or [args.mode]
+    turntable = 0.0 if args.camera == "fixed" else args.turntable
+    config = RenderConfig(motion=args.motion, out=args.out, outfit=args.outfit, scale_run=args.scale_run,
+                          renderer_run=args.renderer_run, modes=modes, size=args.size, fps=args.fps,
+                          turntable=turntable, frames=_frame_range(args.frames), raster=args.raster,
+                          frames_dir=args.frames_dir, device=args.device)
+    result = render_motion(config)
+    where = config.out or config.frames_dir
+    stages = ", ".join(f"{k} {v:.0f}" for k, v in result["stages_ms"].items())
+    print(f"render: {result['frames']} frames in {result['seconds']} s ({result['fps']} fps) → {where}")
+    print(f"  ms per frame: {stages}")
+    return 0
+
+
 def _frame_range(text: str | None) -> tuple[int, int] | None:
     if not text:
         return None
@@ -223,8 +240,8 @@ def cmd_infer(args) -> int:
 def cmd_bench(args) -> int:
     import json
 
-    if args.what != "scale":
-        raise InputError("bench", f"'{args.what}' is not benchmarked yet: available: scale")
+    if args.what == "render":
+        return _bench_render(args)
     from scale_render.bench import bench_scale
 
     result = bench_scale(threads=args.threads)
@@ -236,6 +253,29 @@ def cmd_bench(args) -> int:
     print(f"training step, batch {result['train_batch']}: {result['train_step_ms']} ms (forward {result['train_forward_ms']}, "
           f"backward {result['train_backward_ms']}, nearest neighbours {result['train_nn_ms']} = "
           f"{100 * result['nn_share']:.1f} %); official: 4,100 ms")
+    if args.json:
+        from smplpix.runs import atomic_write_text
+
+        atomic_write_text(Path(args.json), json.dumps(result, indent=2))
+    return 0
+
+
+def _bench_render(args) -> int:
+    import json
+
+    from scale_render.bench import bench_render
+
+    result = bench_render(threads=args.threads, renderer_run=args.renderer_run)
+    for kind, figures in result["raster"].items():
+        print(f"raster {kind}: " + ", ".join(f"{k[3:]} {v} ms" if k.startswith("ms_") else f"{k}: {v}"
+                                              for k, v in figures.items()))
+    n, ref = result["network"], result["network"]["smplpix_size"]
+    print(f"network ({n['params_m']} M params): 256² {n['ms_256']} ms (bf16 {n['bf16_ms_256']}), 512² {n['ms_512']} ms "
+          f"(bf16 {n['bf16_ms_512']}); {n['gflop_512']} GFLOP at 512², conv {n['conv_gflops']} GFLOP/s measured now, "
+          f"ratio to floor {n['ratio_to_floor']}")
+    print(f"SMPLpix-size network ({ref['params_m']} M params) here: 256² {ref['ms_256']} ms, 512² {ref['ms_512']} ms; "
+          f"ours is {ref['ms_512'] / n['ms_512']:.1f}× faster at 512², "
+          f"{n['speedup_512_vs_official_smplpix']}× faster than the official SMPLpix's 1,100 ms")
     if args.json:
         from smplpix.runs import atomic_write_text
 
@@ -350,6 +390,27 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fps", type=float, help="resample the motion first")
     p.set_defaults(func=cmd_infer)
 
+    from scale_render.render import DEFAULT_OUTFIT, MODES
+
+    p = sub.add_parser("render", help="a motion file → an MP4 of the clothed body (neural, points, normals, ...)",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--motion", required=True, help="motion file (BVH, AMASS .npz, SMPL params, ...)")
+    p.add_argument("--out", help="output .mp4 (written when complete)")
+    p.add_argument("--outfit", default=DEFAULT_OUTFIT, help="shipped SCALE model to use")
+    p.add_argument("--scale-run", help="a SCALE run folder instead of a shipped outfit")
+    p.add_argument("--renderer-run", help="a renderer run folder (default: the shipped renderer)")
+    p.add_argument("--mode", default="neural", choices=MODES, help="what to draw")
+    p.add_argument("--grid", nargs="+", choices=MODES, metavar="MODE", help="several modes side by side")
+    p.add_argument("--size", type=int, default=512, help="image side in pixels")
+    p.add_argument("--fps", type=float, default=30.0, help="video frame rate (the motion is resampled)")
+    p.add_argument("--turntable", type=float, default=8.0, metavar="SECONDS_PER_TURN", help="camera orbit speed")
+    p.add_argument("--camera", choices=["turntable", "fixed"], default="turntable", help="orbit, or a fixed front view")
+    p.add_argument("--frames", help="START:END frame range (at --fps)")
+    p.add_argument("--raster", default="auto", choices=["auto", "gl", "cpu"], help="point rasteriser")
+    p.add_argument("--frames-dir", help="also write PNG frames here")
+    p.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
+    p.set_defaults(func=cmd_render)
+
     from smplpix.train import RendererTrainConfig
 
     p = sub.add_parser("train-renderer", help="train the SMPLpix-style renderer on projections of a SCALE run",
@@ -387,7 +448,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_eval_renderer)
 
     p = sub.add_parser("bench", help="speed figures against this machine's FLOP floor")
-    p.add_argument("what", choices=["scale"], help="what to benchmark")
+    p.add_argument("what", choices=["scale", "render"], help="what to benchmark")
+    p.add_argument("--renderer-run", help="bench render: time this renderer run's network (default: the default size)")
     p.add_argument("--json", help="also write the numbers here")
     p.add_argument("--threads", type=int, help="torch threads (default: all cores)")
     p.set_defaults(func=cmd_bench)

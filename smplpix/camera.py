@@ -64,25 +64,33 @@ def look_at(eye: torch.Tensor, target: torch.Tensor, up: torch.Tensor | None = N
     return R, -R @ eye
 
 
+def orbit_camera(center: torch.Tensor, distance: float, width: int, height: int, azimuth_degrees: float = 0.0,
+                 elevation_degrees: float = 5.0, fov_y_degrees: float = 30.0) -> Camera:
+    """A camera ``distance`` from ``center`` (3), looking at it from an azimuth and elevation.
+
+    Azimuth 0 looks at the front of a body facing −Y (the camera sits on −Y); positive azimuth
+    turns the camera counter-clockwise seen from above.
+    """
+    az, el = math.radians(azimuth_degrees), math.radians(elevation_degrees)
+    direction = torch.tensor([math.sin(az) * math.cos(el), -math.cos(az) * math.cos(el), math.sin(el)])
+    R, t = look_at(center + distance * direction, center)
+    return Camera(intrinsics(width, height, fov_y_degrees), R, t, width, height)
+
+
 def frame_bounds(bounds_min: torch.Tensor, bounds_max: torch.Tensor, width: int, height: int,
                  azimuth_degrees: float = 0.0, elevation_degrees: float = 5.0, fov_y_degrees: float = 30.0,
                  margin: float = 1.1) -> Camera:
-    """A camera that orbits the box centre and fits the whole box in view.
+    """A camera that orbits the box centre and fits the whole box in view (see :func:`orbit_camera`).
 
-    Azimuth 0 looks at the front of a body facing −Y (the camera sits on −Y); positive azimuth
-    turns the camera counter-clockwise seen from above. The distance makes the box's bounding
-    sphere fit the narrower field of view, times ``margin``.
+    The distance makes the box's bounding sphere fit the narrower field of view, times ``margin``.
     """
     center = (bounds_min + bounds_max) / 2
     radius = float((bounds_max - bounds_min).norm() / 2)
     K = intrinsics(width, height, fov_y_degrees)
     fov_x = 2 * math.atan(width / (2 * float(K[0, 0])))
     half_fov = min(math.radians(fov_y_degrees), fov_x) / 2
-    distance = margin * radius / math.sin(half_fov)
-    az, el = math.radians(azimuth_degrees), math.radians(elevation_degrees)
-    direction = torch.tensor([math.sin(az) * math.cos(el), -math.cos(az) * math.cos(el), math.sin(el)])
-    R, t = look_at(center + distance * direction, center)
-    return Camera(K, R, t, width, height)
+    return orbit_camera(center, margin * radius / math.sin(half_fov), width, height, azimuth_degrees,
+                        elevation_degrees, fov_y_degrees)
 
 
 def turntable(bounds_min: torch.Tensor, bounds_max: torch.Tensor, width: int, height: int, num_views: int,

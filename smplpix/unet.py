@@ -27,14 +27,18 @@ class RendererConfig:
         width: channels of the first level (SMPLpix: 32). levels: number of resolutions (SMPLpix: 5).
         max_width: channel cap per level (SMPLpix: 512). use_mask: feed the coverage mask.
         prefill: also feed the pull-push filled RGB (SMPLpix: no).
+        unshuffle: the UNet runs at 1/unshuffle of the image size on space-to-depth folded
+            pixels (``pixel_unshuffle``), and ``pixel_shuffle`` unfolds its output: the same
+            receptive field and every input pixel seen, for 1/unshuffle² of the FLOPs (SMPLpix: 1).
         in_channels: RGB + depth (+ mask) (+ filled RGB).
     """
 
     width: int = 16
-    levels: int = 5
+    levels: int = 4
     max_width: int = 128
     use_mask: bool = True
     prefill: bool = True
+    unshuffle: int = 2
 
     @property
     def in_channels(self) -> int:
@@ -43,7 +47,12 @@ class RendererConfig:
     @classmethod
     def smplpix(cls) -> "RendererConfig":
         """The official SMPLpix size and inputs (for comparisons)."""
-        return cls(width=32, levels=5, max_width=512, prefill=False)
+        return cls(width=32, levels=5, max_width=512, prefill=False, unshuffle=1)
+
+    @property
+    def size_multiple(self) -> int:
+        """Image sides must be multiples of this."""
+        return self.unshuffle * 2 ** (self.levels - 1)
 
 
 def conv_block(in_channels: int, out_channels: int) -> nn.Sequential:
@@ -54,7 +63,7 @@ def conv_block(in_channels: int, out_channels: int) -> nn.Sequential:
 
 
 class RendererUNet(nn.Module):
-    """RGB-D projection B×C×H×W (H, W divisible by 2^(levels−1)) → RGB B×3×H×W in [0, 1]."""
+    """RGB-D projection B×C×H×W (H, W divisible by ``config.size_multiple``) → RGB B×3×H×W in [0, 1]."""
 
     def __init__(self, config: RendererConfig | None = None):
         super().__init__()
@@ -62,7 +71,7 @@ class RendererUNet(nn.Module):
         c = self.config
         widths = [min(c.width * 2**i, c.max_width) for i in range(c.levels)]
         self.down = nn.ModuleList()
-        previous = c.in_channels
+        previous = c.in_channels * c.unshuffle**2
         for w in widths:
             self.down.append(conv_block(previous, w))
             previous = w
@@ -72,9 +81,11 @@ class RendererUNet(nn.Module):
             self.up_convs.append(nn.Conv2d(previous, widths[i], 3, padding=1))
             self.up_blocks.append(conv_block(2 * widths[i], widths[i]))
             previous = widths[i]
-        self.out = nn.Conv2d(previous, 3, 1)
+        self.out = nn.Conv2d(previous, 3 * c.unshuffle**2, 1)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.config.unshuffle > 1:
+            x = F.pixel_unshuffle(x, self.config.unshuffle)
         skips = []
         for i, block in enumerate(self.down):
             if i:
@@ -86,7 +97,10 @@ class RendererUNet(nn.Module):
             skip = skips.pop()
             x = up(F.interpolate(x, size=skip.shape[-2:], mode="bilinear", align_corners=False))
             x = block(torch.cat([x, skip], dim=1))
-        return torch.sigmoid(self.out(x))
+        x = self.out(x)
+        if self.config.unshuffle > 1:
+            x = F.pixel_shuffle(x, self.config.unshuffle)
+        return torch.sigmoid(x)
 
 
 def network_input(rgb: torch.Tensor, depth: torch.Tensor, mask: torch.Tensor, use_mask: bool = True,

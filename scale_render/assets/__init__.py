@@ -1,4 +1,5 @@
-"""Files the product ships: real CMU motion clips (free for research and commercial use)."""
+"""Files the product ships: real CMU motion clips (free for research and commercial use) and the
+trained models (``models/<outfit>/`` SCALE, ``models/renderer/`` the neural renderer)."""
 
 from pathlib import Path
 

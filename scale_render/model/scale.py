@@ -125,9 +125,10 @@ class ScaleModel(nn.Module):
         t = inputs.body_points[:, patch_index]
         if self.config.articulation:
             frames = inputs.frames[:, patch_index]  # B×P×3×3
-            points = (frames @ residuals[..., None])[..., 0] + t
+            # elementwise rather than P batched 3×3 products: ~10× faster on CPU, same values
+            points = (frames * residuals[..., None, :]).sum(-1) + t
             if normals is not None:
-                normals = F.normalize((frames @ normals[..., None])[..., 0], dim=-1)
+                normals = F.normalize((frames * normals[..., None, :]).sum(-1), dim=-1)
         else:
             points = residuals + t
         return ScaleOutput(points, normals, decoded.get("colors"), residuals)

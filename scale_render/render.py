@@ -1,0 +1,338 @@
+"""``scale-render render``: a motion file → an H.264 video of the clothed body.
+
+The pipeline is a composition of plain stages, each timed: pose the body, dress it with SCALE
+(:func:`scale_render.infer.dress`), colour the points for the mode, rasterise them (GL or CPU),
+optionally run the neural renderer, encode. Frames stream one at a time, so memory does not
+grow with the clip. The video is written to a temporary file beside the output and renamed
+when complete: an interrupted render leaves nothing at the output path.
+
+Camera: a turntable around the body (``turntable`` seconds per turn) or a fixed front view,
+aimed at the pelvis, smoothed over the clip so walking clips stay in frame. Feet are put on the
+floor: the clip is shifted so that the lowest body point over (a sample of) its frames is at z = 0.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from scale_render.assets import ASSETS
+from scale_render.errors import InputError
+
+MODES = ("neural", "points", "normals", "patches", "mesh", "body")
+MODELS = ASSETS / "models"
+DEFAULT_OUTFIT = "blazerlong"
+SHIPPED_RENDERER = MODELS / "renderer"
+BODY_SPLAT_RADIUS = 0.007
+"""Splat radius (m) of the dense surface samples drawn for the body and mesh modes."""
+FRAMED_HALF_HEIGHT = 1.1
+"""Half the height (m) the camera shows around the body's middle."""
+STAGES = ("body", "scale", "raster", "network", "encode")
+
+
+@dataclass
+class RenderConfig:
+    """What ``scale-render render`` draws.
+
+    Attributes:
+        motion: motion file. out: output .mp4 (None: frames only, with ``frames_dir``).
+        outfit: a shipped SCALE model (ignored with ``scale_run``). scale_run: a SCALE run folder.
+        renderer_run: a renderer run folder (default: the shipped one).
+        modes: one mode, or several side by side (``--grid``).
+        size: image side. fps: video frame rate (the motion is resampled to it).
+        turntable: seconds per camera turn (0: fixed camera). frames: (start, stop) at ``fps``.
+        raster: auto, gl or cpu. frames_dir: also write PNG frames there. device: cpu or cuda.
+        elevation: camera elevation in degrees.
+    """
+
+    motion: str
+    out: str | None = None
+    outfit: str = DEFAULT_OUTFIT
+    scale_run: str | None = None
+    renderer_run: str | None = None
+    modes: list[str] = field(default_factory=lambda: ["neural"])
+    size: int = 512
+    fps: float = 30.0
+    turntable: float = 8.0
+    frames: tuple[int, int] | None = None
+    raster: str = "auto"
+    frames_dir: str | None = None
+    device: str = "cpu"
+    elevation: float = 8.0
+
+    def __post_init__(self) -> None:
+        for mode in self.modes:
+            if mode not in MODES:
+                raise InputError("--mode", f"expected one of {', '.join(MODES)}, got '{mode}'")
+        if self.size < 64 or self.size % 16:
+            raise InputError("--size", f"expected a multiple of 16 of at least 64, got {self.size}")
+        if self.out is None and self.frames_dir is None:
+            raise InputError("--out", "give an output video (or --frames-dir for PNG frames)")
+        if self.out is not None and Path(self.out).suffix.lower() != ".mp4":
+            raise InputError("--out", f"expected a .mp4 file name, got '{self.out}'")
+        if self.fps <= 0 or self.turntable < 0:
+            raise InputError("--fps/--turntable", "expected positive numbers")
+
+
+def scale_run_for(outfit: str | None, scale_run: str | None) -> Path:
+    """The SCALE run folder to use: ``scale_run``, else the shipped model of ``outfit``."""
+    if scale_run:
+        return Path(scale_run)
+    shipped = sorted(p.name for p in MODELS.iterdir() if (p / "model.safetensors").exists()
+                     and p.name != "renderer") if MODELS.exists() else []
+    if outfit not in shipped:
+        raise InputError("--outfit", f"no shipped model for '{outfit}': shipped: {', '.join(shipped) or 'none'}")
+    return MODELS / outfit
+
+
+def renderer_run_for(renderer_run: str | None) -> Path:
+    run = Path(renderer_run) if renderer_run else SHIPPED_RENDERER
+    if not (run / "model.safetensors").exists() and not (run / "checkpoint.safetensors").exists():
+        raise InputError(run, "no renderer weights here (train one with scale-render train-renderer)")
+    return run
+
+
+def ground_offset(body, poses: np.ndarray, trans: np.ndarray, samples: int = 64) -> float:
+    """The height to add so that the lowest body point over ``samples`` spread frames is at z = 0."""
+    pick = np.unique(np.linspace(0, len(poses) - 1, min(samples, len(poses))).round().astype(int))
+    lowest = float(body.pose_numpy(poses[pick], trans[pick]).vertices[..., 2].min())
+    return -lowest
+
+
+def smoothed_targets(trans: np.ndarray, fps: float, seconds: float = 1.0) -> np.ndarray:
+    """Camera aim points F×3: the pelvis, box-filtered over ``seconds`` (so the camera does not shake)."""
+    width = max(1, int(round(seconds * fps)))
+    padded = np.pad(trans, ((width, width), (0, 0)), mode="edge")
+    kernel = np.ones(2 * width + 1) / (2 * width + 1)
+    return np.stack([np.convolve(padded[:, i], kernel, mode="valid") for i in range(3)], axis=-1)
+
+
+def body_camera(aim: np.ndarray, size: int, azimuth: float, elevation: float, fov_y_degrees: float = 30.0):
+    """A camera on a standing body at the aim point's x, y: a 2.2 m tall view, from ``azimuth``."""
+    from smplpix.camera import orbit_camera
+
+    center = torch.tensor([aim[0], aim[1], 0.92], dtype=torch.float32)
+    distance = FRAMED_HALF_HEIGHT / math.tan(math.radians(fov_y_degrees) / 2)
+    return orbit_camera(center, distance, size, size, azimuth, elevation, fov_y_degrees)
+
+
+def lambert(normals: torch.Tensor, albedo: torch.Tensor, camera) -> torch.Tensor:
+    from scale_render.viz import shade_lambert
+
+    return shade_lambert(normals, albedo, camera)
+
+
+class FramePainter:
+    """Turns one posed, dressed frame into the image of each mode (H×W×3 float in [0, 1])."""
+
+    def __init__(self, config: RenderConfig, body, rasteriser, timings: dict[str, float]):
+        from scale_render.infer import patch_palette
+        from scale_render.train import load_trained
+
+        self.config = config
+        self.body = body
+        self.rasteriser = rasteriser
+        self.timings = timings
+        self.model, self.scale_config, self.layout = load_trained(scale_run_for(config.outfit, config.scale_run), body,
+                                                                  config.device)
+        self.palette = patch_palette(self.model.num_patches)
+        self.network = None
+        if "neural" in config.modes:
+            from smplpix.train import load_renderer
+
+            self.network, self.renderer_config = load_renderer(renderer_run_for(config.renderer_run), config.device)
+            self.network = self.network.to(memory_format=torch.channels_last)
+        # neural: the 1-pixel point density the renderer was trained for, at this size; the splat
+        # modes decode the training grid and size their splats from its spacing instead
+        side = max(2, round(4 * config.size / 256))
+        self.per_patch = side * side if "neural" in config.modes else self.model.config.patch_points
+        self.body_samples = None
+        self.point_radius: float | None = None  # from the first frame's point spacing, then fixed (no flicker)
+
+    def _time(self, stage: str, started: float) -> float:
+        now = time.perf_counter()
+        self.timings[stage] = self.timings.get(stage, 0.0) + now - started
+        return now
+
+    def paint(self, pose: np.ndarray, trans: np.ndarray, camera) -> dict[str, torch.Tensor]:
+        from scale_render.infer import dress
+        from smplpix.unet import network_input
+
+        started = time.perf_counter()
+        modes = self.config.modes
+        images: dict[str, torch.Tensor] = {}
+        needs_scale = any(m != "body" for m in modes)
+        dressed = None
+        if needs_scale:
+            dressed = dress(self.model, self.layout, self.body, pose[None], trans[None], per_patch=self.per_patch,
+                            frame_mode=self.scale_config.model.frame_mode)
+            started = self._time("scale", started)
+            points = dressed.points[0]
+            if self.point_radius is None:
+                from scale_render.neural import median_spacing
+
+                self.point_radius = 1.2 * median_spacing(points.numpy())
+            normals = dressed.normals[0] if dressed.normals is not None else None
+            colors = dressed.colors[0] if dressed.colors is not None else torch.full_like(points, 0.7)
+        for mode in modes:
+            if mode == "body":
+                posed_vertices = self.body.pose_numpy(pose[None], trans[None]).vertices[0]
+                started = self._time("body", started)
+                pts, cols = self._body_points(posed_vertices, camera)
+                images[mode] = self.rasteriser.rasterise(pts, cols, camera, radius_m=BODY_SPLAT_RADIUS).rgb
+                started = self._time("raster", started)
+            elif mode == "neural":
+                splat = self.rasteriser.rasterise(points, colors, camera, 1.0)
+                started = self._time("raster", started)
+                c = self.renderer_config.network
+                x = network_input(splat.rgb[None], splat.depth[None], splat.mask[None], c.use_mask, c.prefill)
+                with torch.no_grad():
+                    out = self.network(x.to(self.config.device).contiguous(memory_format=torch.channels_last))
+                images[mode] = out[0].permute(1, 2, 0).float().cpu()
+                started = self._time("network", started)
+            elif mode == "mesh":
+                images[mode] = self._mesh_image(points, normals, colors, camera)
+                started = self._time("raster", started)
+            else:
+                if mode == "points":
+                    cols = colors
+                elif mode == "normals":
+                    if normals is None:
+                        raise InputError("--mode normals", "this SCALE model predicts no normals")
+                    cols = ((normals @ camera.R.T) * torch.tensor([1.0, -1.0, -1.0]) + 1) / 2
+                else:
+                    cols = self.palette[dressed.patch_index]
+                images[mode] = self.rasteriser.rasterise(points, cols, camera, radius_m=self.point_radius).rgb
+                started = self._time("raster", started)
+        return images
+
+    def _body_points(self, vertices: torch.Tensor, camera) -> tuple[torch.Tensor, torch.Tensor]:
+        from scale_render.geometry import face_normals, sample_surface
+        from scale_render.viz import SKIN
+
+        faces = self.body.surface_faces
+        if self.body_samples is None:  # the same surface samples every frame: no flicker
+            self.body_samples = sample_surface(self.body.rest_vertices, faces, 60_000, torch.Generator().manual_seed(0))
+        face_ids, bary = self.body_samples
+        points = (bary[..., None] * vertices[faces[face_ids]]).sum(1)
+        return points, lambert(face_normals(vertices, faces)[face_ids], SKIN, camera)
+
+    def _mesh_image(self, points, normals, colors, camera) -> torch.Tensor:
+        from scale_render.geometry import face_normals, sample_surface
+        from scale_render.infer import poisson_mesh
+
+        if normals is None:
+            raise InputError("--mode mesh", "this SCALE model predicts no normals; Poisson meshing needs them")
+        mesh = poisson_mesh(points.numpy(), normals.numpy(), colors.numpy(), depth=7)
+        vertices = torch.as_tensor(np.asarray(mesh.vertices), dtype=torch.float32)
+        faces = torch.as_tensor(np.asarray(mesh.triangles), dtype=torch.long)
+        vertex_colors = torch.as_tensor(np.asarray(mesh.vertex_colors), dtype=torch.float32)
+        face_ids, bary = sample_surface(vertices, faces, 150_000, torch.Generator().manual_seed(0))
+        surface = (bary[..., None] * vertices[faces[face_ids]]).sum(1)
+        albedo = (bary[..., None] * vertex_colors[faces[face_ids]]).sum(1)
+        shaded = lambert(face_normals(vertices, faces)[face_ids], albedo, camera)
+        return self.rasteriser.rasterise(surface, shaded, camera, radius_m=BODY_SPLAT_RADIUS).rgb
+
+
+def to_uint8(image: torch.Tensor) -> np.ndarray:
+    return (image.clamp(0, 1) * 255 + 0.5).to(torch.uint8).numpy()
+
+
+def label(image: np.ndarray, text: str) -> np.ndarray:
+    """Write ``text`` in the top-left corner (for --grid)."""
+    from PIL import Image, ImageDraw
+
+    picture = Image.fromarray(image)
+    ImageDraw.Draw(picture).text((6, 4), text, fill=(235, 235, 235))
+    return np.asarray(picture)
+
+
+class VideoWriter:
+    """H.264 MP4 through imageio-ffmpeg into a temporary file, renamed into place by :meth:`close`."""
+
+    def __init__(self, path: Path, fps: float):
+        import imageio.v2 as imageio
+
+        self.path = path
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.tmp = path.with_name(f".{path.stem}.partial{path.suffix}")
+        self.writer = imageio.get_writer(str(self.tmp), format="FFMPEG", mode="I", fps=fps, codec="libx264",
+                                         quality=8, pixelformat="yuv420p", macro_block_size=16,
+                                         ffmpeg_log_level="error")
+
+    def append(self, frame: np.ndarray) -> None:
+        self.writer.append_data(frame)
+
+    def close(self) -> None:
+        self.writer.close()
+        os.replace(self.tmp, self.path)
+
+    def abort(self) -> None:
+        try:
+            self.writer.close()
+        finally:
+            self.tmp.unlink(missing_ok=True)
+
+
+def render_motion(config: RenderConfig, progress: bool = True, body=None) -> dict:
+    """Render ``config.motion``; returns frames, seconds, fps and the time share of each stage."""
+    from PIL import Image
+    from tqdm import tqdm
+
+    from scale_render.body import load_body
+    from scale_render.motion import load_motion
+    from smplpix.raster_select import make_rasteriser
+    from smplpix.runs import atomic_write
+
+    body = body or load_body("anny")
+    motion = load_motion(config.motion, fps=config.fps)
+    start, stop = config.frames or (0, motion.num_frames)
+    if not (0 <= start < stop <= motion.num_frames):
+        raise InputError("--frames", f"expected START:END within 0:{motion.num_frames} (at {config.fps:g} fps), "
+                                     f"got {start}:{stop}")
+    poses, trans = motion.poses[start:stop], motion.trans[start:stop].copy()
+    trans[:, 2] += ground_offset(body, poses, trans)
+    aims = smoothed_targets(trans, config.fps)
+    timings: dict[str, float] = {s: 0.0 for s in STAGES}
+    frames_dir = Path(config.frames_dir) if config.frames_dir else None
+    writer = VideoWriter(Path(config.out), config.fps) if config.out else None
+    began = time.perf_counter()
+    try:
+        with make_rasteriser(config.raster) as rasteriser:
+            painter = FramePainter(config, body, rasteriser, timings)
+            bar = tqdm(range(stop - start), desc=f"render {Path(config.motion).name}", unit="frame",
+                       disable=not progress, dynamic_ncols=True)
+            for i in bar:
+                azimuth = 360.0 * (i / config.fps) / config.turntable if config.turntable else 0.0
+                camera = body_camera(aims[i], config.size, azimuth, config.elevation)
+                images = painter.paint(poses[i], trans[i], camera)
+                started = time.perf_counter()
+                tiles = [to_uint8(images[m]) for m in config.modes]
+                if len(tiles) > 1:
+                    tiles = [label(t, m) for t, m in zip(tiles, config.modes)]
+                frame = np.concatenate(tiles, axis=1)
+                if writer:
+                    writer.append(frame)
+                if frames_dir:
+                    atomic_write(frames_dir / f"frame_{start + i:05d}.png",
+                                 lambda tmp, f=frame: Image.fromarray(f).save(tmp, format="PNG"))
+                timings["encode"] += time.perf_counter() - started
+        if writer:
+            writer.close()
+    except BaseException:
+        if writer:
+            writer.abort()
+        raise
+    seconds = time.perf_counter() - began
+    frames = stop - start
+    return {"frames": frames, "seconds": round(seconds, 2), "fps": round(frames / seconds, 3), "out": config.out,
+            "stages_ms": {k: round(1000 * v / frames, 2) for k, v in timings.items()},
+            "config": dataclasses.asdict(config)}
+

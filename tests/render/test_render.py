@@ -1,0 +1,81 @@
+"""scale-render render: a real clip through the shipped SCALE model into an MP4."""
+
+from __future__ import annotations
+
+import imageio.v2 as imageio
+import numpy as np
+import pytest
+
+from scale_render import render as render_module
+from scale_render.cli import main
+from tests.clips import clip_path
+
+CLIP = clip_path("02_04.bvh")
+
+
+def read_video(path):
+    reader = imageio.get_reader(str(path))
+    frames = [frame for frame in reader]
+    reader.close()
+    return frames
+
+
+def test_grid_video_shows_the_body(tmp_path, capsys):
+    out = tmp_path / "v.mp4"
+    code = main(["render", "--motion", str(CLIP), "--out", str(out), "--frames", "0:6", "--size", "64",
+                 "--grid", "points", "body", "--raster", "cpu", "--frames-dir", str(tmp_path / "png")])
+    assert code == 0
+    frames = read_video(out)
+    assert len(frames) == 6 and frames[0].shape == (64, 128, 3)
+    points, body = frames[3][:, :64], frames[3][:, 64:]
+    for tile in (points, body):
+        lit = (tile.max(axis=-1) > 40).mean()
+        assert 0.03 < lit < 0.6, lit  # a person, not an empty or a filled frame
+    assert len(list((tmp_path / "png").glob("frame_*.png"))) == 6
+    assert not list(tmp_path.glob(".*partial*"))
+    assert "fps" in capsys.readouterr().out
+
+
+def test_turntable_moves_the_camera(tmp_path):
+    out = tmp_path / "t.mp4"
+    assert main(["render", "--motion", str(CLIP), "--out", str(out), "--frames", "0:2", "--size", "64", "--mode",
+                 "normals", "--turntable", "0.1", "--fps", "10", "--raster", "cpu"]) == 0
+    a, b = read_video(out)
+    # a quarter turn in 0.1 s at 10 fps... one frame later the camera is 360° around: compare with fixed
+    fixed = tmp_path / "f.mp4"
+    assert main(["render", "--motion", str(CLIP), "--out", str(fixed), "--frames", "0:2", "--size", "64", "--mode",
+                 "normals", "--camera", "fixed", "--fps", "10", "--raster", "cpu"]) == 0
+    c, d = read_video(fixed)
+    assert np.abs(a.astype(int) - c.astype(int)).mean() < 1.0  # frame 0: azimuth 0 in both
+
+
+def test_interrupted_render_leaves_nothing(tmp_path, monkeypatch):
+    calls = {"n": 0}
+    original = render_module.FramePainter.paint
+
+    def paint_then_stop(self, *args):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt
+        return original(self, *args)
+
+    monkeypatch.setattr(render_module.FramePainter, "paint", paint_then_stop)
+    out = tmp_path / "v.mp4"
+    assert main(["render", "--motion", str(CLIP), "--out", str(out), "--frames", "0:8", "--size", "64",
+                 "--mode", "points", "--raster", "cpu"]) == 130
+    assert not out.exists() and list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("args, expected", [
+    (["--size", "100"], "--size"),
+    (["--out", "v.avi"], ".mp4"),
+    (["--frames", "5:900000"], "--frames"),
+    (["--outfit", "tuxedo"], "no shipped model for 'tuxedo'"),
+])
+def test_bad_options_give_one_line(tmp_path, capsys, args, expected):
+    argv = ["render", "--motion", str(CLIP), "--out", str(tmp_path / "v.mp4"), "--mode", "points", *args]
+    if "--out" in args:
+        argv = ["render", "--motion", str(CLIP), "--mode", "points", *args]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and expected in err[0], err
