@@ -216,3 +216,35 @@ def bench_render(threads: int | None = None, renderer_run: str | None = None) ->
               "reference": {"official_smplpix_ms_256": 210.0, "official_smplpix_ms_512": 1100.0}}
     result["network"]["speedup_512_vs_official_smplpix"] = round(1100.0 / result["network"]["ms_512"], 2)
     return result
+
+
+def bench_pipeline(frames: int = 24, threads: int | None = None, raster: str = "auto") -> dict:
+    """End-to-end ``render`` frames per second (points and neural modes at 256² and 512²) with
+    each stage's ms per frame, on the default clip, encoding to a temporary MP4."""
+    import tempfile
+    from pathlib import Path
+
+    from scale_render.assets import DEFAULT_MOTION
+    from scale_render.body import load_body
+    from scale_render.render import RenderConfig, render_motion
+
+    if threads:
+        torch.set_num_threads(threads)
+    body = load_body("anny")
+    result: dict = {"frames": frames, "threads": torch.get_num_threads(), "runs": {}}
+    with tempfile.TemporaryDirectory() as tmp:
+        for mode in ("points", "neural"):
+            for size in (256, 512):
+                # a short warm-up clip first: model loading and GL/oneDNN set-up are not per-frame costs
+                config = RenderConfig(motion=str(DEFAULT_MOTION), out=str(Path(tmp) / f"{mode}_{size}.mp4"),
+                                      modes=[mode], size=size, frames=(0, 2), raster=raster)
+                render_motion(config, progress=False, body=body)
+                config.frames = (100, 100 + frames)
+                run = render_motion(config, progress=False, body=body)
+                run.pop("kept")
+                run.pop("config")
+                result["runs"][f"{mode}_{size}"] = run
+                result[f"{mode}_fps_{size}"] = run["fps"]
+    result["stages_ms"] = result["runs"]["neural_256"]["stages_ms"]
+    result["targets"] = {"points_fps_512": 8.0, "neural_fps_256": 3.0, "neural_fps_512": 1.0}
+    return result

@@ -63,21 +63,31 @@ def cmd_preview(args) -> int:
 
 
 def cmd_demo(args) -> int:
+    import time
+
     from scale_render.assets import DEFAULT_MOTION
     from scale_render.body import load_body
-    from scale_render.motion import describe_motion, load_motion
-    from scale_render.uv.info import body_info_text
-    from scale_render.viz import motion_contact_sheet
+    from scale_render.render import DEFAULT_OUTFIT, RenderConfig, render_motion
+    from scale_render.viz import contact_sheet
 
+    began = time.perf_counter()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     body = load_body("anny")
-    print(body_info_text(body, 32, "native"))
-    motion = load_motion(DEFAULT_MOTION)
-    print(describe_motion(motion))
-    sheet_path = out / "motion_sheet.png"
-    _save_image_atomic(motion_contact_sheet(body, motion), sheet_path)
-    print(f"demo: wrote {sheet_path} (the posed body over 8 frames of {DEFAULT_MOTION.name})")
+    frames = _frame_range(args.frames)
+    common = dict(motion=str(DEFAULT_MOTION), outfit=DEFAULT_OUTFIT, frames=frames, raster=args.raster)
+    print(f"demo: the shipped '{DEFAULT_OUTFIT}' SCALE model and neural renderer on {DEFAULT_MOTION.name} "
+          "(CMU 131_01, start walk stop)")
+    neural = render_motion(RenderConfig(out=str(out / "neural_turntable.mp4"), modes=["neural"], size=args.size,
+                                        **common), body=body, keep=8)
+    points = render_motion(RenderConfig(out=str(out / "points.mp4"), modes=["points"], size=args.size, **common),
+                           body=body)
+    sheet = contact_sheet([image for _, image in neural["kept"]], [f"frame {i}" for i, _ in neural["kept"]],
+                          columns=4, title=f"scale-render demo: {DEFAULT_MOTION.name}, neural renderer")
+    _save_image_atomic(sheet, out / "contact_sheet.png")
+    print(f"demo: wrote {out / 'neural_turntable.mp4'} ({neural['frames']} frames, {neural['fps']} fps), "
+          f"{out / 'points.mp4'} ({points['fps']} fps) and {out / 'contact_sheet.png'} "
+          f"in {time.perf_counter() - began:.0f} s")
     return 0
 
 
@@ -242,6 +252,8 @@ def cmd_bench(args) -> int:
 
     if args.what == "render":
         return _bench_render(args)
+    if args.what == "pipeline":
+        return _bench_pipeline(args)
     from scale_render.bench import bench_scale
 
     result = bench_scale(threads=args.threads)
@@ -253,6 +265,24 @@ def cmd_bench(args) -> int:
     print(f"training step, batch {result['train_batch']}: {result['train_step_ms']} ms (forward {result['train_forward_ms']}, "
           f"backward {result['train_backward_ms']}, nearest neighbours {result['train_nn_ms']} = "
           f"{100 * result['nn_share']:.1f} %); official: 4,100 ms")
+    if args.json:
+        from smplpix.runs import atomic_write_text
+
+        atomic_write_text(Path(args.json), json.dumps(result, indent=2))
+    return 0
+
+
+def _bench_pipeline(args) -> int:
+    import json
+
+    from scale_render.bench import bench_pipeline
+
+    result = bench_pipeline(threads=args.threads)
+    for key, target in result["targets"].items():
+        print(f"{key}: {result[key]} (target ≥ {target})")
+    print(f"points_fps_256: {result['points_fps_256']}")
+    for name, run in result["runs"].items():
+        print(f"  {name}: " + ", ".join(f"{k} {v:.0f}" for k, v in run["stages_ms"].items()) + " ms per frame")
     if args.json:
         from smplpix.runs import atomic_write_text
 
@@ -304,6 +334,14 @@ def _save_image_atomic(image, path: Path) -> None:
     from smplpix.runs import atomic_write
 
     atomic_write(path, lambda tmp: image.save(tmp, format=(path.suffix.lstrip(".") or "png").upper().replace("JPG", "JPEG")))
+
+
+def _add_plugin_commands(sub) -> None:
+    """Subcommands other packages register under the ``scale_render.commands`` entry point (the viewer's ``view``)."""
+    from importlib.metadata import entry_points
+
+    for entry in entry_points(group="scale_render.commands"):
+        entry.load()(sub)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -448,7 +486,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_eval_renderer)
 
     p = sub.add_parser("bench", help="speed figures against this machine's FLOP floor")
-    p.add_argument("what", choices=["scale", "render"], help="what to benchmark")
+    p.add_argument("what", choices=["scale", "render", "pipeline"], help="what to benchmark")
     p.add_argument("--renderer-run", help="bench render: time this renderer run's network (default: the default size)")
     p.add_argument("--json", help="also write the numbers here")
     p.add_argument("--threads", type=int, help="torch threads (default: all cores)")
@@ -470,8 +508,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="sampling and split seed")
     p.set_defaults(func=cmd_prepare)
 
-    p = sub.add_parser("demo", help="the demo on the embedded defaults")
+    _add_plugin_commands(sub)
+
+    p = sub.add_parser("demo", help="the demo on the embedded defaults: a neural turntable video, a points video, "
+                                    "a contact sheet", formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--out", default="out/demo", help="output folder")
+    p.add_argument("--size", type=int, default=384, help="video size in pixels")
+    p.add_argument("--frames", help="START:END frame range at 30 fps (default: the whole clip)")
+    p.add_argument("--raster", default="auto", choices=["auto", "gl", "cpu"], help="point rasteriser")
     p.set_defaults(func=cmd_demo)
     return parser
 

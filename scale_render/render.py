@@ -281,8 +281,11 @@ class VideoWriter:
             self.tmp.unlink(missing_ok=True)
 
 
-def render_motion(config: RenderConfig, progress: bool = True, body=None) -> dict:
-    """Render ``config.motion``; returns frames, seconds, fps and the time share of each stage."""
+def render_motion(config: RenderConfig, progress: bool = True, body=None, keep: int = 0) -> dict:
+    """Render ``config.motion``; returns frames, seconds, fps and the time of each stage per frame.
+
+    With ``keep`` = N, the result also holds N evenly spread frames (``kept``: (index, H×W×3 uint8)).
+    """
     from PIL import Image
     from tqdm import tqdm
 
@@ -303,6 +306,8 @@ def render_motion(config: RenderConfig, progress: bool = True, body=None) -> dic
     timings: dict[str, float] = {s: 0.0 for s in STAGES}
     frames_dir = Path(config.frames_dir) if config.frames_dir else None
     writer = VideoWriter(Path(config.out), config.fps) if config.out else None
+    kept_at = set(np.linspace(0, stop - start - 1, keep).round().astype(int).tolist()) if keep else set()
+    kept: list[tuple[int, np.ndarray]] = []
     began = time.perf_counter()
     try:
         with make_rasteriser(config.raster) as rasteriser:
@@ -318,6 +323,8 @@ def render_motion(config: RenderConfig, progress: bool = True, body=None) -> dic
                 if len(tiles) > 1:
                     tiles = [label(t, m) for t, m in zip(tiles, config.modes)]
                 frame = np.concatenate(tiles, axis=1)
+                if i in kept_at:
+                    kept.append((start + i, frame))
                 if writer:
                     writer.append(frame)
                 if frames_dir:
@@ -334,5 +341,5 @@ def render_motion(config: RenderConfig, progress: bool = True, body=None) -> dic
     frames = stop - start
     return {"frames": frames, "seconds": round(seconds, 2), "fps": round(frames / seconds, 3), "out": config.out,
             "stages_ms": {k: round(1000 * v / frames, 2) for k, v in timings.items()},
-            "config": dataclasses.asdict(config)}
+            "config": dataclasses.asdict(config), "kept": kept}
 

@@ -1,0 +1,297 @@
+"""``scale-render view``: a window that plays a motion through SCALE and the renderer.
+
+Each frame is painted by the same :class:`scale_render.render.FramePainter` as ``render`` (GL
+rasteriser borrowed from the window's own context), shown as a texture with a text overlay.
+
+Mouse: left-drag orbits, right-drag pans, wheel zooms, a click near a joint selects it.
+Keys (H shows them on screen): Space play/pause · ←/→ one frame · [ ] speed ÷2/×2 ·
+1–5 mode (points, normals, patches, neural, body) · J/K next/previous joint · Q/A, W/S, E/D
+rotate the selected joint about its x, y, z · R reset the pose · P screenshot · Esc quit.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+MODE_KEYS = ("points", "normals", "patches", "neural", "body")
+JOINT_NAMES = ("pelvis", "left hip", "right hip", "spine 1", "left knee", "right knee", "spine 2", "left ankle",
+               "right ankle", "spine 3", "left foot", "right foot", "neck", "left collar", "right collar", "head",
+               "left shoulder", "right shoulder", "left elbow", "right elbow", "left wrist", "right wrist",
+               "left hand", "right hand")
+HELP = ("Space play/pause   <- -> step   [ ] speed   1-5 mode   drag orbit   right-drag pan   wheel zoom",
+        "click/J/K pick joint   Q/A W/S E/D rotate it   R reset pose   P screenshot   H help   Esc quit")
+NEURAL_MAX_SIZE = 256
+"""Neural mode paints at most this size and is scaled up, to stay interactive on a CPU."""
+ROTATE_STEP = math.radians(10)
+
+
+@dataclass
+class ViewerOptions:
+    """What the window shows (``scale-render view`` options)."""
+
+    motion: str
+    outfit: str = "blazerlong"
+    scale_run: str | None = None
+    renderer_run: str | None = None
+    mode: str = "points"
+    size: int = 512
+    fps: float = 30.0
+    screenshot_dir: str = "."
+    window: str = "pyglet"
+
+
+@dataclass
+class ViewState:
+    """Everything the keys and the mouse change."""
+
+    frame: float = 0.0
+    playing: bool = True
+    speed: float = 1.0
+    mode: str = "points"
+    azimuth: float = 20.0
+    elevation: float = 8.0
+    zoom: float = 1.0
+    pan: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    joint: int = 18
+    pose_offsets: np.ndarray = field(default_factory=lambda: np.zeros((24, 3)))
+    show_help: bool = True
+
+
+def display_problem() -> str | None:
+    """Why no window can open here, or None."""
+    if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        return ("no display (DISPLAY is not set): run it in a desktop session, or headless with "
+                "xvfb-run -a scale-render view ...")
+    return None
+
+
+def rotate_joint(pose: np.ndarray, offset: np.ndarray) -> np.ndarray:
+    """Apply a hand-set axis-angle offset (24×3) on top of a motion pose (24×3): R = R_offset · R_pose."""
+    from scale_render.rotations import rotmat_to_rotvec, rotvec_to_rotmat
+
+    if not offset.any():
+        return pose
+    rotation = rotvec_to_rotmat(torch.as_tensor(offset, dtype=torch.float32)) @ \
+        rotvec_to_rotmat(torch.as_tensor(pose, dtype=torch.float32))
+    return rotmat_to_rotvec(rotation).numpy()
+
+
+def overlay(image: np.ndarray, lines: list[str]) -> np.ndarray:
+    """Text lines over the top-left of an H×W×3 uint8 image (a dark band behind them)."""
+    from PIL import Image, ImageDraw
+
+    picture = Image.fromarray(image)
+    draw = ImageDraw.Draw(picture)
+    height = 14 * len(lines) + 6
+    draw.rectangle((0, 0, picture.width, height), fill=(20, 20, 24))
+    for i, line in enumerate(lines):
+        draw.text((6, 3 + 14 * i), line, fill=(230, 230, 230))
+    return np.asarray(picture)
+
+
+def run_viewer(options: ViewerOptions) -> int:
+    """Open the window (blocks until it is closed)."""
+    import moderngl
+    import moderngl_window as mglw
+
+    from scale_render.body import load_body
+    from scale_render.motion import load_motion
+    from scale_render.render import RenderConfig, body_camera, ground_offset, smoothed_targets
+
+    motion = load_motion(options.motion, fps=options.fps)
+    body = load_body("anny")
+    trans = motion.trans.copy()
+    trans[:, 2] += ground_offset(body, motion.poses, trans)
+    aims = smoothed_targets(trans, options.fps)
+
+    class Viewer(mglw.WindowConfig):
+        gl_version = (3, 3)
+        title = f"scale-render view — {Path(options.motion).name}"
+        window_size = (options.size, options.size)
+        aspect_ratio = None
+        vsync = False
+        resizable = False
+
+        def __init__(self, **kwargs):
+            super().__init__(**kwargs)
+            from scale_render.render import FramePainter
+            from smplpix.raster_gl import GLPointRasteriser
+
+            self.state = ViewState(mode=options.mode)
+            self.rasteriser = GLPointRasteriser(self.ctx)
+            self.painters: dict[str, FramePainter] = {}
+            self.timings: dict[str, float] = {}
+            self.texture = self.ctx.texture((options.size, options.size), 3)
+            self.texture.filter = (moderngl.LINEAR, moderngl.LINEAR)
+            self.program = self.ctx.program(vertex_shader=QUAD_VERTEX, fragment_shader=QUAD_FRAGMENT)
+            quad = np.array([-1, -1, 0, 1, 1, -1, 1, 1, -1, 1, 0, 0, 1, 1, 1, 0], dtype="f4")
+            self.quad = self.ctx.vertex_array(self.program, [(self.ctx.buffer(quad.tobytes()), "2f 2f",
+                                                              "in_position", "in_uv")])
+            self.last_image: np.ndarray | None = None
+            self.last_camera = None
+            self.last_joints: torch.Tensor | None = None
+            self.paint_ms = 0.0
+
+        def painter(self, mode: str) -> FramePainter:
+            from scale_render.render import FramePainter
+
+            if mode not in self.painters:
+                size = min(options.size, NEURAL_MAX_SIZE) if mode == "neural" else options.size
+                config = RenderConfig(motion=options.motion, out=None, frames_dir=".", outfit=options.outfit,
+                                      scale_run=options.scale_run, renderer_run=options.renderer_run, modes=[mode],
+                                      size=size, fps=options.fps)
+                self.painters[mode] = FramePainter(config, body, self.rasteriser, self.timings)
+            return self.painters[mode]
+
+        def camera(self, size: int):
+            s = self.state
+            index = int(s.frame) % motion.num_frames
+            aim = aims[index].copy()
+            camera = body_camera(aim, size, s.azimuth, s.elevation)
+            # zoom and pan move the camera along its own axes
+            camera.t = camera.t + torch.tensor([s.pan[0], s.pan[1], 0.0], dtype=torch.float32)
+            camera.t[2] = camera.t[2] * s.zoom
+            return camera
+
+        def on_render(self, time_now: float, frame_time: float) -> None:
+            s = self.state
+            if s.playing:
+                s.frame = (s.frame + s.speed * frame_time * options.fps) % motion.num_frames
+            index = int(s.frame) % motion.num_frames
+            painter = self.painter(s.mode)
+            size = painter.config.size
+            camera = self.camera(size)
+            pose = rotate_joint(motion.poses[index], s.pose_offsets)
+            started = time.perf_counter()
+            try:
+                image = painter.paint(pose, trans[index], camera)[s.mode]
+            except Exception as err:  # e.g. no shipped renderer: say so on screen, keep the window
+                image = torch.zeros(size, size, 3)
+                self.error = str(err)
+            else:
+                self.error = None
+            self.paint_ms = 1000 * (time.perf_counter() - started)
+            self.last_camera = camera
+            self.last_joints = body.pose_numpy(pose[None], trans[index][None]).joints[0]
+            frame = (image.clamp(0, 1) * 255 + 0.5).to(torch.uint8).numpy()
+            if size != options.size:
+                from PIL import Image
+
+                frame = np.asarray(Image.fromarray(frame).resize((options.size, options.size), Image.BILINEAR))
+            frame = self.decorate(frame, index)
+            self.last_image = frame
+            self.ctx.screen.use()
+            self.ctx.clear(0.0, 0.0, 0.0)
+            self.texture.write(np.ascontiguousarray(frame).tobytes())
+            self.texture.use(0)
+            self.quad.render(moderngl.TRIANGLE_STRIP)
+
+        def decorate(self, frame: np.ndarray, index: int) -> np.ndarray:
+            s = self.state
+            lines = [f"{s.mode}  frame {index}/{motion.num_frames}  x{s.speed:g}  {'playing' if s.playing else 'paused'}"
+                     f"  {self.paint_ms:.0f} ms  joint: {JOINT_NAMES[s.joint]}"]
+            if getattr(self, "error", None):
+                lines.append(f"error: {self.error}"[:110])
+            if s.show_help:
+                lines += list(HELP)
+            return overlay(frame, lines)
+
+        def on_key_event(self, key, action, modifiers) -> None:
+            keys = self.wnd.keys
+            if action != keys.ACTION_PRESS:
+                return
+            s = self.state
+            numbers = [keys.NUMBER_1, keys.NUMBER_2, keys.NUMBER_3, keys.NUMBER_4, keys.NUMBER_5]
+            if key == keys.SPACE:
+                s.playing = not s.playing
+            elif key == keys.RIGHT:
+                s.playing, s.frame = False, (int(s.frame) + 1) % motion.num_frames
+            elif key == keys.LEFT:
+                s.playing, s.frame = False, (int(s.frame) - 1) % motion.num_frames
+            elif key == keys.RIGHT_BRACKET:
+                s.speed = min(8.0, s.speed * 2)
+            elif key == keys.LEFT_BRACKET:
+                s.speed = max(0.125, s.speed / 2)
+            elif key in numbers:
+                s.mode = MODE_KEYS[numbers.index(key)]
+            elif key == keys.J:
+                s.joint = (s.joint + 1) % 24
+            elif key == keys.K:
+                s.joint = (s.joint - 1) % 24
+            elif key == keys.R:
+                s.pose_offsets[:] = 0
+            elif key == keys.H:
+                s.show_help = not s.show_help
+            elif key == keys.P:
+                self.screenshot()
+            else:
+                axes = {keys.Q: (0, 1), keys.A: (0, -1), keys.W: (1, 1), keys.S: (1, -1), keys.E: (2, 1), keys.D: (2, -1)}
+                if key in axes:
+                    axis, sign = axes[key]
+                    s.pose_offsets[s.joint, axis] += sign * ROTATE_STEP
+
+        def screenshot(self) -> None:
+            from PIL import Image
+
+            from smplpix.runs import atomic_write
+
+            if self.last_image is None:
+                return
+            folder = Path(options.screenshot_dir)
+            existing = len(list(folder.glob("scale_render_view_*.png"))) if folder.exists() else 0
+            path = folder / f"scale_render_view_{existing:03d}.png"
+            image = self.last_image
+            atomic_write(path, lambda tmp: Image.fromarray(image).save(tmp, format="PNG"))
+            print(f"view: screenshot {path}", flush=True)
+
+        def on_mouse_drag_event(self, x, y, dx, dy) -> None:
+            buttons = self.wnd.mouse_states
+            if buttons.right:
+                self.state.pan += np.array([dx, dy]) * 0.004
+            else:
+                self.state.azimuth = (self.state.azimuth - 0.4 * dx) % 360
+                self.state.elevation = float(np.clip(self.state.elevation + 0.3 * dy, -60, 80))
+
+        def on_mouse_scroll_event(self, x_offset, y_offset) -> None:
+            self.state.zoom = float(np.clip(self.state.zoom * (0.9 ** y_offset), 0.3, 3.0))
+
+        def on_mouse_press_event(self, x, y, button) -> None:
+            if button != 1 or self.last_camera is None or self.last_joints is None:
+                return
+            scale = self.last_camera.width / options.size
+            uv, depth = self.last_camera.project(self.last_joints)
+            distance = ((uv - torch.tensor([x * scale, y * scale])) ** 2).sum(-1).sqrt()
+            distance[depth <= 0] = float("inf")
+            nearest = int(distance.argmin())
+            if float(distance[nearest]) < 25 * scale:
+                self.state.joint = nearest
+
+        def on_close(self) -> None:
+            self.rasteriser.release()
+
+    mglw.run_window_config(Viewer, args=["--window", options.window])
+    return 0
+
+
+QUAD_VERTEX = """
+#version 330
+in vec2 in_position;
+in vec2 in_uv;
+out vec2 uv;
+void main() { gl_Position = vec4(in_position, 0.0, 1.0); uv = in_uv; }
+"""
+QUAD_FRAGMENT = """
+#version 330
+uniform sampler2D image;
+in vec2 uv;
+out vec4 color;
+void main() { color = vec4(texture(image, uv).rgb, 1.0); }
+"""

@@ -1,0 +1,45 @@
+"""The ``view`` subcommand, registered with ``scale-render`` through the ``scale_render.commands``
+entry point (so the CLI never imports the viewer by name: imports stay one-way)."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register(sub) -> None:
+    """Add ``view`` to the CLI's subparsers."""
+    from scale_render.render import DEFAULT_OUTFIT
+    from viewer.app import MODE_KEYS
+
+    p = sub.add_parser("view", help="a window: play a motion, orbit, switch modes, pose joints by hand",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+                       description=__import__("viewer.app", fromlist=["x"]).__doc__)
+    p.add_argument("--motion", help="motion file (default: the shipped CMU 131_01 clip)")
+    p.add_argument("--outfit", default=DEFAULT_OUTFIT, help="shipped SCALE model to use")
+    p.add_argument("--scale-run", help="a SCALE run folder instead of a shipped outfit")
+    p.add_argument("--renderer-run", help="a renderer run folder (default: the shipped renderer)")
+    p.add_argument("--mode", default="points", choices=MODE_KEYS, help="mode at start")
+    p.add_argument("--size", type=int, default=512, help="window side in pixels")
+    p.add_argument("--fps", type=float, default=30.0, help="playback rate of the motion")
+    p.add_argument("--screenshot-dir", default=".", help="where P saves screenshots")
+    p.add_argument("--window", default="pyglet", choices=["pyglet", "glfw"], help="window backend")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    import sys
+
+    from scale_render.assets import DEFAULT_MOTION
+    from scale_render.errors import InputError
+    from viewer.app import ViewerOptions, display_problem, run_viewer
+
+    problem = display_problem()
+    if problem:
+        print(f"scale-render view: {problem}", file=sys.stderr)
+        return 2
+    if args.size < 64 or args.size % 16:
+        raise InputError("--size", f"expected a multiple of 16 of at least 64, got {args.size}")
+    return run_viewer(ViewerOptions(motion=args.motion or str(DEFAULT_MOTION), outfit=args.outfit,
+                                    scale_run=args.scale_run, renderer_run=args.renderer_run, mode=args.mode,
+                                    size=args.size, fps=args.fps, screenshot_dir=args.screenshot_dir,
+                                    window=args.window))
