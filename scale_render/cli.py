@@ -521,7 +521,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from smplpix.runs import keep_freed_memory
+
     args = build_parser().parse_args(argv)
+    keep_freed_memory()  # every command allocates large activations: keep freed memory mapped
     try:
         return args.func(args)
     except InputError as err:

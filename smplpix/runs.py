@@ -207,7 +207,7 @@ class LoopState:
 def run_epochs(*, model: torch.nn.Module, optimizer: torch.optim.Optimizer, out: Path, config: Any, num_items: int,
                epochs: int, batch_size: int, micro_batches: int, seed: int, checkpoint_minutes: float,
                dist_info: Distributed, state: LoopState, step_losses, postfix, desc: str, progress: bool = True,
-               stop_after_steps: int | None = None) -> dict:
+               stop_after_steps: int | None = None, max_minutes: float = 0.0) -> dict:
     """The training loop both trainers share: seeded epochs, global batches split over processes
     and micro-batches, a CSV log, a progress bar, atomic checkpoints (at each epoch end, every
     ``checkpoint_minutes`` and when stopping early) and the final ``model.safetensors``.
@@ -217,6 +217,8 @@ def run_epochs(*, model: torch.nn.Module, optimizer: torch.optim.Optimizer, out:
             one micro-batch of item indices; the loop backpropagates ``total / micro_batches``.
         postfix: ``{name: mean term} -> dict`` shown on the progress bar.
         state: where to start (from the checkpoint when resuming).
+        max_minutes: a training-time budget (0: none). When this call has trained that long the
+            run ends as if its epochs were done (final weights written), for equal-time comparisons.
     Returns:
         the last step's summary row.
     """
@@ -234,6 +236,7 @@ def run_epochs(*, model: torch.nn.Module, optimizer: torch.optim.Optimizer, out:
     bar = tqdm(total=epochs * per_epoch, initial=state.epoch * per_epoch + state.step_in_epoch, unit="step",
                desc=desc, disable=not (progress and dist_info.is_main), dynamic_ncols=True)
     global_step = state.global_step
+    began = time.monotonic()
 
     def save(path: Path, with_optimizer: bool, epoch: int, step_in_epoch: int) -> None:
         save_checkpoint(path, model, optimizer if with_optimizer else None,
@@ -267,10 +270,15 @@ def run_epochs(*, model: torch.nn.Module, optimizer: torch.optim.Optimizer, out:
                 finished_epoch = step + 1 == per_epoch
                 due = checkpoint_minutes > 0 and time.monotonic() - last_save > 60 * checkpoint_minutes
                 stopping = stop_after_steps is not None and steps_done >= stop_after_steps
-                if dist_info.is_main and (finished_epoch or due or stopping):
+                out_of_time = max_minutes > 0 and time.monotonic() - began > 60 * max_minutes
+                if dist_info.is_main and (finished_epoch or due or stopping or out_of_time):
                     save(checkpoint, True, *((epoch + 1, 0) if finished_epoch else (epoch, step + 1)))
                     last_save = time.monotonic()
                 if stopping:
+                    break
+                if out_of_time:
+                    if dist_info.is_main:
+                        save(out / "model.safetensors", False, epoch, step + 1)
                     break
             else:
                 continue

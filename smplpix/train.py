@@ -35,6 +35,7 @@ class RendererTrainConfig:
         augment: random flips and brightness gains. seed: order, initialisation, augmentation.
         device: cpu or cuda. checkpoint_minutes: also checkpoint mid-epoch this often.
         threads: torch CPU threads (0 = all cores).
+        max_minutes: training-time budget of one call (0: none; for equal-time comparisons).
     """
 
     pairs: str = ""
@@ -50,6 +51,7 @@ class RendererTrainConfig:
     device: str = "cpu"
     checkpoint_minutes: float = 5.0
     threads: int = 0
+    max_minutes: float = 0.0
 
 
 def renderer_config_from_dict(values: dict) -> RendererTrainConfig:
@@ -111,7 +113,7 @@ def train_renderer(config: RendererTrainConfig, resume: bool = False, progress: 
                       epochs=config.epochs, batch_size=config.batch_size, micro_batches=config.micro_batches,
                       seed=config.seed, checkpoint_minutes=config.checkpoint_minutes, dist_info=dist_info,
                       state=state, step_losses=step_losses, postfix=postfix, desc="train renderer",
-                      progress=progress, stop_after_steps=stop_after_steps)
+                      progress=progress, stop_after_steps=stop_after_steps, max_minutes=config.max_minutes)
 
 
 def load_renderer(run: str | Path, device: str = "cpu") -> tuple[RendererUNet, RendererTrainConfig]:
