@@ -208,15 +208,30 @@ def cmd_eval_renderer(args) -> int:
     return 0
 
 
-def cmd_render(args) -> int:
-    from scale_render.render import RenderConfig, render_motion
+def _render_config(args, motion: str, out: str | None):
+    from scale_render.render import RenderConfig
 
-    modes = args.grid or [args.mode]
-    turntable = 0.0 if args.camera == "fixed" else args.turntable
-    config = RenderConfig(motion=args.motion, out=args.out, outfit=args.outfit, scale_run=args.scale_run,
-                          renderer_run=args.renderer_run, modes=modes, size=args.size, fps=args.fps,
-                          turntable=turntable, frames=_frame_range(args.frames), raster=args.raster,
-                          frames_dir=args.frames_dir, device=args.device)
+    return RenderConfig(motion=motion, out=out, outfit=args.outfit, scale_run=args.scale_run,
+                        renderer_run=args.renderer_run, modes=args.grid or [args.mode], size=args.size, fps=args.fps,
+                        turntable=0.0 if args.camera == "fixed" else args.turntable,
+                        frames=_frame_range(getattr(args, "frames", None)), raster=args.raster,
+                        frames_dir=getattr(args, "frames_dir", None), device=args.device)
+
+
+def cmd_render_batch(args) -> int:
+    from scale_render.render import render_batch
+
+    base = _render_config(args, motion="", out=str(Path(args.out) / "placeholder.mp4"))
+    result = render_batch(args.motions, args.out, base)
+    print(f"render-batch (rank {result['rank']} of {result['world_size']}): rendered {len(result['rendered'])}, "
+          f"already done {len(result['skipped'])}, failed {len(result['failed'])} → {args.out}")
+    return 1 if result["failed"] else 0
+
+
+def cmd_render(args) -> int:
+    from scale_render.render import render_motion
+
+    config = _render_config(args, args.motion, args.out)
     result = render_motion(config)
     where = config.out or config.frames_dir
     stages = ", ".join(f"{k} {v:.0f}" for k, v in result["stages_ms"].items())
@@ -344,6 +359,22 @@ def _add_plugin_commands(sub) -> None:
         entry.load()(sub)
 
 
+def _add_render_options(p) -> None:
+    from scale_render.render import DEFAULT_OUTFIT, MODES
+
+    p.add_argument("--outfit", default=DEFAULT_OUTFIT, help="shipped SCALE model to use")
+    p.add_argument("--scale-run", help="a SCALE run folder instead of a shipped outfit")
+    p.add_argument("--renderer-run", help="a renderer run folder (default: the shipped renderer)")
+    p.add_argument("--mode", default="neural", choices=MODES, help="what to draw")
+    p.add_argument("--grid", nargs="+", choices=MODES, metavar="MODE", help="several modes side by side")
+    p.add_argument("--size", type=int, default=512, help="image side in pixels")
+    p.add_argument("--fps", type=float, default=30.0, help="video frame rate (the motion is resampled)")
+    p.add_argument("--turntable", type=float, default=8.0, metavar="SECONDS_PER_TURN", help="camera orbit speed")
+    p.add_argument("--camera", choices=["turntable", "fixed"], default="turntable", help="orbit, or a fixed front view")
+    p.add_argument("--raster", default="auto", choices=["auto", "gl", "cpu"], help="point rasteriser")
+    p.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="scale-render", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -428,26 +459,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fps", type=float, help="resample the motion first")
     p.set_defaults(func=cmd_infer)
 
-    from scale_render.render import DEFAULT_OUTFIT, MODES
-
     p = sub.add_parser("render", help="a motion file → an MP4 of the clothed body (neural, points, normals, ...)",
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--motion", required=True, help="motion file (BVH, AMASS .npz, SMPL params, ...)")
     p.add_argument("--out", help="output .mp4 (written when complete)")
-    p.add_argument("--outfit", default=DEFAULT_OUTFIT, help="shipped SCALE model to use")
-    p.add_argument("--scale-run", help="a SCALE run folder instead of a shipped outfit")
-    p.add_argument("--renderer-run", help="a renderer run folder (default: the shipped renderer)")
-    p.add_argument("--mode", default="neural", choices=MODES, help="what to draw")
-    p.add_argument("--grid", nargs="+", choices=MODES, metavar="MODE", help="several modes side by side")
-    p.add_argument("--size", type=int, default=512, help="image side in pixels")
-    p.add_argument("--fps", type=float, default=30.0, help="video frame rate (the motion is resampled)")
-    p.add_argument("--turntable", type=float, default=8.0, metavar="SECONDS_PER_TURN", help="camera orbit speed")
-    p.add_argument("--camera", choices=["turntable", "fixed"], default="turntable", help="orbit, or a fixed front view")
+    _add_render_options(p)
     p.add_argument("--frames", help="START:END frame range (at --fps)")
-    p.add_argument("--raster", default="auto", choices=["auto", "gl", "cpu"], help="point rasteriser")
     p.add_argument("--frames-dir", help="also write PNG frames here")
-    p.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
     p.set_defaults(func=cmd_render)
+
+    p = sub.add_parser("render-batch", help="render every motion file of a folder (torchrun: ranks share the files)",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--motions", required=True, help="folder of motion files")
+    p.add_argument("--out", required=True, help="output folder (one <name>.mp4 per motion; finished ones are skipped)")
+    _add_render_options(p)
+    p.set_defaults(func=cmd_render_batch)
 
     from smplpix.train import RendererTrainConfig
 

@@ -343,3 +343,38 @@ def render_motion(config: RenderConfig, progress: bool = True, body=None, keep: 
             "stages_ms": {k: round(1000 * v / frames, 2) for k, v in timings.items()},
             "config": dataclasses.asdict(config), "kept": kept}
 
+
+
+def render_batch(motions_dir: str | Path, out_dir: str | Path, base: RenderConfig, progress: bool = True) -> dict:
+    """Render every motion file of a folder to ``out_dir/<name>.mp4``, skipping finished ones.
+
+    Under ``torchrun`` (RANK / WORLD_SIZE in the environment) rank r takes the files whose
+    position in the sorted list is r modulo the world size; no process group is needed.
+    """
+    from scale_render.body import load_body
+    from scale_render.motion.io import MOTION_SUFFIXES
+
+    motions_dir, out_dir = Path(motions_dir), Path(out_dir)
+    if not motions_dir.is_dir():
+        raise InputError(motions_dir, "not a folder of motion files")
+    files = sorted(p for p in motions_dir.iterdir() if p.suffix.lower() in MOTION_SUFFIXES)
+    if not files:
+        raise InputError(motions_dir, f"no motion files ({', '.join(MOTION_SUFFIXES)})")
+    rank, world = int(os.environ.get("RANK", "0")), int(os.environ.get("WORLD_SIZE", "1"))
+    mine = files[rank::world]
+    body = load_body("anny")
+    done, skipped, failed = [], [], []
+    for path in mine:
+        target = out_dir / f"{path.stem}.mp4"
+        if target.exists():
+            skipped.append(path.name)
+            continue
+        config = dataclasses.replace(base, motion=str(path), out=str(target), frames_dir=None)
+        try:
+            render_motion(config, progress=progress, body=body)
+        except InputError as err:  # one bad file does not stop the batch
+            print(f"render-batch: skipped {path.name}: {err}", flush=True)
+            failed.append(path.name)
+            continue
+        done.append(path.name)
+    return {"rank": rank, "world_size": world, "rendered": done, "skipped": skipped, "failed": failed}

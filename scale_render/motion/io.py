@@ -19,6 +19,8 @@ from scale_render.motion.motion import Motion
 from scale_render.motion.skeleton import SMPL_JOINTS
 
 _LOADERS = {".bvh": load_bvh, ".npz": load_npz_motion, ".pkl": load_pkl_motion}
+MOTION_SUFFIXES = tuple(_LOADERS)
+"""File extensions :func:`load_motion` reads."""
 
 # What a file's first bytes say it is, for an error message when the extension disagrees.
 _MAGIC = ((b"PK\x03\x04", "a zip/.npz archive"), (b"\x93NUMPY", "a .npy array"),
