@@ -147,7 +147,7 @@ def cmd_eval(args) -> int:
 
     from scale_render.evaluate import evaluate_run
 
-    result = evaluate_run(args.run, args.data, args.split, args.seeds, device=args.device)
+    result = evaluate_run(args.run, args.data, args.split, args.seeds, device=args.device, bf16=args.bf16)
     print(f"{result['frames']} {args.split} frames × {result['seeds']} seeds, {result['points_per_frame']} points each")
     print(f"Chamfer-L2   {result['chamfer_l2_1e4']:.3f} ×1e-4 m²")
     if "normal_diff_1e1" in result:
@@ -198,7 +198,7 @@ def cmd_eval_renderer(args) -> int:
     from scale_render.neural import evaluate_renderer, renderer_table
 
     result = evaluate_renderer(args.run, args.data, args.scale_run, args.split, max_frames=args.max_frames,
-                               strip=args.strip)
+                               strip=args.strip, bf16=args.bf16)
     print(f"{result['frames']} {args.split} frames × {result['views']} held-out views at {result['size']}²")
     print(renderer_table(result))
     if args.json:
@@ -441,6 +441,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data", required=True, help="packed dataset folder")
     p.add_argument("--split", default="test", choices=["train", "test"])
     p.add_argument("--seeds", type=int, default=3, help="sampling rounds to average")
+    p.add_argument("--bf16", action="store_true", help="run the network in bfloat16 (the fast inference path)")
     p.add_argument("--json", help="also write the numbers here")
     p.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
     p.set_defaults(func=cmd_eval)
@@ -508,6 +509,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--split", default="test", choices=["train", "test"])
     p.add_argument("--max-frames", type=int, help="evaluate at most this many frames (evenly spread)")
     p.add_argument("--strip", help="also write a picture strip PNG here")
+    p.add_argument("--bf16", action="store_true", help="also evaluate the network under bfloat16")
     p.add_argument("--json", help="also write the numbers here")
     p.set_defaults(func=cmd_eval_renderer)
 

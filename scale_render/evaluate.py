@@ -34,8 +34,13 @@ def random_patch_grid(points_per_patch: int, seed: int) -> torch.Tensor:
 
 
 def evaluate_run(run: str | Path, data: str | Path, split: str = "test", seeds: int = 3, batch_size: int = 4,
-                 progress: bool = True, device: str = "cpu") -> dict:
-    """Evaluate a trained run on a split. Returns the paper-scaled numbers (and raw means)."""
+                 progress: bool = True, device: str = "cpu", bf16: bool = False) -> dict:
+    """Evaluate a trained run on a split. Returns the paper-scaled numbers (and raw means).
+
+    With ``bf16`` the network runs under bfloat16 autocast (the fast inference path).
+    """
+    from contextlib import nullcontext
+
     from tqdm import tqdm
 
     from scale_render.body import load_body
@@ -52,7 +57,10 @@ def evaluate_run(run: str | Path, data: str | Path, split: str = "test", seeds: 
             for start in tqdm(range(0, len(frames), batch_size), desc=f"eval seed {seed}", disable=not progress):
                 index = torch.arange(start, min(start + batch_size, len(frames)))
                 inputs, gt_p, gt_n, gt_c = frames.batch(index, device)
-                out = model(inputs, grid).flat()
+                with torch.autocast(device.split(":")[0], dtype=torch.bfloat16) if bf16 else nullcontext():
+                    out = model(inputs, grid).flat()
+                out = type(out)(*(None if t is None else t.float() for t in (out.points, out.normals, out.colors,
+                                                                              out.residuals)))
                 for b in range(index.shape[0]):
                     m = frame_metrics(out.points[b], None if out.normals is None else out.normals[b],
                                       None if out.colors is None else out.colors[b], gt_p[b], gt_n[b], gt_c[b])
@@ -61,7 +69,8 @@ def evaluate_run(run: str | Path, data: str | Path, split: str = "test", seeds: 
                     count += 1
     means = {k: v / count for k, v in sums.items()}
     result = {"chamfer_l2_1e4": means["chamfer_l2"] * 1e4, "frames": len(frames), "seeds": seeds,
-              "points_per_frame": model.num_patches * config.model.patch_points, "run": str(run), "split": split}
+              "points_per_frame": model.num_patches * config.model.patch_points, "run": str(run), "split": split,
+              "precision": "bf16" if bf16 else "fp32"}
     if "normal_diff" in means:
         result["normal_diff_1e1"] = means["normal_diff"] * 10
     if "color_l1" in means:

@@ -236,13 +236,14 @@ LARGE_SPLAT = 3.0
 
 def evaluate_renderer(run: str | Path, datas: list[str] | None = None, scale_runs: list[str] | None = None,
                       split: str = "test", max_frames: int | None = None, progress: bool = True,
-                      strip: str | Path | None = None) -> dict:
+                      strip: str | Path | None = None, bf16: bool = False) -> dict:
     """PSNR and SSIM (whole image and inside the body mask) of the network and the three baselines.
 
     Frames of ``split`` (held-out sequences) of every dataset of the run (or of ``datas``, with
     the run's SCALE models or ``scale_runs``) seen from :data:`EVAL_AZIMUTHS`. Returns the
     ``eval-renderer`` JSON: ``{"methods": {name: {psnr, ssim, psnr_masked, ssim_masked}}, "frames", "views"}``.
-    With ``strip`` it also writes a picture strip (input splat, pull-push, network, ground truth).
+    With ``strip`` it also writes a picture strip (input splat, pull-push, network, ground truth);
+    with ``bf16`` it adds ``network_bf16``, the network under bfloat16 autocast.
     """
     from tqdm import tqdm
 
@@ -273,7 +274,8 @@ def evaluate_renderer(run: str | Path, datas: list[str] | None = None, scale_run
             paths = paths[::max(1, len(paths) // max_frames)][:max_frames]
         sources.append((scale_run, paths))
     large = LARGE_SPLAT * pair_config.size / BASE_SIZE
-    sums = {m: {"psnr": 0.0, "ssim": 0.0, "psnr_masked": 0.0, "ssim_masked": 0.0} for m in METHODS}
+    methods = METHODS + (("network_bf16",) if bf16 else ())
+    sums = {m: {"psnr": 0.0, "ssim": 0.0, "psnr_masked": 0.0, "ssim_masked": 0.0} for m in methods}
     count = 0
     strip_images = []
     frames = [(scale_run, path) for scale_run, paths in sources for path in paths]
@@ -295,6 +297,9 @@ def evaluate_renderer(run: str | Path, datas: list[str] | None = None, scale_run
                               config.network.prefill)
             outputs = {"network": network(x), "raw_splat": stack["input"], "large_splat": stack[f"splat_{large:g}"],
                        "pull_push": pull_push(stack["input"], masks["input"]).clamp(0, 1)}
+            if bf16:
+                with torch.autocast("cpu", dtype=torch.bfloat16):
+                    outputs["network_bf16"] = network(x).float()
             target, body_mask = stack["target"], masks["target"]
             for name, image in outputs.items():
                 for key, value in (("psnr", psnr(image, target)), ("ssim", ssim(image, target)),
@@ -324,7 +329,7 @@ def save_strip(rows: torch.Tensor, path: Path) -> None:
 
 def renderer_table(result: dict) -> str:
     """A markdown table of an ``eval-renderer`` result."""
-    labels = {"network": "network (ours)", "raw_splat": "raw point splat (1 px)",
+    labels = {"network": "network (ours)", "network_bf16": "network (ours), bfloat16", "raw_splat": "raw point splat (1 px)",
               "large_splat": f"larger splat ({LARGE_SPLAT:g} px at 256²)", "pull_push": "pull-push hole filling"}
     lines = ["| method | PSNR (dB) ↑ | SSIM ↑ | PSNR in body mask ↑ | SSIM in body mask ↑ |", "|---|---|---|---|---|"]
     for name, m in result["methods"].items():

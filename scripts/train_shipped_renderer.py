@@ -39,12 +39,14 @@ def train(out: Path, scale_runs: list[str], datas: list[str], extra: list[str]) 
     subprocess.run(command, cwd=REPO, check=True)
 
 
-def evaluate(run: Path, strip: Path | None = None) -> dict:
+def evaluate(run: Path, strip: Path | None = None, bf16: bool = False) -> dict:
     result_path = run / "eval_test.json"
     if not result_path.exists():
         command = [CLI, "eval-renderer", "--run", str(run), "--json", str(result_path)]
         if strip:
             command += ["--strip", str(strip)]
+        if bf16:
+            command += ["--bf16"]
         subprocess.run(command, cwd=REPO, check=True)
     return json.loads(result_path.read_text())
 
@@ -83,7 +85,7 @@ def main() -> None:
     train(smplpix, scale_runs, datas, ["--smplpix-size", "--config", str(budget), "--batch-size", "8",
                                        "--threads", str(args.threads)])
     docs = REPO / "docs"
-    result = evaluate(ours, docs / "renderer_strip.png")
+    result = evaluate(ours, docs / "renderer_strip.png", bf16=True)
     reference = evaluate(smplpix)
     target = REPO / "scale_render" / "assets" / "models" / "renderer"
     target.mkdir(parents=True, exist_ok=True)
