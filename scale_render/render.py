@@ -123,12 +123,6 @@ def body_camera(aim: np.ndarray, size: int, azimuth: float, elevation: float, fo
     return orbit_camera(center, distance, size, size, azimuth, elevation, fov_y_degrees)
 
 
-def lambert(normals: torch.Tensor, albedo: torch.Tensor, camera) -> torch.Tensor:
-    from scale_render.viz import shade_lambert
-
-    return shade_lambert(normals, albedo, camera)
-
-
 class FramePainter:
     """Turns one posed, dressed frame into the image of each mode (H×W×3 float in [0, 1])."""
 
@@ -214,19 +208,18 @@ class FramePainter:
         return images
 
     def _body_points(self, vertices: torch.Tensor, camera) -> tuple[torch.Tensor, torch.Tensor]:
-        from scale_render.geometry import face_normals, sample_surface
-        from scale_render.viz import SKIN
+        from scale_render.geometry import sample_surface
+        from scale_render.viz import SKIN, shaded_surface_points
 
         faces = self.body.surface_faces
         if self.body_samples is None:  # the same surface samples every frame: no flicker
             self.body_samples = sample_surface(self.body.rest_vertices, faces, 60_000, torch.Generator().manual_seed(0))
-        face_ids, bary = self.body_samples
-        points = (bary[..., None] * vertices[faces[face_ids]]).sum(1)
-        return points, lambert(face_normals(vertices, faces)[face_ids], SKIN, camera)
+        return shaded_surface_points(vertices, faces, self.body_samples, SKIN, camera)
 
     def _mesh_image(self, points, normals, colors, camera) -> torch.Tensor:
-        from scale_render.geometry import face_normals, sample_surface
+        from scale_render.geometry import sample_surface
         from scale_render.infer import poisson_mesh
+        from scale_render.viz import shaded_surface_points
 
         if normals is None:
             raise InputError("--mode mesh", "this SCALE model predicts no normals; Poisson meshing needs them")
@@ -234,10 +227,8 @@ class FramePainter:
         vertices = torch.as_tensor(np.asarray(mesh.vertices), dtype=torch.float32)
         faces = torch.as_tensor(np.asarray(mesh.triangles), dtype=torch.long)
         vertex_colors = torch.as_tensor(np.asarray(mesh.vertex_colors), dtype=torch.float32)
-        face_ids, bary = sample_surface(vertices, faces, 150_000, torch.Generator().manual_seed(0))
-        surface = (bary[..., None] * vertices[faces[face_ids]]).sum(1)
-        albedo = (bary[..., None] * vertex_colors[faces[face_ids]]).sum(1)
-        shaded = lambert(face_normals(vertices, faces)[face_ids], albedo, camera)
+        samples = sample_surface(vertices, faces, 150_000, torch.Generator().manual_seed(0))
+        surface, shaded = shaded_surface_points(vertices, faces, samples, vertex_colors, camera)
         return self.rasteriser.rasterise(surface, shaded, camera, radius_m=BODY_SPLAT_RADIUS).rgb
 
 

@@ -32,6 +32,25 @@ def ground_points(center_xy: torch.Tensor, half_size: float, spacing: float = 0.
     return points, colors
 
 
+def shaded_surface_points(vertices: torch.Tensor, faces: torch.Tensor, samples: tuple[torch.Tensor, torch.Tensor],
+                          albedo: torch.Tensor, camera: Camera) -> tuple[torch.Tensor, torch.Tensor]:
+    """Lambert-shaded surface samples of a mesh, to draw it with a point rasteriser.
+
+    Args:
+        vertices: V×3. faces: F×3. samples: (face ids N, barycentrics N×3) from
+            :func:`~scale_render.geometry.sample_surface` (reuse them across frames: no flicker).
+        albedo: 3, or V×3 per-vertex colours (interpolated). camera: for the head light.
+    Returns:
+        (points N×3, colours N×3 in [0, 1]).
+    """
+    face_ids, bary = samples
+    corners = faces[face_ids]
+    points = (bary[..., None] * vertices[corners]).sum(1)
+    if albedo.dim() == 2:
+        albedo = (bary[..., None] * albedo[corners]).sum(1)
+    return points, shade_lambert(face_normals(vertices, faces)[face_ids], albedo, camera)
+
+
 def render_shaded_mesh(vertices: torch.Tensor, faces: torch.Tensor, camera: Camera, num_points: int = 400_000,
                        floor: bool = True, seed: int = 0) -> np.ndarray:
     """A shaded picture of a mesh, drawn as dense oriented surface samples through the point z-buffer.
@@ -41,11 +60,8 @@ def render_shaded_mesh(vertices: torch.Tensor, faces: torch.Tensor, camera: Came
     Returns:
         H×W×3 uint8.
     """
-    generator = torch.Generator().manual_seed(seed)
-    face_ids, bary = sample_surface(vertices, faces, num_points, generator)
-    corners = vertices[faces[face_ids]]
-    points = (bary[..., None] * corners).sum(1)
-    colors = shade_lambert(face_normals(vertices, faces)[face_ids], SKIN, camera)
+    samples = sample_surface(vertices, faces, num_points, torch.Generator().manual_seed(seed))
+    points, colors = shaded_surface_points(vertices, faces, samples, SKIN, camera)
     if floor:
         center = vertices.mean(0)[:2]
         floor_points, floor_colors = ground_points(center, 1.5, 0.008)
