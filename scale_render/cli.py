@@ -119,10 +119,9 @@ def cmd_prepare(args) -> int:
     return 0
 
 
-def cmd_train(args) -> int:
+def _config_overrides(args, keys: tuple[str, ...]) -> dict:
+    """Values of ``--config FILE`` (JSON), then the command-line options among ``keys`` that were given."""
     import json
-
-    from scale_render.train import make_config, train
 
     overrides: dict = {}
     if args.config:
@@ -132,10 +131,25 @@ def cmd_train(args) -> int:
             raise InputError(args.config, "config file not found") from None
         except json.JSONDecodeError as err:
             raise InputError(args.config, f"not valid JSON ({err})") from None
-    for key in ("data", "out", "device", "epochs", "batch_size", "micro_batches", "lr", "seed", "threads"):
-        value = getattr(args, key)
-        if value is not None:
-            overrides[key] = value
+    overrides.update({key: getattr(args, key) for key in keys if getattr(args, key) is not None})
+    return overrides
+
+
+def _write_json(path: str | None, result: dict) -> None:
+    """``--json``: the result, written atomically (when a path was given)."""
+    import json
+
+    from smplpix.runs import atomic_write_text
+
+    if path:
+        atomic_write_text(Path(path), json.dumps(result, indent=2))
+
+
+def cmd_train(args) -> int:
+    from scale_render.train import make_config, train
+
+    overrides = _config_overrides(args, ("data", "out", "device", "epochs", "batch_size", "micro_batches", "lr", "seed",
+                                         "threads"))
     config = make_config(args.preset, overrides)
     summary = train(config, resume=args.resume)
     print(f"train: finished at step {summary.get('step')}; run in {config.out}")
@@ -143,8 +157,6 @@ def cmd_train(args) -> int:
 
 
 def cmd_eval(args) -> int:
-    import json
-
     from scale_render.evaluate import evaluate_run
 
     result = evaluate_run(args.run, args.data, args.split, args.seeds, device=args.device, bf16=args.bf16)
@@ -154,30 +166,14 @@ def cmd_eval(args) -> int:
         print(f"normal diff  {result['normal_diff_1e1']:.3f} ×1e-1")
     if "color_l1" in result:
         print(f"colour L1    {result['color_l1']:.4f}")
-    if args.json:
-        from smplpix.runs import atomic_write_text
-
-        atomic_write_text(Path(args.json), json.dumps(result, indent=2))
+    _write_json(args.json, result)
     return 0
 
 
 def cmd_train_renderer(args) -> int:
-    import json
-
     from scale_render.neural import PairConfig, train_renderer_run
 
-    overrides: dict = {}
-    if args.config:
-        try:
-            overrides = json.loads(Path(args.config).read_text())
-        except FileNotFoundError:
-            raise InputError(args.config, "config file not found") from None
-        except json.JSONDecodeError as err:
-            raise InputError(args.config, f"not valid JSON ({err})") from None
-    for key in ("epochs", "batch_size", "micro_batches", "lr", "seed", "threads", "device"):
-        value = getattr(args, key)
-        if value is not None:
-            overrides[key] = value
+    overrides = _config_overrides(args, ("epochs", "batch_size", "micro_batches", "lr", "seed", "threads", "device"))
     if args.smplpix_size:
         overrides["network"] = {**overrides.get("network", {}), "width": 32, "levels": 5, "max_width": 512,
                                 "prefill": False}
@@ -193,18 +189,13 @@ def cmd_train_renderer(args) -> int:
 
 
 def cmd_eval_renderer(args) -> int:
-    import json
-
     from scale_render.neural import evaluate_renderer, renderer_table
 
     result = evaluate_renderer(args.run, args.data, args.scale_run, args.split, max_frames=args.max_frames,
                                strip=args.strip, bf16=args.bf16)
     print(f"{result['frames']} {args.split} frames × {result['views']} held-out views at {result['size']}²")
     print(renderer_table(result))
-    if args.json:
-        from smplpix.runs import atomic_write_text
-
-        atomic_write_text(Path(args.json), json.dumps(result, indent=2))
+    _write_json(args.json, result)
     return 0
 
 
@@ -263,8 +254,6 @@ def cmd_infer(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    import json
-
     if args.what == "render":
         return _bench_render(args)
     if args.what == "pipeline":
@@ -280,16 +269,11 @@ def cmd_bench(args) -> int:
     print(f"training step, batch {result['train_batch']}: {result['train_step_ms']} ms (forward {result['train_forward_ms']}, "
           f"backward {result['train_backward_ms']}, nearest neighbours {result['train_nn_ms']} = "
           f"{100 * result['nn_share']:.1f} %); official: 4,100 ms")
-    if args.json:
-        from smplpix.runs import atomic_write_text
-
-        atomic_write_text(Path(args.json), json.dumps(result, indent=2))
+    _write_json(args.json, result)
     return 0
 
 
 def _bench_pipeline(args) -> int:
-    import json
-
     from scale_render.bench import bench_pipeline
 
     result = bench_pipeline(threads=args.threads)
@@ -298,16 +282,11 @@ def _bench_pipeline(args) -> int:
     print(f"points_fps_256: {result['points_fps_256']}")
     for name, run in result["runs"].items():
         print(f"  {name}: " + ", ".join(f"{k} {v:.0f}" for k, v in run["stages_ms"].items()) + " ms per frame")
-    if args.json:
-        from smplpix.runs import atomic_write_text
-
-        atomic_write_text(Path(args.json), json.dumps(result, indent=2))
+    _write_json(args.json, result)
     return 0
 
 
 def _bench_render(args) -> int:
-    import json
-
     from scale_render.bench import bench_render
 
     result = bench_render(threads=args.threads, renderer_run=args.renderer_run)
@@ -321,10 +300,7 @@ def _bench_render(args) -> int:
     print(f"SMPLpix-size network ({ref['params_m']} M params) here: 256² {ref['ms_256']} ms, 512² {ref['ms_512']} ms; "
           f"ours is {ref['ms_512'] / n['ms_512']:.1f}× faster at 512², "
           f"{n['speedup_512_vs_official_smplpix']}× faster than the official SMPLpix's 1,100 ms")
-    if args.json:
-        from smplpix.runs import atomic_write_text
-
-        atomic_write_text(Path(args.json), json.dumps(result, indent=2))
+    _write_json(args.json, result)
     return 0
 
 

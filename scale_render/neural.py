@@ -226,7 +226,10 @@ def train_renderer_run(pair_config: PairConfig | None, out: str | Path, override
             if not resume else renderer_config_from_dict(load_config_dict(out))
     except (ConfigError, TypeError) as err:
         raise InputError("renderer config", str(err)) from None
-    return train_renderer(config, resume=resume, progress=progress, stop_after_steps=stop_after_steps)
+    try:
+        return train_renderer(config, resume=resume, progress=progress, stop_after_steps=stop_after_steps)
+    except ConfigError as err:
+        raise InputError("renderer config", str(err)) from None
 
 
 METHODS = ("network", "raw_splat", "large_splat", "pull_push")

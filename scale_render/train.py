@@ -24,7 +24,7 @@ from scale_render.model.config import ScaleModelConfig
 from scale_render.model.losses import LossWeights, scale_losses
 from scale_render.model.scale import BodyInputs, ScaleModel, body_inputs
 from smplpix.runs import (
-    LoopState, init_distributed, keep_freed_memory, load_checkpoint, load_config_dict, run_epochs, save_config,
+    init_distributed, keep_freed_memory, load_config_dict, load_weights, run_epochs, start_run,
 )
 
 
@@ -222,12 +222,7 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, stop
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
     data = load_split(config.data, "train", body, layout, config.model.frame_mode, config.gt_points, config.seed,
                       progress=progress and dist_info.is_main)
-    state = LoopState()
-    if resume:
-        info = load_checkpoint(checkpoint, model, optimizer, config.device)
-        state = LoopState(info["epoch"], info["step_in_epoch"], info["global_step"])
-    elif dist_info.is_main:
-        save_config(out, config)
+    state = start_run(out, config, model, optimizer, resume, dist_info, config.device)
     trainable = torch.nn.parallel.DistributedDataParallel(model) if dist_info.enabled else model
 
     def step_losses(indices, epoch, micro_index, global_step):
@@ -258,6 +253,5 @@ def load_trained(run: str | Path, body=None, device: str = "cpu") -> tuple[Scale
         raise InputError(run, "not a SCALE run folder (no config.json)") from None
     body = body or load_body("anny")
     model, layout = build_model(config, body)
-    weights = run / "model.safetensors"
-    load_checkpoint(weights if weights.exists() else run / "checkpoint.safetensors", model, None, device)
+    load_weights(run, model, device)
     return model.to(device).eval(), config, layout

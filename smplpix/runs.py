@@ -204,6 +204,24 @@ class LoopState:
     global_step: int = 0
 
 
+def load_weights(run: Path, model: torch.nn.Module, device: str = "cpu") -> dict:
+    """Load a run's final weights (``model.safetensors``), else its last checkpoint; returns the metadata."""
+    weights = Path(run) / "model.safetensors"
+    return load_checkpoint(weights if weights.exists() else Path(run) / "checkpoint.safetensors", model, None, device)
+
+
+def start_run(out: Path, config: Any, model: torch.nn.Module, optimizer: torch.optim.Optimizer, resume: bool,
+              dist_info: Distributed, device: str = "cpu") -> LoopState:
+    """Where a run starts: from its checkpoint (weights and optimizer restored) when resuming,
+    else from zero with ``config.json`` written beside it (by the main process)."""
+    if resume:
+        info = load_checkpoint(Path(out) / "checkpoint.safetensors", model, optimizer, device)
+        return LoopState(info["epoch"], info["step_in_epoch"], info["global_step"])
+    if dist_info.is_main:
+        save_config(Path(out), config)
+    return LoopState()
+
+
 def run_epochs(*, model: torch.nn.Module, optimizer: torch.optim.Optimizer, out: Path, config: Any, num_items: int,
                epochs: int, batch_size: int, micro_batches: int, seed: int, checkpoint_minutes: float,
                dist_info: Distributed, state: LoopState, step_losses, postfix, desc: str, progress: bool = True,

@@ -15,7 +15,7 @@ import torch
 
 from smplpix.losses import ImageLoss, ImageLossWeights
 from smplpix.pairs import ImagePairs
-from smplpix.runs import LoopState, init_distributed, keep_freed_memory, load_checkpoint, load_config_dict, run_epochs, save_config
+from smplpix.runs import init_distributed, keep_freed_memory, load_config_dict, load_weights, run_epochs, start_run
 from smplpix.unet import RendererConfig, RendererUNet
 
 
@@ -91,12 +91,7 @@ def train_renderer(config: RendererTrainConfig, resume: bool = False, progress: 
     model = RendererUNet(config.network).to(config.device)
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
     loss_fn = ImageLoss(config.loss).to(config.device)
-    state = LoopState()
-    if resume:
-        info = load_checkpoint(checkpoint, model, optimizer, config.device)
-        state = LoopState(info["epoch"], info["step_in_epoch"], info["global_step"])
-    elif dist_info.is_main:
-        save_config(out, config)
+    state = start_run(out, config, model, optimizer, resume, dist_info, config.device)
     trainable = torch.nn.parallel.DistributedDataParallel(model) if dist_info.enabled else model
 
     def step_losses(indices, epoch, micro_index, global_step):
@@ -121,6 +116,5 @@ def load_renderer(run: str | Path, device: str = "cpu") -> tuple[RendererUNet, R
     run = Path(run)
     config = renderer_config_from_dict(load_config_dict(run))
     model = RendererUNet(config.network)
-    weights = run / "model.safetensors"
-    load_checkpoint(weights if weights.exists() else run / "checkpoint.safetensors", model, None, device)
+    load_weights(run, model, device)
     return model.to(device).eval(), config

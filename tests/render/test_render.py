@@ -79,3 +79,23 @@ def test_bad_options_give_one_line(tmp_path, capsys, args, expected):
     assert main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and expected in err[0], err
+
+
+def test_neural_mode_with_the_shipped_renderer(tmp_path):
+    out = tmp_path / "n.mp4"
+    assert main(["render", "--motion", str(CLIP), "--out", str(out), "--frames", "0:3", "--size", "128",
+                 "--grid", "neural", "points", "--raster", "cpu"]) == 0
+    frames = read_video(out)
+    assert len(frames) == 3 and frames[0].shape == (128, 256, 3)
+    neural, points = frames[1][:, :128].astype(int), frames[1][:, 128:].astype(int)
+    lit_neural, lit_points = (neural.max(-1) > 40).mean(), (points.max(-1) > 40).mean()
+    assert 0.03 < lit_neural < 0.6
+    assert lit_neural > 0.8 * lit_points  # the network fills the body, it does not erase it
+
+
+def test_demo_writes_its_three_outputs(tmp_path, capsys):
+    assert main(["demo", "--out", str(tmp_path / "demo"), "--frames", "0:4", "--size", "64", "--raster", "cpu"]) == 0
+    names = sorted(p.name for p in (tmp_path / "demo").iterdir())
+    assert names == ["contact_sheet.png", "neural_turntable.mp4", "points.mp4"]
+    assert len(read_video(tmp_path / "demo" / "neural_turntable.mp4")) == 4
+    assert "contact_sheet.png" in capsys.readouterr().out
