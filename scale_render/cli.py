@@ -335,6 +335,18 @@ def _add_plugin_commands(sub) -> None:
         entry.load()(sub)
 
 
+def _add_training_options(p) -> None:
+    """Options both trainers take (each overrides the config value of the same name)."""
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
+    p.add_argument("--device", choices=["cpu", "cuda"], help="where to train")
+    p.add_argument("--epochs", type=int, help="passes over the training set")
+    p.add_argument("--batch-size", type=int, help="global batch (split over torchrun processes)")
+    p.add_argument("--micro-batches", type=int, help="gradient-accumulation chunks per process")
+    p.add_argument("--lr", type=float, help="Adam learning rate")
+    p.add_argument("--seed", type=int, help="data order and initialisation")
+    p.add_argument("--threads", type=int, help="torch CPU threads (0: all cores)")
+
+
 def _add_render_options(p) -> None:
     from scale_render.render import DEFAULT_OUTFIT, MODES
 
@@ -402,14 +414,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="run folder")
     p.add_argument("--config", help="JSON file of config values (see below)")
     p.add_argument("--preset", default="paper", choices=list(PRESETS), help="starting values")
-    p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
-    p.add_argument("--device", choices=["cpu", "cuda"], help="where to train")
-    p.add_argument("--epochs", type=int)
-    p.add_argument("--batch-size", type=int)
-    p.add_argument("--micro-batches", type=int)
-    p.add_argument("--lr", type=float)
-    p.add_argument("--seed", type=int)
-    p.add_argument("--threads", type=int)
+    _add_training_options(p)
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("eval", help="Chamfer, normal and colour errors of a SCALE run on held-out sequences")
@@ -468,14 +473,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--raster", default="auto", choices=["auto", "gl", "cpu"], help="point rasteriser")
     p.add_argument("--config", help="JSON file of config values (see below)")
     p.add_argument("--smplpix-size", action="store_true", help="the official SMPLpix network size (for comparison)")
-    p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
-    p.add_argument("--device", choices=["cpu", "cuda"])
-    p.add_argument("--epochs", type=int)
-    p.add_argument("--batch-size", type=int)
-    p.add_argument("--micro-batches", type=int)
-    p.add_argument("--lr", type=float)
-    p.add_argument("--seed", type=int)
-    p.add_argument("--threads", type=int)
+    _add_training_options(p)
     p.set_defaults(func=cmd_train_renderer)
 
     p = sub.add_parser("eval-renderer", help="PSNR/SSIM of a renderer run against splat and pull-push baselines")
@@ -525,13 +523,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from smplpix.runs import keep_freed_memory
+    from smplpix.runs import RunError, keep_freed_memory
 
     args = build_parser().parse_args(argv)
     keep_freed_memory()  # every command allocates large activations: keep freed memory mapped
     try:
         return args.func(args)
-    except InputError as err:
+    except (InputError, RunError) as err:
         print(f"scale-render: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -214,8 +214,6 @@ def train_renderer_run(pair_config: PairConfig | None, out: str | Path, override
         pair_config = PairConfig(**json.loads(pairs_json.read_text()))
     elif pair_config is None:
         raise InputError("train-renderer", "--scale-run and --data are needed to start a run")
-    elif (out / "checkpoint.safetensors").exists():
-        raise InputError(out, "already holds a run: pass --resume to continue it, or choose another --out")
     pairs_file = out / "pairs_train.safetensors"
     if not pairs_file.exists():
         out.mkdir(parents=True, exist_ok=True)

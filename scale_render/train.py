@@ -24,7 +24,7 @@ from scale_render.model.config import ScaleModelConfig
 from scale_render.model.losses import LossWeights, scale_losses
 from scale_render.model.scale import BodyInputs, ScaleModel, body_inputs
 from smplpix.runs import (
-    init_distributed, keep_freed_memory, load_config_dict, load_weights, run_epochs, start_run,
+    check_run_folder, load_config_dict, load_weights, run_epochs, start_process, start_run,
 )
 
 
@@ -201,18 +201,11 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, stop
     """
     from scale_render.body import load_body
 
-    dist_info = init_distributed(config.device)
-    keep_freed_memory()
-    if config.threads:
-        torch.set_num_threads(config.threads)
+    dist_info = start_process(config.device, config.threads)
     out = Path(config.out)
-    checkpoint = out / "checkpoint.safetensors"
-    if resume:
-        if not checkpoint.exists():
-            raise InputError(checkpoint, "no checkpoint to resume from")
-        config = config_from_dict(load_config_dict(out)) if not config.data else config
-    elif checkpoint.exists():
-        raise InputError(out, "already holds a run: pass --resume to continue it, or choose another --out")
+    check_run_folder(out, resume)
+    if resume and not config.data:
+        config = config_from_dict(load_config_dict(out))
     if config.batch_size % (dist_info.world_size * config.micro_batches):
         raise InputError("--batch-size", f"{config.batch_size} is not divisible by processes × micro-batches "
                                          f"({dist_info.world_size} × {config.micro_batches})")

@@ -187,6 +187,16 @@ def init_distributed(device: str = "cpu") -> Distributed:
     return Distributed(rank, world_size, local_rank)
 
 
+def start_process(device: str = "cpu", threads: int = 0) -> Distributed:
+    """What every training process does first: join torchrun's group (if any), keep freed
+    memory mapped, and set the torch thread count (0: leave torch's default, all cores)."""
+    dist_info = init_distributed(device)
+    keep_freed_memory()
+    if threads:
+        torch.set_num_threads(threads)
+    return dist_info
+
+
 def shutdown_distributed(dist_info: Distributed) -> None:
     if dist_info.enabled:
         import torch.distributed as dist
@@ -202,6 +212,19 @@ class LoopState:
     epoch: int = 0
     step_in_epoch: int = 0
     global_step: int = 0
+
+
+class RunError(ValueError):
+    """A run folder or config that cannot be used as asked (the message says why)."""
+
+
+def check_run_folder(out: Path, resume: bool) -> None:
+    """Refuse to resume a run without a checkpoint, or to start one over an existing run."""
+    checkpoint = Path(out) / "checkpoint.safetensors"
+    if resume and not checkpoint.exists():
+        raise RunError(f"{checkpoint}: no checkpoint to resume from")
+    if not resume and checkpoint.exists():
+        raise RunError(f"{out}: already holds a run: pass --resume to continue it, or choose another --out")
 
 
 def load_weights(run: Path, model: torch.nn.Module, device: str = "cpu") -> dict:

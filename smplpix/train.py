@@ -15,11 +15,13 @@ import torch
 
 from smplpix.losses import ImageLoss, ImageLossWeights
 from smplpix.pairs import ImagePairs
-from smplpix.runs import init_distributed, keep_freed_memory, load_config_dict, load_weights, run_epochs, start_run
+from smplpix.runs import (
+    RunError, check_run_folder, load_config_dict, load_weights, run_epochs, start_process, start_run,
+)
 from smplpix.unet import RendererConfig, RendererUNet
 
 
-class ConfigError(ValueError):
+class ConfigError(RunError):
     """A renderer config names an unknown setting or an impossible value."""
 
 
@@ -71,18 +73,11 @@ def renderer_config_from_dict(values: dict) -> RendererTrainConfig:
 def train_renderer(config: RendererTrainConfig, resume: bool = False, progress: bool = True,
                    stop_after_steps: int | None = None) -> dict:
     """Train (or continue) the run ``config.out`` on ``config.pairs``. Returns the last step's summary."""
-    dist_info = init_distributed(config.device)
-    keep_freed_memory()
-    if config.threads:
-        torch.set_num_threads(config.threads)
+    dist_info = start_process(config.device, config.threads)
     out = Path(config.out)
-    checkpoint = out / "checkpoint.safetensors"
+    check_run_folder(out, resume)
     if resume:
-        if not checkpoint.exists():
-            raise FileNotFoundError(f"{checkpoint}: no checkpoint to resume from")
         config = renderer_config_from_dict(load_config_dict(out))
-    elif checkpoint.exists():
-        raise FileExistsError(f"{out}: already holds a run (resume it, or choose another folder)")
     if config.batch_size % (dist_info.world_size * config.micro_batches):
         raise ConfigError(f"batch_size {config.batch_size} is not divisible by processes × micro-batches "
                           f"({dist_info.world_size} × {config.micro_batches})")

@@ -41,13 +41,16 @@ def test_resume_continues_exactly_where_it_stopped(anny_body, fake_data, tmp_pat
         assert torch.allclose(wa[key].float(), wb[key].float(), atol=1e-5), key
 
 
-def test_a_second_run_into_the_same_folder_is_refused(fake_data, tmp_path):
-    from scale_render.errors import InputError
+def test_a_second_run_into_the_same_folder_is_refused(fake_data, tmp_path, capsys):
+    from scale_render.cli import main
+    from smplpix.runs import RunError
 
     config = make_config("tiny", {"data": str(fake_data), "out": str(tmp_path / "r"), "epochs": 1, "batch_size": 2})
     train(config, progress=False, stop_after_steps=1)
-    with pytest.raises(InputError, match="--resume"):
+    with pytest.raises(RunError, match="--resume"):
         train(config, progress=False)
+    assert main(["train", "--data", str(fake_data), "--out", str(tmp_path / "r"), "--preset", "tiny"]) == 2
+    assert "already holds a run" in capsys.readouterr().err
 
 
 def test_evaluation_reports_the_paper_metrics(fake_data, tmp_path):
