@@ -258,8 +258,9 @@ def run_epochs(*, model: torch.nn.Module, optimizer: torch.optim.Optimizer, out:
             one micro-batch of item indices; the loop backpropagates ``total / micro_batches``.
         postfix: ``{name: mean term} -> dict`` shown on the progress bar.
         state: where to start (from the checkpoint when resuming).
-        max_minutes: a training-time budget (0: none). When this call has trained that long the
-            run ends as if its epochs were done (final weights written), for equal-time comparisons.
+        max_minutes: a training-time budget (0: none), summed over this call's steps. When it is
+            spent the run ends as if its epochs were done (final weights written), for
+            equal-time comparisons.
     Returns:
         the last step's summary row.
     """
@@ -277,7 +278,7 @@ def run_epochs(*, model: torch.nn.Module, optimizer: torch.optim.Optimizer, out:
     bar = tqdm(total=epochs * per_epoch, initial=state.epoch * per_epoch + state.step_in_epoch, unit="step",
                desc=desc, disable=not (progress and dist_info.is_main), dynamic_ncols=True)
     global_step = state.global_step
-    began = time.monotonic()
+    trained_seconds = 0.0  # the time budget counts step time only (not start-up, checkpoints or pauses)
 
     def save(path: Path, with_optimizer: bool, epoch: int, step_in_epoch: int) -> None:
         save_checkpoint(path, model, optimizer if with_optimizer else None,
@@ -311,7 +312,8 @@ def run_epochs(*, model: torch.nn.Module, optimizer: torch.optim.Optimizer, out:
                 finished_epoch = step + 1 == per_epoch
                 due = checkpoint_minutes > 0 and time.monotonic() - last_save > 60 * checkpoint_minutes
                 stopping = stop_after_steps is not None and steps_done >= stop_after_steps
-                out_of_time = max_minutes > 0 and time.monotonic() - began > 60 * max_minutes
+                trained_seconds += summary["step_seconds"]
+                out_of_time = max_minutes > 0 and trained_seconds > 60 * max_minutes
                 if dist_info.is_main and (finished_epoch or due or stopping or out_of_time):
                     save(checkpoint, True, *((epoch + 1, 0) if finished_epoch else (epoch, step + 1)))
                     last_save = time.monotonic()
