@@ -84,3 +84,12 @@ def test_resume_equals_a_clean_run(tmp_path):
 def test_unknown_setting_is_named():
     with pytest.raises(ValueError, match="network.depth"):
         renderer_config_from_dict({"network": {"depth": 3}})
+
+
+def test_a_time_budget_ends_the_run_with_final_weights(tmp_path):
+    ImagePairs.concat([sphere_pair(seed=s) for s in range(4)]).save(tmp_path / "pairs.safetensors")
+    config = renderer_config_from_dict({"pairs": str(tmp_path / "pairs.safetensors"), "out": str(tmp_path / "r"),
+                                        "network": {"width": 4, "levels": 3, "max_width": 8}, "epochs": 50,
+                                        "batch_size": 2, "max_minutes": 1e-9, "checkpoint_minutes": 0.0})
+    summary = train_renderer(config, progress=False)
+    assert summary["step"] == 1 and (tmp_path / "r" / "model.safetensors").exists()
