@@ -76,13 +76,19 @@ def patch_palette(num_patches: int) -> torch.Tensor:
     return table[i, torch.arange(num_patches)].float()
 
 
+def require_open3d(option: str):
+    """The open3d module, or one clear error naming ``option`` and how to install the extra."""
+    try:
+        import open3d
+    except ImportError as err:
+        raise InputError(option, "needs Open3D: pip install 'scale-render[mesh]' (and Debian's libusb-1.0-0)"
+                                 f" [{err}]") from None
+    return open3d
+
+
 def poisson_mesh(points: np.ndarray, normals: np.ndarray, colors: np.ndarray, depth: int = 8):
     """Screened Poisson reconstruction through Open3D (the optional ``mesh`` extra)."""
-    try:
-        import open3d as o3d
-    except ImportError as err:
-        raise InputError("--mesh", "needs Open3D: pip install 'scale-render[mesh]' (and Debian's libusb-1.0-0)"
-                         f" [{err}]") from None
+    o3d = require_open3d("--mesh")
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points.astype(np.float64)))
     cloud.normals = o3d.utility.Vector3dVector(normals.astype(np.float64))
     cloud.colors = o3d.utility.Vector3dVector(colors.astype(np.float64))

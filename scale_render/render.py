@@ -137,6 +137,10 @@ class FramePainter:
         self.model, self.scale_config, self.layout = load_trained(scale_run_for(config.outfit, config.scale_run), body,
                                                                   config.device)
         self.palette = patch_palette(self.model.num_patches)
+        if "mesh" in config.modes:
+            from scale_render.infer import require_open3d
+
+            require_open3d("--mode mesh")
         self.network = None
         if "neural" in config.modes:
             from smplpix.train import load_renderer

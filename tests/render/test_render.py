@@ -99,3 +99,18 @@ def test_demo_writes_its_three_outputs(tmp_path, capsys):
     assert names == ["contact_sheet.png", "neural_turntable.mp4", "points.mp4"]
     assert len(read_video(tmp_path / "demo" / "neural_turntable.mp4")) == 4
     assert "contact_sheet.png" in capsys.readouterr().out
+
+
+def test_mesh_mode_without_open3d_says_what_to_install(tmp_path, capsys):
+    pytest.importorskip("scale_render")  # always there; open3d is the optional part
+    try:
+        import open3d  # noqa: F401
+    except ImportError:
+        pass
+    else:
+        pytest.skip("open3d is installed here")
+    assert main(["render", "--motion", str(CLIP), "--out", str(tmp_path / "m.mp4"), "--frames", "0:2", "--size", "64",
+                 "--mode", "mesh", "--raster", "cpu"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "scale-render[mesh]" in err[0]
+    assert list(tmp_path.iterdir()) == []
