@@ -92,13 +92,8 @@ def bench_scale(threads: int | None = None, batch: int = 4, gt_points: int = 400
     ms = median_ms(infer)
     floor_ms = flops / (rate * 1e9) * 1000
     bf16_ms = median_ms(lambda: infer(torch.bfloat16))
-    with torch.no_grad():
-        gt = infer().flat()
-        low = infer(torch.bfloat16).flat()
-        target = gt.points[0] + 0.005 * torch.randn_like(gt.points[0])
-        c32 = scale_losses(gt.points, None, None, gt.residuals, target[None], target[None], target[None], LossWeights())["chamfer"]
-        c16 = scale_losses(low.points.float(), None, None, low.residuals.float(), target[None], target[None],
-                           target[None], LossWeights())["chamfer"]
+    # bf16 accuracy is measured where it means something, on trained models and held-out
+    # data: ``scale-render eval --bf16`` (see docs/bench.md)
 
     # a training step at batch size `batch`
     model.train()
@@ -131,7 +126,7 @@ def bench_scale(threads: int | None = None, batch: int = 4, gt_points: int = 400
     return {
         "ms_per_frame": round(ms, 2), "points": points, "gflop_per_frame": round(flops / 1e9, 3),
         "matmul_gflops": round(rate, 1), "floor_ms": round(floor_ms, 2), "ratio_to_floor": round(ms / floor_ms, 3),
-        "bf16_ms_per_frame": round(bf16_ms, 2), "bf16_chamfer_change": round(float(abs(c16 - c32) / c32), 5),
+        "bf16_ms_per_frame": round(bf16_ms, 2),
         "train_step_ms": round(step_ms, 1), "train_batch": batch,
         "train_forward_ms": round(mean["forward"], 1), "train_backward_ms": round(mean["backward"], 1),
         "train_nn_ms": round(mean["nn"], 1), "nn_share": round(mean["nn"] / step_ms, 3),

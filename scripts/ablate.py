@@ -1,7 +1,7 @@
 """Train SCALE and the paper's ablations with equal budgets and write a Table-1-shaped table.
 
     .venv/bin/python scripts/ablate.py --data DATA --out runs/ablate [--preset cpu] [--epochs E]
-        [--variants full,no_articulation,...] [--table docs/ablation.md]
+        [--variants full,no_articulation,...] [--table docs/ablation.md] [--threads N]
 
 Each variant is one run folder under --out (resumable: a finished variant is not retrained, an
 interrupted one continues from its checkpoint), evaluated on the test split with 3 sampling
@@ -66,12 +66,14 @@ def main() -> None:
     parser.add_argument("--epochs", type=int)
     parser.add_argument("--variants", default=",".join(VARIANTS))
     parser.add_argument("--table", help="write the markdown table here")
+    parser.add_argument("--threads", type=int, default=0, help="torch threads per run (0 = all cores)")
     args = parser.parse_args()
     results = {}
     for name in args.variants.split(","):
         if name not in VARIANTS:
             raise SystemExit(f"unknown variant '{name}': expected one of {', '.join(VARIANTS)}")
-        results[name] = run_variant(name, args.data, Path(args.out), args.preset, args.epochs)
+        results[name] = run_variant(name, args.data, Path(args.out), args.preset, args.epochs,
+                                    {"threads": args.threads})
         print(table(results, f"{Path(args.data).name} (test split)"), flush=True)
     if args.table:
         Path(args.table).write_text(table(results, f"{Path(args.data).name} (test split)") + "\n")
