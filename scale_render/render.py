@@ -176,7 +176,7 @@ class FramePainter:
             if self.point_radius is None:
                 from scale_render.neural import median_spacing
 
-                self.point_radius = 1.2 * median_spacing(points.numpy())
+                self.point_radius = 2.0 * median_spacing(points.numpy())
             normals = dressed.normals[0] if dressed.normals is not None else None
             colors = dressed.colors[0] if dressed.colors is not None else torch.full_like(points, 0.7)
         for mode in modes:
