@@ -30,7 +30,13 @@ EVAL_AZIMUTHS = (45.0, 135.0, 225.0, 315.0)
 """Camera azimuths (degrees) of the evaluation; training keeps 15° away from them."""
 HELD_OUT_BAND = 15.0
 BASE_SIZE = 256
-"""Image size the point density is set for: at size S, SCALE decodes 16·(S/256)² points per patch."""
+"""Image size of the input convention: at size S, SCALE's points are splatted S/256 pixels wide,
+so any size sees the picture the renderer was trained on, scaled."""
+
+
+def input_point_size(size: int) -> float:
+    """Splat size in pixels of SCALE's points in the renderer's input at image side ``size``."""
+    return size / BASE_SIZE
 
 
 @dataclass
@@ -40,7 +46,7 @@ class PairConfig:
     Attributes:
         scale_runs, datas: SCALE run folders and the packed dataset of each (paired; one
             renderer learns from all of them). size: image side in pixels.
-        views: cameras per training frame. per_patch: SCALE points per patch (0: 16·(size/256)²).
+        views: cameras per training frame. per_patch: SCALE points per patch (0: the model's M).
         input_dropout: largest share of SCALE points dropped from a training input (uniform in [0, it]).
         target_radius: ground-truth splat radius as a multiple of its median point spacing.
         color_source: ``rgb`` or ``normals`` (camera-space normals as colours).
@@ -66,12 +72,6 @@ class PairConfig:
             raise InputError("--size", f"expected a multiple of 16 (the network halves it 4 times), got {self.size}")
         if self.color_source not in ("rgb", "normals"):
             raise InputError("--color-source", f"expected rgb or normals, got '{self.color_source}'")
-
-    def points_per_patch(self) -> int:
-        if self.per_patch:
-            return self.per_patch
-        side = max(1, round(4 * self.size / BASE_SIZE))
-        return side * side
 
 
 def training_azimuth(generator: torch.Generator) -> float:
@@ -141,7 +141,7 @@ class PairMaker:
 
         c = self.config
         dressed = dress(self.model, self.layout, self.body, sample.pose[None], sample.trans[None],
-                        per_patch=c.points_per_patch(), frame_mode=self.scale_config.model.frame_mode)
+                        per_patch=c.per_patch or None, frame_mode=self.scale_config.model.frame_mode)
         points = dressed.points[0]
         normals = None if dressed.normals is None else dressed.normals[0]
         colors = None if dressed.colors is None else dressed.colors[0]
@@ -163,7 +163,7 @@ class PairMaker:
                 keep = torch.rand(points.shape[0], generator=generator) >= share
             pred_colours = self.colours(colors, normals, camera)
             images = {
-                "input": self.rasteriser.rasterise(points[keep], pred_colours[keep], camera, 1.0),
+                "input": self.rasteriser.rasterise(points[keep], pred_colours[keep], camera, input_point_size(c.size)),
                 "target": self.rasteriser.rasterise(gt_points, self.colours(gt_colors, gt_normals, camera), camera,
                                                     radius_m=radius),
             }

@@ -50,6 +50,8 @@ class RenderConfig:
         turntable: seconds per camera turn (0: fixed camera). frames: (start, stop) at ``fps``.
         raster: auto, gl or cpu. frames_dir: also write PNG frames there. device: cpu or cuda.
         elevation: camera elevation in degrees.
+        neural_size: image side the renderer network paints at before upsampling to ``size``
+            (0: the size it was trained at; it never paints larger than ``size``).
     """
 
     motion: str
@@ -66,6 +68,7 @@ class RenderConfig:
     frames_dir: str | None = None
     device: str = "cpu"
     elevation: float = 8.0
+    neural_size: int = 0
 
     def __post_init__(self) -> None:
         for mode in self.modes:
@@ -97,6 +100,16 @@ def renderer_run_for(renderer_run: str | None) -> Path:
     if not (run / "model.safetensors").exists() and not (run / "checkpoint.safetensors").exists():
         raise InputError(run, "no renderer weights here (train one with scale-render train-renderer)")
     return run
+
+
+def renderer_training_size(run: Path) -> int:
+    """The image side a renderer run was trained at (its pairs.json), 256 when unknown."""
+    import json
+
+    try:
+        return int(json.loads((Path(run) / "pairs.json").read_text())["size"])
+    except (OSError, KeyError, ValueError):
+        return 256
 
 
 def ground_offset(body, poses: np.ndarray, trans: np.ndarray, samples: int = 64) -> float:
@@ -147,10 +160,8 @@ class FramePainter:
 
             self.network, self.renderer_config = load_renderer(renderer_run_for(config.renderer_run), config.device)
             self.network = self.network.to(memory_format=torch.channels_last)
-        # neural: the 1-pixel point density the renderer was trained for, at this size; the splat
-        # modes decode the training grid and size their splats from its spacing instead
-        side = max(2, round(4 * config.size / 256))
-        self.per_patch = side * side if "neural" in config.modes else self.model.config.patch_points
+            self.neural_size = config.neural_size or renderer_training_size(renderer_run_for(config.renderer_run))
+        self.per_patch = self.model.config.patch_points
         self.body_samples = None
         self.point_radius: float | None = None  # from the first frame's point spacing, then fixed (no flicker)
 
@@ -161,6 +172,7 @@ class FramePainter:
 
     def paint(self, pose: np.ndarray, trans: np.ndarray, camera) -> dict[str, torch.Tensor]:
         from scale_render.infer import dress
+        from scale_render.neural import input_point_size
         from smplpix.unet import network_input
 
         started = time.perf_counter()
@@ -187,13 +199,19 @@ class FramePainter:
                 images[mode] = self.rasteriser.rasterise(pts, cols, camera, radius_m=BODY_SPLAT_RADIUS).rgb
                 started = self._time("raster", started)
             elif mode == "neural":
-                splat = self.rasteriser.rasterise(points, colors, camera, 1.0)
+                # the network paints at the size it was trained for; larger outputs are upsampled
+                # (a CNN's receptive field is fixed in pixels: at 2× the size its holes are 2× too big)
+                work = camera.resized(self.neural_size, self.neural_size) if self.neural_size < camera.width else camera
+                splat = self.rasteriser.rasterise(points, colors, work, input_point_size(work.width))
                 started = self._time("raster", started)
                 c = self.renderer_config.network
                 x = network_input(splat.rgb[None], splat.depth[None], splat.mask[None], c.use_mask, c.prefill)
                 with torch.no_grad():
-                    out = self.network(x.to(self.config.device).contiguous(memory_format=torch.channels_last))
-                images[mode] = out[0].permute(1, 2, 0).float().cpu()
+                    out = self.network(x.to(self.config.device).contiguous(memory_format=torch.channels_last)).float()
+                if work is not camera:
+                    out = torch.nn.functional.interpolate(out, size=(camera.height, camera.width), mode="bilinear",
+                                                          align_corners=False)
+                images[mode] = out[0].permute(1, 2, 0).clamp(0, 1).cpu()
                 started = self._time("network", started)
             elif mode == "mesh":
                 images[mode] = self._mesh_image(points, normals, colors, camera)

@@ -40,6 +40,11 @@ class Camera:
         uv = (cam[:, :2] / safe[:, None]) @ self.K[:2, :2].T + self.K[:2, 2]
         return uv, z
 
+    def resized(self, width: int, height: int) -> "Camera":
+        """The same view at another image size (intrinsics scaled; pixel centres stay consistent)."""
+        scale = torch.tensor([[width / self.width], [height / self.height], [1.0]])
+        return Camera(self.K * scale, self.R, self.t, width, height)
+
     @property
     def center(self) -> torch.Tensor:
         """Camera position in the world (3)."""
