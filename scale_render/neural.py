@@ -253,7 +253,7 @@ def evaluate_renderer(run: str | Path, datas: list[str] | None = None, scale_run
     from smplpix.metrics import psnr, ssim
     from smplpix.raster_select import make_rasteriser
     from smplpix.train import load_renderer
-    from smplpix.unet import network_input
+    from smplpix.unet import paint, silhouette
 
     run = Path(run)
     if not (run / "pairs.json").exists():
@@ -294,13 +294,15 @@ def evaluate_renderer(run: str | Path, datas: list[str] | None = None, scale_run
             stack = {k: torch.stack([v[k].rgb for v in views]).permute(0, 3, 1, 2) for k in views[0]}
             masks = {k: torch.stack([v[k].mask for v in views]) for k in views[0]}
             depth = torch.stack([v["input"].depth for v in views])
-            x = network_input(stack["input"].permute(0, 2, 3, 1), depth, masks["input"], config.network.use_mask,
-                              config.network.prefill)
-            outputs = {"network": network(x), "raw_splat": stack["input"], "large_splat": stack[f"splat_{large:g}"],
-                       "pull_push": pull_push(stack["input"], masks["input"]).clamp(0, 1)}
+            rgb_in = stack["input"].permute(0, 2, 3, 1)
+            outputs = {"network": paint(network, rgb_in, depth, masks["input"]), "raw_splat": stack["input"],
+                       "large_splat": stack[f"splat_{large:g}"],
+                       # pull-push fills the whole frame: keep it to the same silhouette as the network
+                       "pull_push": pull_push(stack["input"], masks["input"]).clamp(0, 1) * silhouette(
+                           masks["input"], max(1, round(0.02 * pair_config.size)))}
             if bf16:
                 with torch.autocast("cpu", dtype=torch.bfloat16):
-                    outputs["network_bf16"] = network(x).float()
+                    outputs["network_bf16"] = paint(network, rgb_in, depth, masks["input"])
             target, body_mask = stack["target"], masks["target"]
             for name, image in outputs.items():
                 for key, value in (("psnr", psnr(image, target)), ("ssim", ssim(image, target)),

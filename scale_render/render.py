@@ -173,7 +173,7 @@ class FramePainter:
     def paint(self, pose: np.ndarray, trans: np.ndarray, camera) -> dict[str, torch.Tensor]:
         from scale_render.infer import dress
         from scale_render.neural import input_point_size
-        from smplpix.unet import network_input
+        from smplpix.unet import paint
 
         started = time.perf_counter()
         modes = self.config.modes
@@ -204,10 +204,8 @@ class FramePainter:
                 work = camera.resized(self.neural_size, self.neural_size) if self.neural_size < camera.width else camera
                 splat = self.rasteriser.rasterise(points, colors, work, input_point_size(work.width))
                 started = self._time("raster", started)
-                c = self.renderer_config.network
-                x = network_input(splat.rgb[None], splat.depth[None], splat.mask[None], c.use_mask, c.prefill)
                 with torch.no_grad():
-                    out = self.network(x.to(self.config.device).contiguous(memory_format=torch.channels_last)).float()
+                    out = paint(self.network, splat.rgb[None], splat.depth[None], splat.mask[None])
                 if work is not camera:
                     out = torch.nn.functional.interpolate(out, size=(camera.height, camera.width), mode="bilinear",
                                                           align_corners=False)

@@ -19,7 +19,6 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 LOSSES = {
     "L1": {"l1": 1.0, "ms_ssim": 0.0, "gradient": 0.0, "laplacian": 0.0},
-    "L1 + MS-SSIM": {"l1": 1.0, "ms_ssim": 0.5, "gradient": 0.0, "laplacian": 0.0},
     "L1 + MS-SSIM + gradient (default)": {"l1": 1.0, "ms_ssim": 0.5, "gradient": 0.5, "laplacian": 0.0},
     "L1 + Laplacian pyramid": {"l1": 1.0, "ms_ssim": 0.0, "gradient": 0.0, "laplacian": 1.0},
 }

@@ -128,3 +128,30 @@ def network_input(rgb: torch.Tensor, depth: torch.Tensor, mask: torch.Tensor, us
     if prefill:
         channels.append(pull_push(colour, mask))
     return torch.cat(channels, dim=1)
+
+
+def silhouette(mask: torch.Tensor, radius: int) -> torch.Tensor:
+    """The input coverage grown by ``radius`` pixels: B×H×W bool → B×1×H×W float in {0, 1}."""
+    m = mask.float()[:, None]
+    return F.max_pool2d(m, 2 * radius + 1, stride=1, padding=radius) if radius > 0 else m
+
+
+def paint(network: RendererUNet, rgb: torch.Tensor, depth: torch.Tensor, mask: torch.Tensor,
+          radius: int | None = None) -> torch.Tensor:
+    """Run the renderer on a projection and keep what lies near the points.
+
+    The network fills holes; pixels farther than ``radius`` (default: 2 % of the image side)
+    from every splat are background and set to 0, so the sigmoid's small residue there does
+    not grey the background.
+
+    Args:
+        rgb: B×H×W×3 in [0, 1]. depth: B×H×W. mask: B×H×W bool.
+    Returns:
+        B×3×H×W in [0, 1].
+    """
+    c = network.config
+    x = network_input(rgb, depth, mask, c.use_mask, c.prefill)
+    parameter = next(network.parameters())
+    out = network(x.to(parameter.device).contiguous(memory_format=torch.channels_last)).float()
+    radius = max(1, round(0.02 * mask.shape[-1])) if radius is None else radius
+    return out * silhouette(mask.to(out.device), radius)
