@@ -146,7 +146,8 @@ Training took {len(ours_log)} steps and {minutes:.0f} minutes of step time (one 
 each (the network's input), the same points splatted {3 * result['size'] // 256} px wide, and pull-push
 hole filling of the one-pixel splat (`smplpix.fill.pull_push`).
 
-Picture strip (rows: two held-out frames × two views; columns: input splat, pull-push, network,
+Picture strip (rows: the first held-out frame of each outfit — blazerlong, shortlong, skirt — from two
+held-out views; columns: input splat, pull-push, network,
 ground truth):
 
 ![renderer strip](renderer_strip.png)
@@ -160,6 +161,12 @@ same 100 steps (`.venv/bin/python scripts/compare_renderer_losses.py --pairs-run
 held-out frames per outfit:
 
 {loss_text}
+This run does not decide between them: after 100 steps none of the three networks has left the
+early phase (about 12 dB, below every baseline; the shipped network needed several hundred steps
+to pass them), and their order differs between the whole-image and the in-mask numbers. The
+default stays L1 + MS-SSIM + gradient, the loss the shipped network was trained with; a
+comparison at the shipped budget (660 steps each) is still to be run.
+
 MS-SSIM is our own separable implementation (`smplpix.losses.ms_ssim`): kornia's `MS_SSIMLoss`
 took 14.9 s for forward + backward of four 256² images here, ours 0.3–0.7 s.
 
