@@ -173,6 +173,32 @@ class PairMaker:
         return result
 
 
+def resolve_scale_run(path: str) -> Path:
+    """A SCALE run folder as recorded in pairs.json: as given, else a shipped model of that name
+    (the shipped renderer records ``scale_render/assets/models/<outfit>``, relative to the repository)."""
+    from scale_render.assets import ASSETS
+
+    given = Path(path)
+    if given.exists():
+        return given
+    shipped = ASSETS / "models" / given.name
+    return shipped if shipped.exists() else given
+
+
+def matching_scale_run(config: PairConfig, data: str) -> str:
+    """The run's SCALE model for a dataset: the only one, or the one named after the dataset's outfit."""
+    from scale_render.data.packed import read_meta
+
+    if len(config.scale_runs) == 1:
+        return config.scale_runs[0]
+    outfit = read_meta(data).get("outfit", "")
+    for run, known in zip(config.scale_runs, config.datas):
+        if Path(run).name == outfit or Path(known).name == outfit:
+            return run
+    raise InputError(data, f"outfit '{outfit}' matches none of the renderer run's SCALE models "
+                           f"({', '.join(Path(r).name for r in config.scale_runs)}): pass --scale-run")
+
+
 def make_pairs(config: PairConfig, split: str = "train", progress: bool = True) -> ImagePairs:
     """Training pairs for every frame of a split (``views`` random cameras each)."""
     from tqdm import tqdm
@@ -260,11 +286,9 @@ def evaluate_renderer(run: str | Path, datas: list[str] | None = None, scale_run
         raise InputError(run, "not a renderer run (no pairs.json)")
     pair_config = PairConfig(**json.loads((run / "pairs.json").read_text()))
     if datas:
-        runs = scale_runs or (pair_config.scale_runs if len(pair_config.scale_runs) == len(datas) else None)
-        if runs is None:
-            raise InputError("--data", f"the run has {len(pair_config.scale_runs)} SCALE models: give as many datasets, "
-                                       "or --scale-run for each")
+        runs = scale_runs or [matching_scale_run(pair_config, data) for data in datas]
         pair_config = dataclasses.replace(pair_config, datas=list(datas), scale_runs=list(runs))
+    pair_config = dataclasses.replace(pair_config, scale_runs=[str(resolve_scale_run(r)) for r in pair_config.scale_runs])
     network, config = load_renderer(run)
     sources = []
     for scale_run, data in zip(pair_config.scale_runs, pair_config.datas):

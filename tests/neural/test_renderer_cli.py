@@ -57,3 +57,15 @@ def test_eval_renderer_on_a_folder_that_is_no_run(tmp_path, capsys):
 def test_train_renderer_needs_its_sources(tmp_path, capsys):
     assert main(["train-renderer", "--out", str(tmp_path / "r"), "--scale-run", "a", "b", "--data", "x"]) == 2
     assert "one dataset per SCALE run" in capsys.readouterr().err
+
+
+def test_a_dataset_finds_the_scale_model_of_its_outfit(tmp_path):
+    from scale_render.errors import InputError
+    from scale_render.neural import PairConfig, matching_scale_run
+
+    config = PairConfig(scale_runs=["models/blazerlong", "models/skirt"], datas=["d/blazerlong", "d/skirt"])
+    (tmp_path / "meta.json").write_text(json.dumps({"outfit": "skirt"}))
+    assert matching_scale_run(config, str(tmp_path)) == "models/skirt"
+    (tmp_path / "meta.json").write_text(json.dumps({"outfit": "tuxedo"}))
+    with pytest.raises(InputError, match="tuxedo"):
+        matching_scale_run(config, str(tmp_path))
