@@ -74,6 +74,14 @@ class PairConfig:
             raise InputError("--color-source", f"expected rgb or normals, got '{self.color_source}'")
 
 
+def load_pair_config(run: str | Path, missing: str = "not a renderer run (no pairs.json)") -> PairConfig:
+    """The :class:`PairConfig` a renderer run was made with (its ``pairs.json``)."""
+    path = Path(run) / "pairs.json"
+    if not path.exists():
+        raise InputError(run, missing)
+    return PairConfig(**json.loads(path.read_text()))
+
+
 def training_azimuth(generator: torch.Generator) -> float:
     """A uniform azimuth in [0°, 360°) outside the held-out bands around :data:`EVAL_AZIMUTHS`."""
     while True:
@@ -235,9 +243,7 @@ def train_renderer_run(pair_config: PairConfig | None, out: str | Path, override
     out = Path(out)
     pairs_json = out / "pairs.json"
     if resume:
-        if not pairs_json.exists():
-            raise InputError(out, "not a renderer run to resume (no pairs.json)")
-        pair_config = PairConfig(**json.loads(pairs_json.read_text()))
+        pair_config = load_pair_config(out, "not a renderer run to resume (no pairs.json)")
     elif pair_config is None:
         raise InputError("train-renderer", "--scale-run and --data are needed to start a run")
     pairs_file = out / "pairs_train.safetensors"
@@ -282,9 +288,7 @@ def evaluate_renderer(run: str | Path, datas: list[str] | None = None, scale_run
     from smplpix.unet import paint, silhouette
 
     run = Path(run)
-    if not (run / "pairs.json").exists():
-        raise InputError(run, "not a renderer run (no pairs.json)")
-    pair_config = PairConfig(**json.loads((run / "pairs.json").read_text()))
+    pair_config = load_pair_config(run)
     if datas:
         runs = scale_runs or [matching_scale_run(pair_config, data) for data in datas]
         pair_config = dataclasses.replace(pair_config, datas=list(datas), scale_runs=list(runs))

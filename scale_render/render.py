@@ -103,13 +103,13 @@ def renderer_run_for(renderer_run: str | None) -> Path:
 
 
 def renderer_training_size(run: Path) -> int:
-    """The image side a renderer run was trained at (its pairs.json), 256 when unknown."""
-    import json
+    """The image side a renderer run was trained at (its pairs.json), 256 when it has none."""
+    from scale_render.neural import BASE_SIZE, load_pair_config
 
     try:
-        return int(json.loads((Path(run) / "pairs.json").read_text())["size"])
-    except (OSError, KeyError, ValueError):
-        return 256
+        return load_pair_config(run).size
+    except InputError:
+        return BASE_SIZE
 
 
 def ground_offset(body, poses: np.ndarray, trans: np.ndarray, samples: int = 64) -> float:
