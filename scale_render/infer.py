@@ -149,8 +149,16 @@ def dress(model: ScaleModel, layout, body, poses: torch.Tensor | np.ndarray, tra
         trans: B×3 pelvis positions. per_patch, points, adaptive, seed: the point budget
             (see :func:`decode_frame`).
     """
-    posed = body.pose_numpy(poses, trans)
-    inputs = body_inputs(posed.vertices, body.faces, layout, posed.root_rotation, posed.root_position, frame_mode)
+    return dress_posed(model, layout, body.faces, body.pose_numpy(poses, trans), per_patch, points, adaptive, seed,
+                       frame_mode)
+
+
+def dress_posed(model: ScaleModel, layout, faces: torch.Tensor, posed, per_patch: int | None = None,
+                points: int | None = None, adaptive: bool = False, seed: int = 0,
+                frame_mode: str = "paper") -> DressedBodies:
+    """:func:`dress` for bodies already posed (a :class:`~scale_render.body.base.PosedBody`), for
+    callers that also need the posed body itself."""
+    inputs = body_inputs(posed.vertices, faces, layout, posed.root_rotation, posed.root_position, frame_mode)
     with torch.no_grad():
         out, index = decode_frame(model, inputs, per_patch, points, adaptive, seed=seed)
     world = denormalise_by_root(out.points, posed.root_rotation, posed.root_position)

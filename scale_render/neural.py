@@ -138,12 +138,12 @@ class PairMaker:
             raise InputError(self.scale_run, "this SCALE model predicts no colours: use color_source 'normals'")
         return colors
 
-    def frame(self, sample, cameras: list[Camera] | None, generator: torch.Generator | None,
+    def frame(self, sample, azimuths: tuple[float, ...] | None, generator: torch.Generator | None,
               extra_point_sizes: tuple[float, ...] = ()) -> list[dict[str, RasterOutput]]:
         """The projections of one packed frame: per camera ``input``, ``target`` and ``splat_<size>``.
 
-        With ``cameras`` None, ``views`` training cameras are drawn from ``generator``, which also
-        draws the input dropout; with given cameras nothing is dropped.
+        With ``azimuths`` None, ``views`` training cameras are drawn from ``generator``, which also
+        draws the input dropout; with given azimuths (framed by :func:`frame_camera`) nothing is dropped.
         """
         from scale_render.infer import dress
 
@@ -158,7 +158,9 @@ class PairMaker:
         gt_colors = torch.as_tensor(sample.colors, dtype=torch.float32)
         radius = c.target_radius * median_spacing(sample.points)
         vertices = dressed.vertices[0]
-        if cameras is None:
+        if azimuths is not None:
+            cameras = [frame_camera(vertices, c.size, a) for a in azimuths]
+        else:
             cameras = [frame_camera(vertices, c.size, training_azimuth(generator),
                                     elevation=float(-5 + 30 * torch.rand((), generator=generator)),
                                     margin=float(0.95 + 0.25 * torch.rand((), generator=generator)))
@@ -316,9 +318,7 @@ def evaluate_renderer(run: str | Path, datas: list[str] | None = None, scale_run
                                               if makers else None)
             maker = makers[scale_run]
             sample = read_sample(path)
-            vertices = maker.body.pose_numpy(sample.pose[None], sample.trans[None]).vertices[0]
-            cameras = [frame_camera(vertices, pair_config.size, a) for a in EVAL_AZIMUTHS]
-            views = maker.frame(sample, cameras, None, extra_point_sizes=(large,))
+            views = maker.frame(sample, EVAL_AZIMUTHS, None, extra_point_sizes=(large,))
             stack = {k: torch.stack([v[k].rgb for v in views]).permute(0, 3, 1, 2) for k in views[0]}
             masks = {k: torch.stack([v[k].mask for v in views]) for k in views[0]}
             depth = torch.stack([v["input"].depth for v in views])

@@ -163,6 +163,7 @@ class FramePainter:
             self.neural_size = config.neural_size or renderer_training_size(renderer_run_for(config.renderer_run))
         self.per_patch = self.model.config.patch_points
         self.body_samples = None
+        self.last_joints: torch.Tensor | None = None  # 24×3 of the last painted frame (the viewer picks them)
         self.point_radius: float | None = None  # from the first frame's point spacing, then fixed (no flicker)
 
     def _time(self, stage: str, started: float) -> float:
@@ -171,18 +172,20 @@ class FramePainter:
         return now
 
     def paint(self, pose: np.ndarray, trans: np.ndarray, camera) -> dict[str, torch.Tensor]:
-        from scale_render.infer import dress
+        from scale_render.infer import dress_posed
         from scale_render.neural import input_point_size
         from smplpix.unet import paint
 
         started = time.perf_counter()
         modes = self.config.modes
         images: dict[str, torch.Tensor] = {}
-        needs_scale = any(m != "body" for m in modes)
+        posed = self.body.pose_numpy(pose[None], trans[None])  # once, for every mode of this frame
+        self.last_joints = posed.joints[0]
+        started = self._time("body", started)
         dressed = None
-        if needs_scale:
-            dressed = dress(self.model, self.layout, self.body, pose[None], trans[None], per_patch=self.per_patch,
-                            frame_mode=self.scale_config.model.frame_mode)
+        if any(m != "body" for m in modes):
+            dressed = dress_posed(self.model, self.layout, self.body.faces, posed, per_patch=self.per_patch,
+                                  frame_mode=self.scale_config.model.frame_mode)
             started = self._time("scale", started)
             points = dressed.points[0]
             if self.point_radius is None:
@@ -193,9 +196,7 @@ class FramePainter:
             colors = dressed.colors[0] if dressed.colors is not None else torch.full_like(points, 0.7)
         for mode in modes:
             if mode == "body":
-                posed_vertices = self.body.pose_numpy(pose[None], trans[None]).vertices[0]
-                started = self._time("body", started)
-                pts, cols = self._body_points(posed_vertices, camera)
+                pts, cols = self._body_points(posed.vertices[0], camera)
                 images[mode] = self.rasteriser.rasterise(pts, cols, camera, radius_m=BODY_SPLAT_RADIUS).rgb
                 started = self._time("raster", started)
             elif mode == "neural":

@@ -180,7 +180,7 @@ def run_viewer(options: ViewerOptions) -> int:
                 self.error = None
             self.paint_ms = 1000 * (time.perf_counter() - started)
             self.last_camera = camera
-            self.last_joints = body.pose_numpy(pose[None], trans[index][None]).joints[0]
+            self.last_joints = painter.last_joints
             frame = (image.clamp(0, 1) * 255 + 0.5).to(torch.uint8).numpy()
             if size != options.size:
                 from PIL import Image
