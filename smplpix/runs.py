@@ -285,50 +285,54 @@ def run_epochs(*, model: torch.nn.Module, optimizer: torch.optim.Optimizer, out:
                         {"epoch": epoch, "step_in_epoch": step_in_epoch, "global_step": global_step,
                          "config": dataclasses.asdict(config)})
 
-    try:
+    def positions():
+        """(epoch, step in epoch) of every step still to take."""
         for epoch in range(state.epoch, epochs):
-            order = epoch_order(num_items, seed, epoch)
-            model.train()
             for step in range(state.step_in_epoch if epoch == state.epoch else 0, per_epoch):
-                started = time.perf_counter()
-                batch = order[step * batch_size:(step + 1) * batch_size]
-                mine = batch[dist_info.rank * local:(dist_info.rank + 1) * local]
-                optimizer.zero_grad(set_to_none=True)
-                totals: dict[str, float] = {}
-                for m in range(micro_batches):
-                    total, terms = step_losses(mine[m * micro:(m + 1) * micro], epoch, m, global_step)
-                    (total / micro_batches).backward()
-                    for k, v in {"total": total, **terms}.items():
-                        totals[k] = totals.get(k, 0.0) + float(v.detach()) / micro_batches
-                optimizer.step()
-                global_step += 1
-                steps_done += 1
-                summary = {"epoch": epoch, "step": global_step, **{k: round(v, 8) for k, v in totals.items()},
-                           "step_seconds": round(time.perf_counter() - started, 4)}
-                if dist_info.is_main:
-                    log.write(summary)
-                    bar.update(1)
-                    bar.set_postfix(**postfix(totals), ep=epoch)
-                finished_epoch = step + 1 == per_epoch
-                due = checkpoint_minutes > 0 and time.monotonic() - last_save > 60 * checkpoint_minutes
-                stopping = stop_after_steps is not None and steps_done >= stop_after_steps
-                trained_seconds += summary["step_seconds"]
-                out_of_time = max_minutes > 0 and trained_seconds > 60 * max_minutes
-                if dist_info.is_main and (finished_epoch or due or stopping or out_of_time):
-                    save(checkpoint, True, *((epoch + 1, 0) if finished_epoch else (epoch, step + 1)))
-                    last_save = time.monotonic()
-                if stopping:
-                    break
-                if out_of_time:
-                    if dist_info.is_main:
-                        save(out / "model.safetensors", False, epoch, step + 1)
-                    break
-            else:
-                continue
-            break
-        else:
+                yield epoch, step
+
+    final_at: tuple[int, int] | None = (epochs, 0)  # where model.safetensors says the run ended; None: not ended
+    order_epoch = None
+    try:
+        for epoch, step in positions():
+            if epoch != order_epoch:
+                order, order_epoch = epoch_order(num_items, seed, epoch), epoch
+                model.train()
+            started = time.perf_counter()
+            batch = order[step * batch_size:(step + 1) * batch_size]
+            mine = batch[dist_info.rank * local:(dist_info.rank + 1) * local]
+            optimizer.zero_grad(set_to_none=True)
+            totals: dict[str, float] = {}
+            for m in range(micro_batches):
+                total, terms = step_losses(mine[m * micro:(m + 1) * micro], epoch, m, global_step)
+                (total / micro_batches).backward()
+                for k, v in {"total": total, **terms}.items():
+                    totals[k] = totals.get(k, 0.0) + float(v.detach()) / micro_batches
+            optimizer.step()
+            global_step += 1
+            steps_done += 1
+            summary = {"epoch": epoch, "step": global_step, **{k: round(v, 8) for k, v in totals.items()},
+                       "step_seconds": round(time.perf_counter() - started, 4)}
             if dist_info.is_main:
-                save(out / "model.safetensors", False, epochs, 0)
+                log.write(summary)
+                bar.update(1)
+                bar.set_postfix(**postfix(totals), ep=epoch)
+            finished_epoch = step + 1 == per_epoch
+            due = checkpoint_minutes > 0 and time.monotonic() - last_save > 60 * checkpoint_minutes
+            stopping = stop_after_steps is not None and steps_done >= stop_after_steps
+            trained_seconds += summary["step_seconds"]
+            out_of_time = max_minutes > 0 and trained_seconds > 60 * max_minutes
+            if dist_info.is_main and (finished_epoch or due or stopping or out_of_time):
+                save(checkpoint, True, *((epoch + 1, 0) if finished_epoch else (epoch, step + 1)))
+                last_save = time.monotonic()
+            if stopping:
+                final_at = None
+                break
+            if out_of_time:
+                final_at = (epoch, step + 1)
+                break
+        if final_at is not None and dist_info.is_main:
+            save(out / "model.safetensors", False, *final_at)
     finally:
         bar.close()
     shutdown_distributed(dist_info)
