@@ -57,10 +57,9 @@ def evaluate(run: Path, strip: Path | None = None, bf16: bool = False) -> dict:
 
 
 def training_minutes(run: Path) -> float:
-    import csv
+    from smplpix.runs import CSVLog
 
-    with open(run / "log.csv", newline="") as f:
-        return sum(float(r["step_seconds"]) for r in csv.DictReader(f)) / 60
+    return sum(float(r["step_seconds"]) for r in CSVLog(run / "log.csv").rows()) / 60
 
 
 def main() -> None:
@@ -115,8 +114,10 @@ def main() -> None:
 def write_docs(work: Path, result: dict, reference: dict, minutes: float, epochs: int) -> None:
     from scale_render.neural import renderer_table
 
-    ours_log = list(__import__("csv").DictReader(open(work / "ours" / "log.csv")))
-    ref_log = list(__import__("csv").DictReader(open(work / "smplpix_size" / "log.csv")))
+    from smplpix.runs import CSVLog
+
+    ours_log = CSVLog(work / "ours" / "log.csv").rows()
+    ref_log = CSVLog(work / "smplpix_size" / "log.csv").rows()
     m, bf = result["methods"]["network"], result["methods"].get("network_bf16")
     r = reference["methods"]["network"]
     losses = Path(work).parent / "losses" / "table.md"

@@ -9,16 +9,16 @@ import argparse
 def register(sub) -> None:
     """Add ``view`` to the CLI's subparsers."""
     from scale_render.render import DEFAULT_OUTFIT
-    from viewer.app import MODE_KEYS
+    from viewer import app
 
     p = sub.add_parser("view", help="a window: play a motion, orbit, switch modes, pose joints by hand",
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
-                       description=__import__("viewer.app", fromlist=["x"]).__doc__)
+                       description=app.__doc__)
     p.add_argument("--motion", help="motion file (default: the shipped CMU 131_01 clip)")
     p.add_argument("--outfit", default=DEFAULT_OUTFIT, help="shipped SCALE model to use")
     p.add_argument("--scale-run", help="a SCALE run folder instead of a shipped outfit")
     p.add_argument("--renderer-run", help="a renderer run folder (default: the shipped renderer)")
-    p.add_argument("--mode", default="points", choices=MODE_KEYS, help="mode at start")
+    p.add_argument("--mode", default="points", choices=app.MODE_KEYS, help="mode at start")
     p.add_argument("--size", type=int, default=512, help="window side in pixels")
     p.add_argument("--fps", type=float, default=30.0, help="playback rate of the motion")
     p.add_argument("--screenshot-dir", default=".", help="where P saves screenshots")
