@@ -63,11 +63,26 @@ def matmul_gflops(rows: int, width: int, dtype=torch.float32) -> float:
     return 2.0 * rows * width * width / (ms / 1000) / 1e9
 
 
-def bench_scale(threads: int | None = None, batch: int = 4, gt_points: int = 40000) -> dict:
+def _median(values: list[float]) -> float:
+    ordered = sorted(values)
+    return ordered[len(ordered) // 2]
+
+
+def bench_scale(threads: int | None = None, batch: int = 4, gt_points: int = 40000, rounds: int = 7,
+                train_rounds: int = 3) -> dict:
+    """Inference and training speed of SCALE at paper size, against the FLOP floor and against the
+    official network's computation (:mod:`scale_render.reference_scale`) timed in the same run.
+
+    This CPU's speed drifts by ±30 % between minutes, so every figure is measured in interleaved
+    rounds (ours, the reference, the matmul rate, then again) and ratios are medians of per-round
+    ratios.
+    """
     from scale_render.body import load_body
     from scale_render.model.config import ScaleModelConfig
     from scale_render.model.losses import LossWeights, nearest_indices, scale_losses
     from scale_render.model.scale import ScaleModel, body_inputs
+    from scale_render.model.softplus import kernel_name
+    from scale_render.reference_scale import ReferenceScale
     from scale_render.uv.info import body_uv_layout
 
     if threads:
@@ -76,62 +91,108 @@ def bench_scale(threads: int | None = None, batch: int = 4, gt_points: int = 400
     layout = body_uv_layout(body, 32, "native")
     torch.manual_seed(0)
     model = ScaleModel(ScaleModelConfig(), layout).eval()
+    reference = ReferenceScale().eval()
     poses = 0.2 * torch.randn(batch, 24, 3)
     posed = body.pose(poses, torch.zeros(batch, 3))
     inputs = body_inputs(posed.vertices, body.faces, layout, posed.root_rotation, posed.root_position)
     one = type(inputs)(inputs.posmap[:1], inputs.body_points[:1], inputs.frames[:1])
+    reference_one = reference.example_inputs(1)
     points = model.num_patches * model.config.patch_points
 
     def infer(dtype=None):
         with torch.no_grad(), (torch.autocast("cpu", dtype=dtype) if dtype else nullcontext()):
             return model(one)
 
+    def infer_reference():
+        with torch.no_grad():
+            return reference(*reference_one)
+
     with torch.enable_grad():  # the unfolded layers (same matmul FLOPs as the folded inference path)
         flops = count_flops(model, lambda: model(one))
-    rate = matmul_gflops(points, model.config.mlp_width)
-    ms = median_ms(infer)
-    floor_ms = flops / (rate * 1e9) * 1000
-    bf16_ms = median_ms(lambda: infer(torch.bfloat16))
+    per_round: dict[str, list[float]] = {"ours": [], "bf16": [], "reference": [], "rate": []}
+    for _ in range(rounds):
+        per_round["ours"].append(median_ms(infer, repeats=5, warmup=1))
+        per_round["bf16"].append(median_ms(lambda: infer(torch.bfloat16), repeats=3, warmup=1))
+        per_round["reference"].append(median_ms(infer_reference, repeats=3, warmup=1))
+        per_round["rate"].append(matmul_gflops(points, model.config.mlp_width))
+    ms, rate = _median(per_round["ours"]), _median(per_round["rate"])
+    ratio = _median([t / (flops / (r * 1e9) * 1000) for t, r in zip(per_round["ours"], per_round["rate"])])
+    speedup = _median([ref / t for ref, t in zip(per_round["reference"], per_round["ours"])])
     # bf16 accuracy is measured where it means something, on trained models and held-out
     # data: ``scale-render eval --bf16`` (see docs/bench.md)
 
-    # a training step at batch size `batch`
+    # a training step at batch size `batch`, against the reference network's forward + backward
     model.train()
+    reference.train()
     optimizer = torch.optim.Adam(model.parameters(), lr=1e-4)
     gt_p = inputs.body_points.repeat_interleave(gt_points // model.num_patches + 1, dim=1)[:, :gt_points] + 0.01
     gt_n = torch.nn.functional.normalize(torch.randn_like(gt_p), dim=-1)
     gt_c = torch.rand_like(gt_p)
-    timings = {"forward": [], "backward": [], "nn": []}
-    for repeat in range(4):
+    reference_batch = reference.example_inputs(batch)
+
+    from scale_render.model import losses
+
+    search_ms = [0.0]
+
+    def timed_nearest(queries, targets, *args, **kwargs):
         start = time.perf_counter()
-        out = model(inputs).flat()
-        t_forward = time.perf_counter()
-        nn_start = time.perf_counter()
-        for b in range(batch):
-            nearest_indices(out.points[b], gt_p[b])
-            nearest_indices(gt_p[b], out.points[b])
-        nn_time = time.perf_counter() - nn_start
-        terms = scale_losses(out.points, out.normals, out.colors, out.residuals, gt_p, gt_n, gt_c, LossWeights(normal=0.1, color=0.1))
-        t_loss = time.perf_counter()
-        optimizer.zero_grad()
-        terms["total"].backward()
-        optimizer.step()
-        t_end = time.perf_counter()
-        if repeat:  # the first step warms up
-            timings["forward"].append(t_forward - start)
-            timings["nn"].append(nn_time)
-            timings["backward"].append(t_end - t_loss)
-    mean = {k: 1000 * sum(v) / len(v) for k, v in timings.items()}
-    step_ms = mean["forward"] + mean["nn"] + mean["backward"]
+        result = nearest_indices(queries, targets, *args, **kwargs)
+        search_ms[0] += 1000 * (time.perf_counter() - start)
+        return result
+
+    def train_step() -> dict[str, float]:
+        """One step as ``train`` runs it; the loss's own neighbour searches are timed in place."""
+        search_ms[0] = 0.0
+        losses.nearest_indices = timed_nearest
+        try:
+            start = time.perf_counter()
+            out = model(inputs).flat()
+            t_forward = time.perf_counter()
+            terms = scale_losses(out.points, out.normals, out.colors, out.residuals, gt_p, gt_n, gt_c,
+                                 LossWeights(normal=0.1, color=0.1))
+            t_loss = time.perf_counter()
+            optimizer.zero_grad()
+            terms["total"].backward()
+            optimizer.step()
+            t_end = time.perf_counter()
+        finally:
+            losses.nearest_indices = nearest_indices
+        return {"forward": 1000 * (t_forward - start), "loss": 1000 * (t_loss - t_forward), "nn": search_ms[0],
+                "backward": 1000 * (t_end - t_loss), "step": 1000 * (t_end - start)}
+
+    def reference_step() -> float:
+        start = time.perf_counter()
+        residuals, normals = reference(*reference_batch)
+        (residuals.square().mean() + normals.square().mean()).backward()
+        return 1000 * (time.perf_counter() - start)
+
+    train_step()  # warm-up
+    reference_step()
+    steps, reference_steps = [], []
+    for _ in range(train_rounds):
+        steps.append(train_step())
+        reference_steps.append(reference_step())
+    mean = {k: _median([s[k] for s in steps]) for k in ("forward", "loss", "nn", "backward")}
+    step_ms = _median([s["step"] for s in steps])
+    train_speedup = _median([ref / s["step"] for ref, s in zip(reference_steps, steps)])
     return {
         "ms_per_frame": round(ms, 2), "points": points, "gflop_per_frame": round(flops / 1e9, 3),
-        "matmul_gflops": round(rate, 1), "floor_ms": round(floor_ms, 2), "ratio_to_floor": round(ms / floor_ms, 3),
-        "bf16_ms_per_frame": round(bf16_ms, 2),
+        "matmul_gflops": round(rate, 1), "floor_ms": round(flops / (rate * 1e9) * 1000, 2),
+        "ratio_to_floor": round(ratio, 3), "softplus_kernel": kernel_name(),
+        "bf16_ms_per_frame": round(_median(per_round["bf16"]), 2),
+        "reference_ms_per_frame": round(_median(per_round["reference"]), 2),
+        "speedup_vs_reference": round(speedup, 3),
         "train_step_ms": round(step_ms, 1), "train_batch": batch,
-        "train_forward_ms": round(mean["forward"], 1), "train_backward_ms": round(mean["backward"], 1),
+        "train_forward_ms": round(mean["forward"], 1), "train_loss_ms": round(mean["loss"], 1),
+        "train_backward_ms": round(mean["backward"], 1),
         "train_nn_ms": round(mean["nn"], 1), "nn_share": round(mean["nn"] / step_ms, 3),
+        "reference_train_step_ms": round(_median(reference_steps), 1),
+        "train_speedup_vs_reference": round(train_speedup, 3),
+        "rounds": rounds, "train_rounds": train_rounds, "per_round": {k: [round(v, 2) for v in vs] for k, vs in per_round.items()},
         "threads": torch.get_num_threads(),
-        "reference": {"official_scale_ms_per_frame": 181.0, "official_train_batch4_s": 4.1},
+        "reference": {"official_scale_ms_per_frame": 181.0, "official_train_batch4_s": 4.1,
+                      "network": "scale_render.reference_scale.ReferenceScale (official layers, 16,384 points, "
+                                 "UNet width 32; training: forward + backward of the network, no loss search)"},
     }
 
 

@@ -261,14 +261,19 @@ def cmd_bench(args) -> int:
     from scale_render.bench import bench_scale
 
     result = bench_scale(threads=args.threads)
-    print(f"SCALE inference (paper size, {result['points']} points): {result['ms_per_frame']} ms/frame fp32, "
-          f"{result['bf16_ms_per_frame']} ms bf16")
+    print(f"SCALE inference (paper size, {result['points']} points, Softplus kernel: {result['softplus_kernel']}): "
+          f"{result['ms_per_frame']} ms/frame fp32, {result['bf16_ms_per_frame']} ms bf16")
     print(f"  {result['gflop_per_frame']} GFLOP/frame, matmul {result['matmul_gflops']} GFLOP/s measured now, "
           f"floor {result['floor_ms']} ms, ratio {result['ratio_to_floor']}")
-    print(f"  official SCALE here: 181 ms/frame → {181.0 / result['ms_per_frame']:.2f}× faster")
+    print(f"  official SCALE network in this run: {result['reference_ms_per_frame']} ms/frame → "
+          f"{result['speedup_vs_reference']:.2f}× faster; against the 181 ms of SPEC §14: "
+          f"{181.0 / result['ms_per_frame']:.2f}×")
     print(f"training step, batch {result['train_batch']}: {result['train_step_ms']} ms (forward {result['train_forward_ms']}, "
-          f"backward {result['train_backward_ms']}, nearest neighbours {result['train_nn_ms']} = "
-          f"{100 * result['nn_share']:.1f} %); official: 4,100 ms")
+          f"loss {result['train_loss_ms']} of which nearest neighbours {result['train_nn_ms']} = "
+          f"{100 * result['nn_share']:.1f} % of the step, backward and update {result['train_backward_ms']})")
+    print(f"  official network's forward + backward in this run: {result['reference_train_step_ms']} ms → "
+          f"{result['train_speedup_vs_reference']:.2f}× faster per sample; against the 4,100 ms of SPEC §14: "
+          f"{4100 / result['train_step_ms']:.2f}×")
     _write_json(args.json, result)
     return 0
 

@@ -10,13 +10,18 @@ of points (the regular training grid, random positions, adaptive upsampling).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 from torch import nn
 from torch.nn import functional as F
 
+from scale_render.model.softplus import softplus, softplus_project, softplus_rows
 
-# Points per chunk of the folded inference path: a 1024×256 fp32 activation (1 MB) stays in L2.
-INFERENCE_CHUNK = 1024
+
+# Points per chunk of the folded inference path: larger chunks let the products run at the
+# measured matmul rate (1,024 was about 5 % slower here); 4,096 bounds the activations to 12 MB.
+INFERENCE_CHUNK = 4096
 
 
 class PatchLinear(nn.Module):
@@ -51,7 +56,7 @@ class NormAct(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         shape = x.shape
-        return F.softplus(self.norm(x.reshape(-1, shape[-1])).reshape(shape))
+        return softplus(self.norm(x.reshape(-1, shape[-1]))).reshape(shape)
 
 
 class Head(nn.Module):
@@ -122,41 +127,108 @@ class PatchDecoder(nn.Module):
     def _forward_folded(self, patch_input: torch.Tensor, patch_index: torch.Tensor, positions: torch.Tensor,
                         chunk: int = INFERENCE_CHUNK) -> dict[str, torch.Tensor]:
         """Inference: the same function with each BatchNorm folded into its Linear, run over
-        chunks of points so the activations stay in cache (Softplus on a cache-resident chunk
-        is twice as fast here as on the whole 10 MB activation)."""
-        trunk = [fold_linear_norm(self.l2, self.n2), fold_linear_norm(self.l3, self.n3)]
-        w1_point, b1, w1_patch = fold_patch_linear(self.l1, self.n1)
-        w4_point, b4, w4_patch = fold_patch_linear(self.l4, self.n4)
-        w5 = fold_linear_norm(self.l5, self.n5)
-        heads = {name: head for name, head in (("residuals", self.residual), ("normals", self.normal),
-                                               ("colors", self.color)) if head is not None}
-        folded_heads = {name: (fold_linear_norm(h.l6, h.n6), fold_linear_norm(h.l7, h.n7), (h.l8.weight, h.l8.bias))
-                        for name, h in heads.items()}
-        patch1 = patch_input @ w1_patch.T if w1_patch is not None else None  # B×K×W, once per patch
-        patch4 = patch_input @ w4_patch.T if w4_patch is not None else None
-        batch, total = patch_input.shape[0], patch_index.shape[0]
-        out = {name: patch_input.new_empty(batch, total, 3) for name in heads}
+        chunks of points so the activations stay in cache. Each Linear runs as a plain product; its
+        bias and the per-patch and p parts are added by the Softplus kernel in the same pass (see
+        ``softplus.py``). The heads' first layers run as one product, their last in the kernel."""
+        if torch.is_autocast_enabled("cpu"):  # the bf16 path: the folded weights in that type, no per-call casts
+            dtype = torch.get_autocast_dtype("cpu")
+            with torch.autocast("cpu", enabled=False):
+                return self._forward_folded(patch_input.to(dtype), patch_index, positions.to(dtype), chunk)
+        folded = self._folded(patch_input.dtype)
+        batch, patches, width = patch_input.shape[0], patch_input.shape[1], folded.b1.shape[0]
+        # the per-patch parts of layers 1 and 4, once per patch: (B·K)×W tables
+        patch1 = (patch_input @ folded.w1_patch).reshape(-1, width) if folded.w1_patch is not None else None
+        patch4 = (patch_input @ folded.w4_patch).reshape(-1, width) if folded.w4_patch is not None else None
+        total, heads = patch_index.shape[0], len(folded.head_names)
+        out = patch_input.new_empty(heads, batch, total, 3)
         for start in range(0, total, chunk):
-            index = patch_index[start:start + chunk]
-            p = positions[start:start + chunk][None].expand(batch, -1, -1)
-            h = F.linear(p, w1_point, b1)
-            if patch1 is not None:
-                h += patch1[:, index]
-            h = F.softplus(h)
-            for w, b in trunk:
-                h = F.softplus(F.linear(h, w, b))
-            h = F.linear(torch.cat([h, p], dim=-1), w4_point, b4)
-            if patch4 is not None:
-                h += patch4[:, index]
-            h = F.softplus(h)
-            h = F.softplus(F.linear(h, *w5))
-            for name, (l6, l7, l8) in folded_heads.items():
-                out[name][:, start:start + chunk] = F.linear(F.softplus(F.linear(F.softplus(F.linear(h, *l6)), *l7)), *l8)
-        if "normals" in out:
-            out["normals"] = F.normalize(out["normals"], dim=-1)
-        if "colors" in out:
-            out["colors"] = torch.sigmoid(out["colors"])
-        return out
+            index, p = patch_index[start:start + chunk], positions[start:start + chunk]
+            if batch > 1:  # rows are (body, point); each body has its own table rows
+                index = (index[None] + patches * torch.arange(batch)[:, None]).reshape(-1)
+                p = p.repeat(batch, 1)
+            tables = (patch1, index) if patch1 is not None else (None, None)
+            h = softplus_rows(None, folded.b1, *tables, p, folded.w1_point)
+            for w, b in folded.trunk:
+                z = h @ w
+                h = softplus_rows(z, b, out=z)
+            z = h @ folded.w4_trunk  # the input skip: the (u_k, z_k) and p parts come in with the activation
+            tables = (patch4, index) if patch4 is not None else (None, None)
+            h = softplus_rows(z, folded.b4, *tables, p, folded.w4_point, out=z)
+            z = h @ folded.w5
+            h = softplus_rows(z, folded.b5, out=z)
+            h6 = h @ folded.w6  # rows × heads·W: every head's layer 6 in one product
+            h6 = softplus_rows(h6, folded.b6, out=h6)
+            for i in range(heads):
+                # layer 7's activation and layer 8 in one pass
+                head = softplus_project(h6[:, i * width:(i + 1) * width] @ folded.w7[i], folded.b7[i],
+                                        folded.w8[i], folded.b8[i])
+                out[i, :, start:start + chunk] = head.view(batch, -1, 3)
+        result = dict(zip(folded.head_names, out.unbind(0)))
+        if "normals" in result:
+            result["normals"] = F.normalize(result["normals"], dim=-1)
+        if "colors" in result:
+            result["colors"] = torch.sigmoid(result["colors"])
+        return result
+
+    def _folded(self, dtype: torch.dtype) -> "FoldedDecoder":
+        """The folded weights in ``dtype``, rebuilt only when a parameter or BatchNorm statistic has changed."""
+        version = (dtype, *((t.data_ptr(), t._version) for t in (*self.parameters(), *self.buffers())))
+        cached = getattr(self, "_folded_cache", None)
+        if cached is None or cached[0] != version:
+            with torch.no_grad():
+                cached = (version, fold_decoder(self, dtype))
+            self._folded_cache = cached
+        return cached[1]
+
+
+@dataclass
+class FoldedDecoder:
+    """A PatchDecoder's eval-mode weights with BatchNorm folded in, transposed for ``x @ w`` (in×out)."""
+
+    w1_point: torch.Tensor
+    w1_patch: torch.Tensor | None
+    b1: torch.Tensor
+    trunk: list[tuple[torch.Tensor, torch.Tensor]]  # layers 2 and 3
+    w4_point: torch.Tensor  # the p part of the skip layer
+    w4_trunk: torch.Tensor
+    w4_patch: torch.Tensor | None
+    b4: torch.Tensor
+    w5: torch.Tensor
+    b5: torch.Tensor
+    head_names: list[str]
+    w6: torch.Tensor  # W × heads·W
+    b6: torch.Tensor
+    w7: list[torch.Tensor]
+    b7: list[torch.Tensor]
+    w8: list[torch.Tensor]  # heads' last layers as Linear weights, 3×W
+    b8: list[torch.Tensor]
+
+
+def fold_decoder(decoder: PatchDecoder, dtype: torch.dtype = torch.float32) -> FoldedDecoder:
+    """Fold every BatchNorm of an eval-mode decoder into its Linear (see ``FoldedDecoder``)."""
+    w1_point, b1, w1_patch = fold_patch_linear(decoder.l1, decoder.n1)
+    w4, b4, w4_patch = fold_patch_linear(decoder.l4, decoder.n4)
+    trunk = [fold_linear_norm(decoder.l2, decoder.n2), fold_linear_norm(decoder.l3, decoder.n3)]
+    w5, b5 = fold_linear_norm(decoder.l5, decoder.n5)
+    heads = [(name, head) for name, head in (("residuals", decoder.residual), ("normals", decoder.normal),
+                                             ("colors", decoder.color)) if head is not None]
+    layer6 = [fold_linear_norm(head.l6, head.n6) for _, head in heads]
+    layer7 = [fold_linear_norm(head.l7, head.n7) for _, head in heads]
+
+    def t(w: torch.Tensor | None) -> torch.Tensor | None:
+        return None if w is None else w.T.to(dtype).contiguous()
+
+    def b(bias: torch.Tensor) -> torch.Tensor:
+        return bias.to(dtype).contiguous()
+
+    return FoldedDecoder(
+        w1_point=t(w1_point), w1_patch=t(w1_patch), b1=b(b1),
+        trunk=[(t(w), b(bias)) for w, bias in trunk],
+        w4_point=t(w4[:, -2:]), w4_trunk=t(w4[:, :-2]), w4_patch=t(w4_patch), b4=b(b4),
+        w5=t(w5), b5=b(b5), head_names=[name for name, _ in heads],
+        w6=t(torch.cat([w for w, _ in layer6])), b6=b(torch.cat([bias for _, bias in layer6])),
+        w7=[t(w) for w, _ in layer7], b7=[b(bias) for _, bias in layer7],
+        w8=[b(head.l8.weight) for _, head in heads], b8=[b(head.l8.bias) for _, head in heads])
 
 
 def fold_linear_norm(linear: nn.Linear, norm: NormAct) -> tuple[torch.Tensor, torch.Tensor]:

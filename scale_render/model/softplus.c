@@ -1,0 +1,129 @@
+/* Softplus(beta = 1) layers of the SCALE decoder and Softplus' gradient, on float32 arrays.
+
+   torch's CPU Softplus evaluates log1p with Sleef at about 1 ns per element per core here: a
+   third of the decoder's inference time. Here
+       softplus(x) = max(x, 0) + log1p(t),  t = exp(-|x|) in (0, 1],
+   with Cephes' single-precision exp and log1p(t) = t q(t), q a degree-8 polynomial (a
+   Chebyshev least-squares fit of log1p(t) / t on [0, 1]; absolute error about 1.2e-7 after
+   float32 rounding, against 0.9e-7 for torch's). No library calls, so the compiler vectorises
+   the loops. They run on torch's own OpenMP pool: the library is linked against the libgomp torch
+   has loaded, so torch.set_num_threads applies here too.
+
+   A decoder layer's other per-element work happens in the same pass over each row, while the
+   row is in L1: the Linear's bias, the per-patch part of a factorised layer (a row of a table),
+   the two-input p part, and for a head's last hidden layer the 3-output product that follows it,
+   so that layer's activations are never written out.
+
+   The gradient is computed from the output y = softplus(x): sigmoid(x) = 1 - exp(-y), so autograd
+   keeps the tensor the next Linear keeps anyway, not Softplus' input. */
+
+#include <stdint.h>
+#include <string.h>
+
+/* Below this many elements a parallel region costs more than it saves. */
+#define PARALLEL_MIN 32768
+/* Past this, exp(-|x|) < 1.8e-35: log1p of it is below any ulp of interest and no value is subnormal. */
+#define A_MAX 80.0f
+
+static inline float bits_to_float(int32_t bits) { float f; memcpy(&f, &bits, 4); return f; }
+
+/* exp(-a) = 2^k (1 + q), returned as q and 2^k, for 0 <= a <= A_MAX (a = -k ln2 - r, |r| <= ln2 / 2). */
+static inline void exp_neg_parts(float a, float *q_out, float *scale_out) {
+    float k = __builtin_rintf(-a * 1.44269504088896341f);
+    float r = -a - k * 0.693359375f;
+    r = r + k * 2.12194440e-4f;
+    float p = 1.9875691500e-4f;
+    p = p * r + 1.3981999507e-3f;
+    p = p * r + 8.3334519073e-3f;
+    p = p * r + 4.1665795894e-2f;
+    p = p * r + 1.6666665459e-1f;
+    p = p * r + 5.0000001201e-1f;
+    *q_out = p * (r * r) + r;                                /* expm1(r) */
+    *scale_out = bits_to_float(((int32_t)k + 127) << 23);   /* 2^k, k in [-116, 0] */
+}
+
+static inline float softplus_one(float x) {
+    float a = x < 0.0f ? -x : x;
+    a = a < A_MAX ? a : A_MAX;
+    float q, scale;
+    exp_neg_parts(a, &q, &scale);
+    float t = scale * q + scale;
+    float p = 5.253464449e-03f;
+    p = p * t - 2.958854474e-02f;
+    p = p * t + 7.836174965e-02f;
+    p = p * t - 1.367477924e-01f;
+    p = p * t + 1.911143661e-01f;
+    p = p * t - 2.484437227e-01f;
+    p = p * t + 3.331927061e-01f;
+    p = p * t - 4.999950230e-01f;
+    p = p * t + 1.0f;
+    return (x > 0.0f ? x : 0.0f) + t * p;
+}
+
+/* z (cols) = x_row + table_row + p0 w_p[0] + p1 w_p[1] + bias, each term optional. */
+static inline void pre_activation(float *restrict z, const float *x_row, const float *table_row,
+                                  const float *p_row, const float *w_p, const float *bias, int64_t cols) {
+    if (x_row) { if (z != x_row) memcpy(z, x_row, cols * sizeof(float)); }
+    else memset(z, 0, cols * sizeof(float));
+    if (table_row) {
+        #pragma omp simd
+        for (int64_t c = 0; c < cols; c++) z[c] += table_row[c];
+    }
+    if (p_row) {
+        const float p0 = p_row[0], p1 = p_row[1], *w0 = w_p, *w1 = w_p + cols;
+        #pragma omp simd
+        for (int64_t c = 0; c < cols; c++) z[c] += p0 * w0[c] + p1 * w1[c];
+    }
+    if (bias) {
+        #pragma omp simd
+        for (int64_t c = 0; c < cols; c++) z[c] += bias[c];
+    }
+    #pragma omp simd
+    for (int64_t c = 0; c < cols; c++) z[c] = softplus_one(z[c]);
+}
+
+/* out[r] = softplus(x[r] + table[table_rows[r]] + p[r] @ w_p + bias) for rows×cols row-major arrays.
+   x, table (with table_rows), p (rows×2, with w_p 2×cols) and bias (cols) may each be NULL; out may be x. */
+void softplus_rows(const float *x, const float *table, const int64_t *table_rows, const float *p,
+                   const float *w_p, const float *bias, float *out, int64_t rows, int64_t cols) {
+    if (x && !table && !p && !bias) {   /* plain Softplus: one flat loop */
+        int64_t n = rows * cols;
+        #pragma omp parallel for simd schedule(static) if (n >= PARALLEL_MIN)
+        for (int64_t i = 0; i < n; i++) out[i] = softplus_one(x[i]);
+        return;
+    }
+    #pragma omp parallel for schedule(static) if (rows * cols >= PARALLEL_MIN)
+    for (int64_t r = 0; r < rows; r++)
+        pre_activation(out + r * cols, x ? x + r * cols : 0, table ? table + table_rows[r] * cols : 0,
+                       p ? p + 2 * r : 0, w_p, bias, cols);
+}
+
+/* projected[r] = softplus(x[r] + bias) @ w_out^T + b_out: w_out_t is outs×cols (a Linear's weight),
+   projected rows×outs. The activations stay in a row buffer; cols <= 4096. */
+void softplus_project(const float *x, const float *bias, const float *w_out_t, const float *b_out,
+                      float *projected, int64_t rows, int64_t cols, int64_t outs) {
+    #pragma omp parallel for schedule(static) if (rows * cols >= PARALLEL_MIN)
+    for (int64_t r = 0; r < rows; r++) {
+        float z[4096] __attribute__((aligned(64)));
+        pre_activation(z, x + r * cols, 0, 0, 0, bias, cols);
+        for (int64_t j = 0; j < outs; j++) {
+            const float *w = w_out_t + j * cols;
+            float sum = 0.0f;
+            #pragma omp simd reduction(+:sum)
+            for (int64_t c = 0; c < cols; c++) sum += z[c] * w[c];
+            projected[r * outs + j] = sum + (b_out ? b_out[j] : 0.0f);
+        }
+    }
+}
+
+/* grad_in[i] = grad_out[i] * sigmoid(x[i]) from y[i] = softplus(x[i]): 1 - exp(-y[i]); grad_in may be grad_out. */
+void softplus_backward(const float *grad_out, const float *y, float *grad_in, int64_t n) {
+    #pragma omp parallel for simd schedule(static) if (n >= PARALLEL_MIN)
+    for (int64_t i = 0; i < n; i++) {
+        float a = y[i] < A_MAX ? y[i] : A_MAX;     /* y >= 0 */
+        float q, scale;
+        exp_neg_parts(a, &q, &scale);
+        float sigmoid = -(scale * q + (scale - 1.0f));   /* 1 - 2^k (1 + q), exact for k = 0 */
+        grad_in[i] = grad_out[i] * sigmoid;
+    }
+}

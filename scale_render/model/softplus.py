@@ -1,0 +1,182 @@
+"""Softplus(β=1) for the decoder on a small C kernel (``softplus.c``), with torch's as the fallback.
+
+torch's CPU Softplus spends about 1 ns per element per core on log1p here: a third of the
+decoder's inference time at paper size. The kernel computes the same function to about 1 ulp
+in vectorised single precision, adds the preceding Linear's bias in the same pass, and takes
+its gradient from the output (so autograd keeps the tensor the next Linear keeps anyway).
+
+The kernel is compiled once per machine with the system C compiler (``cc``, or ``$CC``) for
+this CPU, linked against the OpenMP runtime torch has loaded so it shares torch's threads, and
+cached under ``$SCALE_RENDER_CACHE/kernels/``. Without a compiler, or with
+``SCALE_RENDER_SOFTPLUS=torch``, every function here falls back to torch's own operations with
+the same results to float rounding.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import platform
+import shutil
+import subprocess
+import sys
+from functools import lru_cache
+from pathlib import Path
+
+import torch
+from torch.nn import functional as F
+
+from scale_render.cache import cache_dir
+
+SOURCE = Path(__file__).with_name("softplus.c")
+_FLAGS = ["-O3", "-march=native", "-mprefer-vector-width=512", "-fno-math-errno", "-fPIC", "-shared"]
+
+
+def _torch_openmp_dir() -> Path | None:
+    """The folder holding the libgomp torch runs on, when torch's parallel backend is OpenMP."""
+    lib = Path(torch.__file__).parent / "lib"
+    if "OpenMP" in torch.__config__.parallel_info() and (lib / "libgomp.so.1").exists():
+        return lib
+    return None
+
+
+def _cpu_signature() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("flags"):
+                return line
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def _compile_command(compiler: str, openmp_dir: Path | None, target: Path) -> list[str]:
+    command = [compiler, *_FLAGS, str(SOURCE), "-o", str(target)]
+    if openmp_dir is not None:
+        # linking torch's own libgomp (same soname, already loaded) makes the kernel use torch's thread pool
+        command += ["-fopenmp", f"-L{openmp_dir}", f"-Wl,-rpath,{openmp_dir}"]
+    return command
+
+
+@lru_cache(maxsize=1)
+def load_kernel() -> ctypes.CDLL | None:
+    """The compiled kernel (built on first use and cached), or None when it cannot be built or is disabled."""
+    if os.environ.get("SCALE_RENDER_SOFTPLUS", "").lower() == "torch" or sys.platform != "linux":
+        return None
+    compiler = shutil.which(os.environ.get("CC", "cc"))
+    if compiler is None:
+        _notice("no C compiler (cc) found")
+        return None
+    openmp_dir = _torch_openmp_dir()
+    key = hashlib.sha256("\n".join([SOURCE.read_text(), " ".join(_compile_command(compiler, openmp_dir, Path("x"))),
+                                    _cpu_signature(), torch.__version__]).encode()).hexdigest()[:16]
+    target = cache_dir() / "kernels" / f"softplus-{key}.so"
+    if not target.exists():
+        target.parent.mkdir(parents=True, exist_ok=True)
+        tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")  # parallel processes may build at once
+        result = subprocess.run(_compile_command(compiler, openmp_dir, tmp), capture_output=True, text=True)
+        if result.returncode != 0:
+            tmp.unlink(missing_ok=True)
+            _notice(f"{compiler} failed: {result.stderr.strip().splitlines()[-1] if result.stderr.strip() else result.returncode}")
+            return None
+        os.replace(tmp, target)
+    try:
+        lib = ctypes.CDLL(str(target))
+    except OSError as err:
+        _notice(str(err))
+        return None
+    pointer, size = ctypes.c_void_p, ctypes.c_int64
+    lib.softplus_rows.argtypes = [pointer] * 7 + [size, size]
+    lib.softplus_project.argtypes = [pointer] * 5 + [size, size, size]
+    lib.softplus_backward.argtypes = [pointer] * 3 + [size]
+    lib.softplus_rows.restype = lib.softplus_project.restype = lib.softplus_backward.restype = None
+    return lib
+
+
+def _notice(reason: str) -> None:
+    print(f"scale-render: fast Softplus kernel unavailable ({reason}); using torch's (slower)", file=sys.stderr)
+
+
+def kernel_name() -> str:
+    """``"c"`` when the compiled kernel serves Softplus, else ``"torch"``."""
+    return "c" if load_kernel() is not None else "torch"
+
+
+def _kernel_for(*tensors: torch.Tensor | None) -> ctypes.CDLL | None:
+    present = [t for t in tensors if t is not None]
+    if all(t.device.type == "cpu" and t.is_contiguous() and t.dtype in (torch.float32, torch.int64) for t in present) \
+            and present[0].dtype == torch.float32:
+        return load_kernel()
+    return None
+
+
+def _ptr(t: torch.Tensor | None) -> int | None:
+    return None if t is None else t.data_ptr()
+
+
+def softplus_rows(x: torch.Tensor | None, bias: torch.Tensor | None = None, table: torch.Tensor | None = None,
+                  table_rows: torch.Tensor | None = None, p: torch.Tensor | None = None,
+                  w_p: torch.Tensor | None = None, out: torch.Tensor | None = None) -> torch.Tensor:
+    """One decoder layer's activation, no autograd: softplus(x + table[table_rows] + p @ w_p + bias).
+
+    Args:
+        x: N×C pre-activation (a product's output) or None. bias: C or None.
+        table: T×C per-patch rows with table_rows N long (the row of each point), or None.
+        p: N×2 with w_p 2×C, or None. out: N×C to write (may be x); new when None.
+    Returns:
+        out, N×C.
+    """
+    rows = next(t.shape[0] for t in (x, table_rows, p) if t is not None)
+    cols = next(t.shape[-1] for t in (x, table, w_p, bias) if t is not None)
+    if out is None:
+        out = torch.empty(rows, cols, dtype=next(t.dtype for t in (x, table, w_p) if t is not None))
+    lib = _kernel_for(out, x, bias, table, table_rows, p, w_p)
+    if lib is None:
+        z = x.to(out.dtype) if x is not None else out.new_zeros(rows, cols)
+        if table is not None:
+            z = z + table[table_rows]
+        if p is not None:
+            z = z + p @ w_p
+        if bias is not None:
+            z = z + bias
+        return out.copy_(F.softplus(z))
+    lib.softplus_rows(_ptr(x), _ptr(table), _ptr(table_rows), _ptr(p), _ptr(w_p), _ptr(bias), out.data_ptr(), rows, cols)
+    return out
+
+
+def softplus_project(x: torch.Tensor, bias: torch.Tensor | None, weight: torch.Tensor,
+                     weight_bias: torch.Tensor | None) -> torch.Tensor:
+    """softplus(x + bias) followed by a small Linear, no autograd: x N×C, bias C, weight O×C (a
+    Linear's weight, O ≤ 16), weight_bias O → N×O. The N×C activations are never stored."""
+    lib = _kernel_for(x, bias, weight, weight_bias)
+    if lib is None or x.shape[1] > 4096:
+        return F.linear(F.softplus(x + bias if bias is not None else x), weight, weight_bias)
+    out = x.new_empty(x.shape[0], weight.shape[0])
+    lib.softplus_project(x.data_ptr(), _ptr(bias), weight.data_ptr(), _ptr(weight_bias), out.data_ptr(),
+                         x.shape[0], x.shape[1], weight.shape[0])
+    return out
+
+
+class _Softplus(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, x: torch.Tensor) -> torch.Tensor:
+        y = torch.empty_like(x)
+        load_kernel().softplus_rows(x.data_ptr(), None, None, None, None, None, y.data_ptr(), 1, x.numel())
+        ctx.save_for_backward(y)
+        return y
+
+    @staticmethod
+    def backward(ctx, grad_out: torch.Tensor) -> torch.Tensor:
+        (y,) = ctx.saved_tensors
+        grad_out = grad_out.contiguous()
+        grad_in = torch.empty_like(grad_out)
+        load_kernel().softplus_backward(grad_out.data_ptr(), y.data_ptr(), grad_in.data_ptr(), y.numel())
+        return grad_in
+
+
+def softplus(x: torch.Tensor) -> torch.Tensor:
+    """Softplus(β=1) with autograd: any shape, float. Same values as ``F.softplus`` to float rounding."""
+    if _kernel_for(x) is None:
+        return F.softplus(x)
+    return _Softplus.apply(x)

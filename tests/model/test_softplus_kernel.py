@@ -1,0 +1,108 @@
+"""The compiled Softplus kernel: its values and gradient against torch, its fused decoder layers
+against their torch composition, and the folded inference decoder against the training graph,
+with the kernel and with torch's fallback."""
+
+import pytest
+import torch
+from torch.nn import functional as F
+
+from scale_render.model import softplus as kernel
+from scale_render.model.decoder import PatchDecoder, grid_pairs, patch_grid
+
+
+@pytest.fixture(params=["c", "torch"])
+def backend(request, monkeypatch):
+    if request.param == "torch":
+        monkeypatch.setattr(kernel, "load_kernel", lambda: None)
+    return request.param
+
+
+def test_the_kernel_is_built_on_this_machine():
+    """make installs gcc, so a missing kernel here is a bug (the fallback is ~1.4× slower)."""
+    assert kernel.kernel_name() == "c"
+
+
+def edge_values() -> torch.Tensor:
+    return torch.cat([torch.linspace(-120, 120, 240_001), torch.randn(100_000) * 4,
+                      torch.tensor([0.0, -0.0, 1e-30, -1e-30, 1e5, -1e5, 20.0, -20.0, 80.0, -80.0])])
+
+
+def test_values_match_torch_in_double_to_float_rounding():
+    x = edge_values()
+    reference = F.softplus(x.double())
+    error = (kernel.softplus(x).double() - reference).abs() / reference.abs().clamp_min(1.0)
+    assert error.max() < 2e-7
+    assert (kernel.softplus(x) >= 0).all()
+
+
+def test_gradient_matches_torch():
+    x = edge_values().requires_grad_()
+    grad = torch.randn_like(x)
+    kernel.softplus(x).backward(grad)
+    expected = grad.double() * torch.sigmoid(x.detach().double())
+    assert ((x.grad.double() - expected).abs() / grad.abs().double().clamp_min(1.0)).max() < 2e-7
+
+
+def test_fused_layers_equal_their_torch_composition(backend):
+    torch.manual_seed(0)
+    rows, cols = 300, 64
+    x, bias = torch.randn(rows, cols) * 3, torch.randn(cols)
+    table, table_rows = torch.randn(20, cols), torch.randint(0, 20, (rows,))
+    p, w_p = torch.rand(rows, 2), torch.randn(2, cols)
+    expected = F.softplus(x + table[table_rows] + p @ w_p + bias)
+    assert torch.allclose(kernel.softplus_rows(x, bias, table, table_rows, p, w_p), expected, atol=1e-6)
+    assert torch.allclose(kernel.softplus_rows(None, bias, table, table_rows, p, w_p),
+                          F.softplus(table[table_rows] + p @ w_p + bias), atol=1e-6)
+    inplace = x.clone()
+    kernel.softplus_rows(inplace, bias, out=inplace)
+    assert torch.allclose(inplace, F.softplus(x + bias), atol=1e-6)
+    weight, weight_bias = torch.randn(3, cols), torch.randn(3)
+    assert torch.allclose(kernel.softplus_project(x, bias, weight, weight_bias),
+                          F.linear(F.softplus(x + bias), weight, weight_bias), atol=1e-4)
+
+
+@pytest.mark.parametrize("flags", [{}, {"use_uv_coords": False}, {"predict_normals": False, "predict_colors": False}])
+def test_folded_inference_equals_the_training_graph(backend, flags):
+    """BatchNorm statistics from a few training batches, then eval: the folded, chunked path
+    (no grad) must give what the layer-by-layer graph gives (grad enabled), for two bodies."""
+    torch.manual_seed(0)
+    decoder = PatchDecoder(feature_dim=16, width=64, **flags).train()
+    grid = patch_grid(16)
+    with torch.no_grad():
+        for _ in range(3):
+            decoder(torch.randn(2, 30, 16) * 2, torch.rand(30, 2), *grid_pairs(30, grid))
+    decoder.eval()
+    features, uv = torch.randn(2, 40, 16), torch.rand(40, 2)
+    pairs = grid_pairs(40, grid)
+    expected = decoder(features, uv, *pairs)
+    with torch.no_grad():
+        folded = decoder._forward_folded(torch.cat([features, uv[None].expand(2, -1, -1)], -1)
+                                         if decoder.use_uv_coords else features, *pairs, chunk=100)
+        through_forward = decoder(features, uv, *pairs)
+    assert set(folded) == set(expected)
+    for name in expected:
+        assert torch.allclose(folded[name], expected[name], atol=2e-5), name
+        assert torch.allclose(through_forward[name], expected[name], atol=2e-5), name
+
+
+def test_folded_weights_follow_parameter_updates():
+    torch.manual_seed(0)
+    decoder = PatchDecoder(feature_dim=8, width=32).eval()
+    features, uv, pairs = torch.randn(1, 5, 8), torch.rand(5, 2), grid_pairs(5, patch_grid(4))
+    with torch.no_grad():
+        before = decoder(features, uv, *pairs)["residuals"]
+        decoder.residual.l8.bias += 1.0
+        after = decoder(features, uv, *pairs)["residuals"]
+    assert torch.allclose(after, before + 1.0, atol=1e-5)
+
+
+def test_bf16_autocast_stays_close_to_float32():
+    torch.manual_seed(0)
+    decoder = PatchDecoder(feature_dim=8, width=32).eval()
+    features, uv, pairs = torch.randn(1, 5, 8), torch.rand(5, 2), grid_pairs(5, patch_grid(4))
+    with torch.no_grad():
+        fp32 = decoder(features, uv, *pairs)
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            bf16 = decoder(features, uv, *pairs)
+    for name in fp32:
+        assert (bf16[name].float() - fp32[name]).abs().max() < 0.05, name
