@@ -16,32 +16,14 @@ import torch
 from torch import nn
 
 
-def count_flops(model: nn.Module, run) -> float:
-    """Multiply-add FLOPs (2 per MAC) of the Linear and (transposed) convolution layers during ``run()``."""
-    total = [0.0]
+def count_flops(run) -> float:
+    """FLOPs (2 per multiply-add) of the matrix products and convolutions torch runs during ``run()``."""
+    from torch.utils.flop_counter import FlopCounterMode
 
-    def linear_hook(module, inputs, output):
-        total[0] += 2.0 * inputs[0].numel() / inputs[0].shape[-1] * module.in_features * module.out_features
-
-    def conv_hook(module, inputs, output):
-        kernel = module.kernel_size[0] * module.kernel_size[1]
-        if isinstance(module, nn.ConvTranspose2d):
-            total[0] += 2.0 * inputs[0].numel() * module.out_channels * kernel / module.groups
-        else:
-            total[0] += 2.0 * output.numel() * module.in_channels * kernel / module.groups
-
-    hooks = []
-    for m in model.modules():
-        if isinstance(m, nn.Linear):
-            hooks.append(m.register_forward_hook(linear_hook))
-        elif isinstance(m, (nn.Conv2d, nn.ConvTranspose2d)):
-            hooks.append(m.register_forward_hook(conv_hook))
-    try:
+    counter = FlopCounterMode(display=False)
+    with counter:
         run()
-    finally:
-        for h in hooks:
-            h.remove()
-    return total[0]
+    return float(counter.get_total_flops())
 
 
 def median_ms(fn, repeats: int = 7, warmup: int = 2) -> float:
@@ -78,12 +60,14 @@ def bench_scale(threads: int | None = None, batch: int = 4, gt_points: int = 400
     ratios.
     """
     from scale_render.body import load_body
+    from scale_render.geometry import sample_surface
     from scale_render.model.config import ScaleModelConfig
     from scale_render.model.losses import LossWeights, nearest_indices, scale_losses
     from scale_render.model.scale import ScaleModel, body_inputs
     from scale_render.model.softplus import kernel_name
     from scale_render.reference_scale import ReferenceScale
     from scale_render.uv.info import body_uv_layout
+    from scale_render.uv.posmap import normalise_by_root
 
     if threads:
         torch.set_num_threads(threads)
@@ -108,7 +92,7 @@ def bench_scale(threads: int | None = None, batch: int = 4, gt_points: int = 400
             return reference(*reference_one)
 
     with torch.enable_grad():  # the unfolded layers (same matmul FLOPs as the folded inference path)
-        flops = count_flops(model, lambda: model(one))
+        flops = count_flops(lambda: model(one))
     per_round: dict[str, list[float]] = {"ours": [], "bf16": [], "reference": [], "rate": []}
     for _ in range(rounds):
         per_round["ours"].append(median_ms(infer, repeats=5, warmup=1))
@@ -121,11 +105,22 @@ def bench_scale(threads: int | None = None, batch: int = 4, gt_points: int = 400
     # bf16 accuracy is measured where it means something, on trained models and held-out
     # data: ``scale-render eval --bf16`` (see docs/bench.md)
 
-    # a training step at batch size `batch`, against the reference network's forward + backward
+    # a training step at batch size `batch`, against the reference network's forward + backward.
+    # Untrained, the residual head puts points about 1 m off the body, where each neighbour query
+    # walks most of the KD-tree (4× slower); after the first epoch they lie within centimetres,
+    # as they do here with that head's last layer scaled down.
+    with torch.no_grad():
+        model.decoder.residual.l8.weight.mul_(0.01)
+        model.decoder.residual.l8.bias.mul_(0.01)
     model.train()
     reference.train()
     optimizer = torch.optim.Adam(model.parameters(), lr=1e-4)
-    gt_p = inputs.body_points.repeat_interleave(gt_points // model.num_patches + 1, dim=1)[:, :gt_points] + 0.01
+    # a scan-like ground truth: points uniform over each posed body's surface, 1 cm out
+    generator = torch.Generator().manual_seed(0)
+    surface = normalise_by_root(posed.vertices, posed.root_rotation, posed.root_position)
+    gt_p = torch.stack([(bary[..., None] * v[body.faces[face_ids]]).sum(1) for v in surface
+                        for face_ids, bary in [sample_surface(v, body.faces, gt_points, generator)]])
+    gt_p = gt_p + 0.01 * torch.nn.functional.normalize(torch.randn_like(gt_p), dim=-1)
     gt_n = torch.nn.functional.normalize(torch.randn_like(gt_p), dim=-1)
     gt_c = torch.rand_like(gt_p)
     reference_batch = reference.example_inputs(batch)
@@ -259,7 +254,7 @@ def bench_render(threads: int | None = None, renderer_run: str | None = None) ->
         for size in (256, 512):
             x = torch.rand(1, config.in_channels, size, size).to(memory_format=torch.channels_last)
             with torch.no_grad():
-                flops = count_flops(model, lambda: model(x))
+                flops = count_flops(lambda: model(x))
                 figures[f"ms_{size}"] = round(median_ms(lambda: model(x), repeats=5), 1)
                 with torch.autocast("cpu", dtype=torch.bfloat16):
                     figures[f"bf16_ms_{size}"] = round(median_ms(lambda: model(x), repeats=5), 1)

@@ -11,12 +11,15 @@ of points (the regular training grid, random positions, adaptive upsampling).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import torch
 from torch import nn
 from torch.nn import functional as F
 
-from scale_render.model.softplus import softplus, softplus_project, softplus_rows
+from scale_render.model.softplus import (
+    fused_norm_softplus_ready, norm_softplus, softplus, softplus_project, softplus_rows,
+)
 
 
 # Points per chunk of the folded inference path: larger chunks let the products run at the
@@ -38,13 +41,33 @@ class PatchLinear(nn.Module):
         self.point = nn.Linear(point_features, out_features)
         self.patch = nn.Linear(patch_features, out_features, bias=False) if patch_features else None
 
-    def forward(self, patch_input: torch.Tensor | None, patch_index: torch.Tensor, point_input: torch.Tensor) -> torch.Tensor:
+    def forward(self, patch_input: torch.Tensor | None, patch_index: torch.Tensor, point_input: torch.Tensor,
+                with_bias: bool = True) -> torch.Tensor:
         """patch_input B×K×Cp (or None), patch_index P (the patch of each point), point_input
-        B×P×Cq (or 1×P×Cq) → B×P×out."""
-        out = self.point(point_input)
+        B×P×Cq (or 1×P×Cq) → B×P×out (without the bias when ``with_bias`` is False)."""
+        out = self.point(point_input) if with_bias else F.linear(point_input, self.point.weight)
         if self.patch is not None and patch_input is not None:
-            out = out + self.patch(patch_input)[:, patch_index]
+            out = out + gather_patches(self.patch(patch_input), patch_index)
         return out
+
+
+def gather_patches(per_patch: torch.Tensor, patch_index: torch.Tensor) -> torch.Tensor:
+    """Each point's row of a per-patch tensor: B×K×C, P patch indices → B×P×C.
+
+    When the points come patch by patch, M each (the regular grid of training), this is an
+    expand: its gradient is a sum over M instead of index_put's scattered adds (4× faster here).
+    """
+    batch, patches, channels = per_patch.shape
+    total = patch_index.shape[0]
+    if per_patch.requires_grad and total % patches == 0 and torch.equal(patch_index, _grid_index(patches, total // patches)):
+        m = total // patches
+        return per_patch[:, :, None].expand(batch, patches, m, channels).reshape(batch, total, channels)
+    return per_patch[:, patch_index]
+
+
+@lru_cache(maxsize=8)
+def _grid_index(patches: int, points_per_patch: int) -> torch.Tensor:
+    return torch.arange(patches).repeat_interleave(points_per_patch)
 
 
 class NormAct(nn.Module):
@@ -58,6 +81,17 @@ class NormAct(nn.Module):
         shape = x.shape
         return softplus(self.norm(x.reshape(-1, shape[-1]))).reshape(shape)
 
+    def after_linear(self, layer, x: torch.Tensor, *args) -> torch.Tensor:
+        """``self(layer(x))`` for an nn.Linear or a PatchLinear (``layer(*args, x)``). In training
+        on the kernel the Linear runs without its bias and BatchNorm + Softplus run fused
+        (``softplus.norm_softplus``): the same values, gradients and running statistics."""
+        linear = layer.point if isinstance(layer, PatchLinear) else layer
+        z = layer(*args, x, with_bias=False) if args else F.linear(x, linear.weight)
+        shape = z.shape
+        if not fused_norm_softplus_ready(self.norm, z.reshape(-1, shape[-1])):
+            return self(z + linear.bias if linear.bias is not None else z)
+        return norm_softplus(z.reshape(-1, shape[-1]), self.norm, linear.bias).reshape(shape)
+
 
 class Head(nn.Module):
     """Layers 6–8 of one output branch: two [Linear, BN, Softplus] and a final Linear to 3."""
@@ -69,7 +103,7 @@ class Head(nn.Module):
         self.l8 = nn.Linear(width, 3)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.l8(self.n7(self.l7(self.n6(self.l6(x)))))
+        return self.l8(self.n7.after_linear(self.l7, self.n6.after_linear(self.l6, x)))
 
 
 class PatchDecoder(nn.Module):
@@ -111,11 +145,11 @@ class PatchDecoder(nn.Module):
         if not self.training and not torch.is_grad_enabled():
             return self._forward_folded(patch_input, patch_index, positions.to(features))
         p = positions.to(features)[None].expand(batch, -1, -1)
-        h = self.n1(self.l1(patch_input, patch_index, p))
-        h = self.n2(self.l2(h))
-        h = self.n3(self.l3(h))
-        h = self.n4(self.l4(patch_input, patch_index, torch.cat([h, p], dim=-1)))
-        h = self.n5(self.l5(h))
+        h = self.n1.after_linear(self.l1, p, patch_input, patch_index)
+        h = self.n2.after_linear(self.l2, h)
+        h = self.n3.after_linear(self.l3, h)
+        h = self.n4.after_linear(self.l4, torch.cat([h, p], dim=-1), patch_input, patch_index)
+        h = self.n5.after_linear(self.l5, h)
         out = {"residuals": self.residual(h)}
         if self.normal is not None:
             out["normals"] = F.normalize(self.normal(h), dim=-1)

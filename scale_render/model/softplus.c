@@ -127,3 +127,102 @@ void softplus_backward(const float *grad_out, const float *y, float *grad_in, in
         grad_in[i] = grad_out[i] * sigmoid;
     }
 }
+
+/* ---- Training: BatchNorm (batch statistics) + Softplus as one layer -----------------------------
+
+   The Linear before a BatchNorm runs without its bias (the batch mean removes it; it only shifts
+   the running mean, which the caller adds back). Forward: one pass for the column moments, one
+   for y = softplus(x * scale + shift). Backward: one pass for the two column sums BatchNorm's
+   gradient needs, one for the input gradient, both recomputing Softplus' gradient from y, so
+   neither BatchNorm's output nor Softplus' input gradient is ever stored. */
+
+#define ROW_BLOCK 64
+
+/* sum[c] = sum_r x[r, c], sumsq[c] = sum_r x[r, c]^2, in double; cols <= 4096. */
+void column_moments(const float *x, int64_t rows, int64_t cols, double *sum, double *sumsq) {
+    for (int64_t c = 0; c < cols; c++) sum[c] = sumsq[c] = 0.0;
+    #pragma omp parallel if (rows * cols >= PARALLEL_MIN)
+    {
+        double local_sum[4096], local_sq[4096];
+        float block_sum[4096] __attribute__((aligned(64))), block_sq[4096] __attribute__((aligned(64)));
+        for (int64_t c = 0; c < cols; c++) local_sum[c] = local_sq[c] = 0.0;
+        #pragma omp for schedule(static)
+        for (int64_t start = 0; start < rows; start += ROW_BLOCK) {
+            int64_t end = start + ROW_BLOCK < rows ? start + ROW_BLOCK : rows;
+            for (int64_t c = 0; c < cols; c++) block_sum[c] = block_sq[c] = 0.0f;
+            for (int64_t r = start; r < end; r++) {
+                const float *row = x + r * cols;
+                #pragma omp simd
+                for (int64_t c = 0; c < cols; c++) { block_sum[c] += row[c]; block_sq[c] += row[c] * row[c]; }
+            }
+            for (int64_t c = 0; c < cols; c++) { local_sum[c] += block_sum[c]; local_sq[c] += block_sq[c]; }
+        }
+        #pragma omp critical
+        for (int64_t c = 0; c < cols; c++) { sum[c] += local_sum[c]; sumsq[c] += local_sq[c]; }
+    }
+}
+
+/* out[r, c] = softplus(x[r, c] * scale[c] + shift[c]). */
+void norm_softplus(const float *x, const float *scale, const float *shift, float *out, int64_t rows, int64_t cols) {
+    #pragma omp parallel for schedule(static) if (rows * cols >= PARALLEL_MIN)
+    for (int64_t r = 0; r < rows; r++) {
+        const float *xr = x + r * cols;
+        float *outr = out + r * cols;
+        #pragma omp simd
+        for (int64_t c = 0; c < cols; c++) outr[c] = softplus_one(xr[c] * scale[c] + shift[c]);
+    }
+}
+
+static inline float sigmoid_from_softplus(float y) {
+    float a = y < A_MAX ? y : A_MAX;
+    float q, scale;
+    exp_neg_parts(a, &q, &scale);
+    return -(scale * q + (scale - 1.0f));
+}
+
+/* With g = grad_y * sigmoid (from y) and xhat = (x - mean) * invstd:
+   sum_g[c] = sum_r g, sum_g_xhat[c] = sum_r g * xhat (double); cols <= 4096. */
+void norm_softplus_backward_sums(const float *grad_y, const float *y, const float *x, const float *mean,
+                                 const float *invstd, int64_t rows, int64_t cols, double *sum_g, double *sum_g_xhat) {
+    for (int64_t c = 0; c < cols; c++) sum_g[c] = sum_g_xhat[c] = 0.0;
+    #pragma omp parallel if (rows * cols >= PARALLEL_MIN)
+    {
+        double local_g[4096], local_gx[4096];
+        float block_g[4096] __attribute__((aligned(64))), block_gx[4096] __attribute__((aligned(64)));
+        for (int64_t c = 0; c < cols; c++) local_g[c] = local_gx[c] = 0.0;
+        #pragma omp for schedule(static)
+        for (int64_t start = 0; start < rows; start += ROW_BLOCK) {
+            int64_t end = start + ROW_BLOCK < rows ? start + ROW_BLOCK : rows;
+            for (int64_t c = 0; c < cols; c++) block_g[c] = block_gx[c] = 0.0f;
+            for (int64_t r = start; r < end; r++) {
+                const float *gr = grad_y + r * cols, *yr = y + r * cols, *xr = x + r * cols;
+                #pragma omp simd
+                for (int64_t c = 0; c < cols; c++) {
+                    float g = gr[c] * sigmoid_from_softplus(yr[c]);
+                    block_g[c] += g;
+                    block_gx[c] += g * ((xr[c] - mean[c]) * invstd[c]);
+                }
+            }
+            for (int64_t c = 0; c < cols; c++) { local_g[c] += block_g[c]; local_gx[c] += block_gx[c]; }
+        }
+        #pragma omp critical
+        for (int64_t c = 0; c < cols; c++) { sum_g[c] += local_g[c]; sum_g_xhat[c] += local_gx[c]; }
+    }
+}
+
+/* grad_x = gamma * invstd * (g - mean_g - xhat * mean_g_xhat), g and xhat as above. */
+void norm_softplus_backward_input(const float *grad_y, const float *y, const float *x, const float *mean,
+                                  const float *invstd, const float *gamma, const float *mean_g,
+                                  const float *mean_g_xhat, float *grad_x, int64_t rows, int64_t cols) {
+    #pragma omp parallel for schedule(static) if (rows * cols >= PARALLEL_MIN)
+    for (int64_t r = 0; r < rows; r++) {
+        const float *gr = grad_y + r * cols, *yr = y + r * cols, *xr = x + r * cols;
+        float *out = grad_x + r * cols;
+        #pragma omp simd
+        for (int64_t c = 0; c < cols; c++) {
+            float g = gr[c] * sigmoid_from_softplus(yr[c]);
+            float xhat = (xr[c] - mean[c]) * invstd[c];
+            out[c] = gamma[c] * invstd[c] * (g - mean_g[c] - xhat * mean_g_xhat[c]);
+        }
+    }
+}

@@ -90,7 +90,13 @@ def load_kernel() -> ctypes.CDLL | None:
     lib.softplus_rows.argtypes = [pointer] * 7 + [size, size]
     lib.softplus_project.argtypes = [pointer] * 5 + [size, size, size]
     lib.softplus_backward.argtypes = [pointer] * 3 + [size]
-    lib.softplus_rows.restype = lib.softplus_project.restype = lib.softplus_backward.restype = None
+    lib.column_moments.argtypes = [pointer, size, size, pointer, pointer]
+    lib.norm_softplus.argtypes = [pointer] * 4 + [size, size]
+    lib.norm_softplus_backward_sums.argtypes = [pointer] * 5 + [size, size, pointer, pointer]
+    lib.norm_softplus_backward_input.argtypes = [pointer] * 9 + [size, size]
+    for name in ("softplus_rows", "softplus_project", "softplus_backward", "column_moments", "norm_softplus",
+                 "norm_softplus_backward_sums", "norm_softplus_backward_input"):
+        getattr(lib, name).restype = None
     return lib
 
 
@@ -180,3 +186,67 @@ def softplus(x: torch.Tensor) -> torch.Tensor:
     if _kernel_for(x) is None:
         return F.softplus(x)
     return _Softplus.apply(x)
+
+
+class _NormSoftplus(torch.autograd.Function):
+    """Training-mode BatchNorm1d + Softplus on N×C (see ``softplus.c``)."""
+
+    @staticmethod
+    def forward(ctx, x, gamma, beta, linear_bias, running_mean, running_var, momentum: float, eps: float):
+        lib = load_kernel()
+        rows, cols = x.shape
+        sums = torch.empty(2, cols, dtype=torch.float64)
+        lib.column_moments(x.data_ptr(), rows, cols, sums[0].data_ptr(), sums[1].data_ptr())
+        mean64 = sums[0] / rows
+        var64 = (sums[1] / rows - mean64.square()).clamp_min(0.0)
+        mean, invstd = mean64.float(), (var64 + eps).rsqrt().float()
+        scale = (gamma.detach() * invstd).contiguous()
+        shift = (beta.detach() - mean * scale).contiguous()
+        y = torch.empty_like(x)
+        lib.norm_softplus(x.data_ptr(), scale.data_ptr(), shift.data_ptr(), y.data_ptr(), rows, cols)
+        with torch.no_grad():  # as nn.BatchNorm1d would track the biased Linear's output
+            mean_with_bias = mean64 + (linear_bias.detach().double() if linear_bias is not None else 0.0)
+            running_mean.mul_(1 - momentum).add_(momentum * mean_with_bias.to(running_mean.dtype))
+            unbiased = var64 * (rows / max(rows - 1, 1))
+            running_var.mul_(1 - momentum).add_(momentum * unbiased.to(running_var.dtype))
+        ctx.save_for_backward(x, y, mean, invstd, gamma)
+        ctx.has_linear_bias = linear_bias is not None
+        return y
+
+    @staticmethod
+    def backward(ctx, grad_y):
+        x, y, mean, invstd, gamma = ctx.saved_tensors
+        lib = load_kernel()
+        rows, cols = x.shape
+        grad_y = grad_y.contiguous()
+        sums = torch.empty(2, cols, dtype=torch.float64)
+        lib.norm_softplus_backward_sums(grad_y.data_ptr(), y.data_ptr(), x.data_ptr(), mean.data_ptr(),
+                                        invstd.data_ptr(), rows, cols, sums[0].data_ptr(), sums[1].data_ptr())
+        means = (sums / rows).float().contiguous()
+        gamma32 = gamma.detach().float().contiguous()
+        grad_x = torch.empty_like(x)
+        lib.norm_softplus_backward_input(grad_y.data_ptr(), y.data_ptr(), x.data_ptr(), mean.data_ptr(),
+                                         invstd.data_ptr(), gamma32.data_ptr(), means[0].data_ptr(),
+                                         means[1].data_ptr(), grad_x.data_ptr(), rows, cols)
+        grad_gamma, grad_beta = sums[1].to(gamma.dtype), sums[0].to(gamma.dtype)
+        # the Linear's bias only moves the running mean: its gradient is exactly zero
+        grad_linear_bias = torch.zeros_like(grad_beta) if ctx.has_linear_bias else None
+        return grad_x, grad_gamma, grad_beta, grad_linear_bias, None, None, None, None
+
+
+def fused_norm_softplus_ready(norm: torch.nn.BatchNorm1d, x: torch.Tensor) -> bool:
+    """Whether :func:`norm_softplus` can serve this BatchNorm on x (N×C, training, float32 CPU, kernel built)."""
+    return (norm.training and norm.track_running_stats and norm.momentum is not None and norm.affine
+            and type(norm) is torch.nn.BatchNorm1d and x.dim() == 2 and x.shape[0] > 1 and x.shape[1] <= 4096
+            and x.dtype == torch.float32 and x.device.type == "cpu" and load_kernel() is not None)
+
+
+def norm_softplus(x: torch.Tensor, norm: torch.nn.BatchNorm1d, linear_bias: torch.Tensor | None) -> torch.Tensor:
+    """softplus(norm(x + linear_bias)) in training mode, x N×C the Linear's output without its bias.
+
+    The same values, gradients (the Linear's bias gets a zero one, as it would) and running
+    statistics as the three separate modules, in four passes over x instead of eight.
+    """
+    norm.num_batches_tracked.add_(1)
+    return _NormSoftplus.apply(x.contiguous(), norm.weight, norm.bias, linear_bias, norm.running_mean,
+                               norm.running_var, norm.momentum, norm.eps)

@@ -106,3 +106,35 @@ def test_bf16_autocast_stays_close_to_float32():
             bf16 = decoder(features, uv, *pairs)
     for name in fp32:
         assert (bf16[name].float() - fp32[name]).abs().max() < 0.05, name
+
+
+def train_step_state(monkeypatch, use_kernel: bool, flags: dict) -> dict[str, torch.Tensor]:
+    """Outputs, gradients and BatchNorm running statistics after one training forward/backward."""
+    with monkeypatch.context() as patch:
+        if not use_kernel:
+            patch.setattr(kernel, "load_kernel", lambda: None)
+        torch.manual_seed(0)
+        decoder = PatchDecoder(feature_dim=16, width=64, **flags).train()
+        features = (torch.randn(2, 30, 16) * 2).requires_grad_()
+        out = decoder(features, torch.rand(30, 2), *grid_pairs(30, patch_grid(16)))
+        loss = sum((value * torch.linspace(-1, 1, value.numel()).view_as(value)).sum() for value in out.values())
+        loss.backward()
+        state = {f"out.{k}": v.detach() for k, v in out.items()}
+        state["grad.features"] = features.grad
+        state.update({f"grad.{k}": p.grad if p.grad is not None else torch.zeros_like(p)
+                      for k, p in decoder.named_parameters()})
+        state.update({f"buffer.{k}": b.float() for k, b in decoder.named_buffers()})
+        return state
+
+
+@pytest.mark.parametrize("flags", [{}, {"use_uv_coords": False}])
+def test_fused_training_layers_equal_the_separate_modules(monkeypatch, flags):
+    fused = train_step_state(monkeypatch, True, flags)
+    separate = train_step_state(monkeypatch, False, flags)
+    assert fused.keys() == separate.keys()
+    for key, expected in separate.items():
+        scale = expected.abs().max().clamp_min(1.0)
+        if key.startswith("grad.") and key.endswith(".bias"):
+            # a bias before a BatchNorm has an exactly zero gradient; the separate modules give rounding noise
+            scale = torch.maximum(scale, separate[key[:-4] + "weight"].abs().max())
+        assert (fused[key] - expected).abs().max() <= 1e-4 * scale, key
