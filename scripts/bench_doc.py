@@ -65,14 +65,25 @@ Paper size: native 32² atlas ({scale['points']} points = 615 patches × 16), de
 
 | figure | value |
 |---|---|
-| inference, float32 | {scale['ms_per_frame']} ms/frame |
+| inference, float32 (Softplus kernel: `{scale['softplus_kernel']}`) | {scale['ms_per_frame']} ms/frame |
 | inference, bfloat16 autocast | {scale['bf16_ms_per_frame']} ms/frame |
-| FLOPs per frame (Linear + conv) | {scale['gflop_per_frame']} GFLOP |
+| FLOPs per frame (matrix products + convolutions) | {scale['gflop_per_frame']} GFLOP |
 | float32 matmul rate measured in the same run (decoder shape) | {scale['matmul_gflops']} GFLOP/s |
-| FLOP floor → ratio | {scale['floor_ms']} ms → {scale['ratio_to_floor']}× |
-| official SCALE code here | 181 ms/frame → ours {181.0 / scale['ms_per_frame']:.2f}× faster (bf16 {181.0 / scale['bf16_ms_per_frame']:.2f}×) |
-| training step, batch {scale['train_batch']} | {scale['train_step_ms']} ms (forward {scale['train_forward_ms']}, backward {scale['train_backward_ms']}, nearest neighbours {scale['train_nn_ms']} = {100 * scale['nn_share']:.1f} %) |
-| official training step, batch 4 | 4,100 ms → ours {4100 / scale['train_step_ms']:.2f}× faster per sample |
+| FLOP floor → ratio (target ≤ 1.5) | {scale['floor_ms']} ms → {scale['ratio_to_floor']}× |
+| official SCALE network, rebuilt and timed in the same run | {scale['reference_ms_per_frame']} ms/frame → ours {scale['speedup_vs_reference']:.2f}× faster (target ≥ 2) |
+| the 181 ms of SPEC §14 (another day's CPU) | ours {181.0 / scale['ms_per_frame']:.2f}× faster (bf16 {181.0 / scale['bf16_ms_per_frame']:.2f}×) |
+| training step, batch {scale['train_batch']} | {scale['train_step_ms']} ms: forward {scale['train_forward_ms']}, loss {scale['train_loss_ms']} (nearest neighbours {scale['train_nn_ms']} = {100 * scale['nn_share']:.1f} % of the step, target ≤ 30 %), backward + update {scale['train_backward_ms']} |
+| official network's forward + backward, batch 4, same run | {scale['reference_train_step_ms']} ms → our whole step {scale['train_speedup_vs_reference']:.2f}× faster per sample, our forward + backward {scale['reference_train_step_ms'] / (scale['train_step_ms'] - scale['train_nn_ms']):.2f}× (target ≥ 2) |
+| the 4,100 ms of SPEC §14 | our whole step {4100 / scale['train_step_ms']:.2f}× faster per sample |
+
+This CPU's speed drifts by up to a third between minutes (the matmul rate has read 180–270
+GFLOP/s), so `bench scale` measures in {scale['rounds']} interleaved rounds (ours, bf16, the
+official network's layers from `scale_render/reference_scale.py`, the matmul rate) and reports
+medians of per-round ratios; training in {scale['train_rounds']} rounds. The official numbers
+exclude its nearest-neighbour search (a CUDA Chamfer kernel); ours include the CPU KD-tree search.
+The training step's ground truth is 40,000 points uniform over each posed body, 1 cm out, and the
+residual head starts scaled down so predictions lie near the body as they do after the first
+epoch (an untrained head puts them about 1 m away, where each query walks most of the tree).
 
 ## Rasterisers and renderer network (`bench render`)
 
