@@ -76,11 +76,14 @@ Paper size: native 32² atlas ({scale['points']} points = 615 patches × 16), de
 | official network's forward + backward, batch 4, same run | {scale['reference_train_step_ms']} ms → our whole step {scale['train_speedup_vs_reference']:.2f}× faster per sample, our forward + backward {scale['reference_train_step_ms'] / (scale['train_step_ms'] - scale['train_nn_ms']):.2f}× (target ≥ 2) |
 | the 4,100 ms of SPEC §14 | our whole step {4100 / scale['train_step_ms']:.2f}× faster per sample |
 
-This CPU's speed drifts by up to a third between minutes (the matmul rate has read 180–270
+This CPU's speed drifts by up to a third between minutes (the matmul rate has read 180–290
 GFLOP/s), so `bench scale` measures in {scale['rounds']} interleaved rounds (ours, bf16, the
 official network's layers from `scale_render/reference_scale.py`, the matmul rate) and reports
 medians of per-round ratios; training in {scale['train_rounds']} rounds. The official numbers
 exclude its nearest-neighbour search (a CUDA Chamfer kernel); ours include the CPU KD-tree search.
+Five runs of `bench scale` on 2026-12-14 gave a floor ratio of 1.44–1.51 (median 1.47) and
+2.07–2.42× over the official network: the ratio is highest when the CPU is fastest, as the
+non-product work (Softplus, gathers, the UNet's small convolutions) does not speed up with it.
 The training step's ground truth is 40,000 points uniform over each posed body, 1 cm out, and the
 residual head starts scaled down so predictions lie near the body as they do after the first
 epoch (an untrained head puts them about 1 m away, where each query walks most of the tree).
