@@ -38,10 +38,12 @@ def median_ms(fn, repeats: int = 7, warmup: int = 2) -> float:
     return 1000 * times[len(times) // 2]
 
 
-def matmul_gflops(rows: int, width: int, dtype=torch.float32) -> float:
-    """Measured GFLOP/s of a rows×width @ width×width product (the decoder's shape)."""
+def matmul_gflops(rows: int, width: int, dtype=torch.float32, repeats: int = 49) -> float:
+    """Measured GFLOP/s of a rows×width @ width×width product (the decoder's shape), the median
+    over about as long as one inference measurement: a few products alone catch this CPU's
+    short bursts (up to 1.5× the sustained rate)."""
     a, b = torch.randn(rows, width, dtype=dtype), torch.randn(width, width, dtype=dtype)
-    ms = median_ms(lambda: a @ b, repeats=9)
+    ms = median_ms(lambda: a @ b, repeats=repeats)
     return 2.0 * rows * width * width / (ms / 1000) / 1e9
 
 
@@ -50,14 +52,15 @@ def _median(values: list[float]) -> float:
     return ordered[len(ordered) // 2]
 
 
-def bench_scale(threads: int | None = None, batch: int = 4, gt_points: int = 40000, rounds: int = 7,
-                train_rounds: int = 3) -> dict:
+def bench_scale(threads: int | None = None, batch: int = 4, gt_points: int = 40000, rounds: int = 15,
+                train_rounds: int = 5) -> dict:
     """Inference and training speed of SCALE at paper size, against the FLOP floor and against the
     official network's computation (:mod:`scale_render.reference_scale`) timed in the same run.
 
-    This CPU's speed drifts by ±30 % between minutes, so every figure is measured in interleaved
-    rounds (ours, the reference, the matmul rate, then again) and ratios are medians of per-round
-    ratios.
+    This CPU's speed drifts by ±30 % within seconds, so every figure is measured in interleaved
+    rounds (three frames of ours, three times a frame's FLOPs of the decoder's matrix product,
+    a frame of the reference, three bf16 frames; then again), each the median of its calls, and
+    ratios are medians of per-round ratios.
     """
     from scale_render.body import load_body
     from scale_render.geometry import sample_surface
@@ -93,12 +96,33 @@ def bench_scale(threads: int | None = None, batch: int = 4, gt_points: int = 400
 
     with torch.enable_grad():  # the unfolded layers (same matmul FLOPs as the folded inference path)
         flops = count_flops(lambda: model(one))
+    # One frame of each, back to back, many times: this CPU's speed changes within seconds, so
+    # each ratio is taken between measurements a few hundred milliseconds apart.
+    a, b = torch.randn(points, model.config.mlp_width), torch.randn(model.config.mlp_width, model.config.mlp_width)
+    product_flops = 2.0 * a.shape[0] * a.shape[1] * b.shape[1]
+    products = max(1, round(flops / product_flops))  # about one frame's FLOPs of the decoder's product
+
+    def timed(fn, calls: int = 3) -> float:
+        """Median ms of ``calls`` back-to-back calls (the first warms the caches after the other work)."""
+        times = []
+        for _ in range(calls):
+            start = time.perf_counter()
+            fn()
+            times.append(1000 * (time.perf_counter() - start))
+        return _median(times)
+
+    def matmuls():
+        for _ in range(products):
+            a @ b
+
+    for fn in (infer, lambda: infer(torch.bfloat16), infer_reference, matmuls):  # warm-up
+        fn()
     per_round: dict[str, list[float]] = {"ours": [], "bf16": [], "reference": [], "rate": []}
     for _ in range(rounds):
-        per_round["ours"].append(median_ms(infer, repeats=5, warmup=1))
-        per_round["bf16"].append(median_ms(lambda: infer(torch.bfloat16), repeats=3, warmup=1))
-        per_round["reference"].append(median_ms(infer_reference, repeats=3, warmup=1))
-        per_round["rate"].append(matmul_gflops(points, model.config.mlp_width))
+        per_round["ours"].append(timed(infer))
+        per_round["rate"].append(products * product_flops / timed(matmuls) / 1e6)
+        per_round["reference"].append(timed(infer_reference, calls=1))
+        per_round["bf16"].append(timed(lambda: infer(torch.bfloat16)))
     ms, rate = _median(per_round["ours"]), _median(per_round["rate"])
     ratio = _median([t / (flops / (r * 1e9) * 1000) for t, r in zip(per_round["ours"], per_round["rate"])])
     speedup = _median([ref / t for ref, t in zip(per_round["reference"], per_round["ours"])])

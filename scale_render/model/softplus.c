@@ -1,13 +1,15 @@
 /* Softplus(beta = 1) layers of the SCALE decoder and Softplus' gradient, on float32 arrays.
 
-   torch's CPU Softplus evaluates log1p with Sleef at about 1 ns per element per core here: a
-   third of the decoder's inference time. Here
-       softplus(x) = max(x, 0) + log1p(t),  t = exp(-|x|) in (0, 1],
-   with Cephes' single-precision exp and log1p(t) = t q(t), q a degree-8 polynomial (a
-   Chebyshev least-squares fit of log1p(t) / t on [0, 1]; absolute error about 1.2e-7 after
-   float32 rounding, against 0.9e-7 for torch's). No library calls, so the compiler vectorises
-   the loops. They run on torch's own OpenMP pool: the library is linked against the libgomp torch
-   has loaded, so torch.set_num_threads applies here too.
+   torch's CPU Softplus evaluates exp and log1p with Sleef at about 1 ns per element per core
+   here: a third of the decoder's inference time. Here
+       softplus(x) = max(x, 0) + g(|x|),  g(a) = log1p(exp(-a)),
+   with g piecewise: 32 pieces of width 0.75 on [0, 24), a degree-5 polynomial on each (fitted
+   by softplus.py, which passes the table in), 0 beyond (g(24) = 3.8e-11). Absolute error about
+   1.1e-7 after float32 rounding, as torch's own. With AVX-512 the six coefficients of a lane's
+   piece come from two-register permutes, so a vector of 16 costs about 20 instructions (0.25 ns
+   per element per core here against 0.7 for Cephes' exp and log1p); elsewhere the same
+   table is read by plain (vectorised gather) loads. The loops run on torch's own OpenMP pool:
+   the library is linked against the libgomp torch has loaded, so torch.set_num_threads applies.
 
    A decoder layer's other per-element work happens in the same pass over each row, while the
    row is in L1: the Linear's bias, the per-patch part of a factorised layer (a row of a table),
@@ -22,7 +24,7 @@
 
 /* Below this many elements a parallel region costs more than it saves. */
 #define PARALLEL_MIN 32768
-/* Past this, exp(-|x|) < 1.8e-35: log1p of it is below any ulp of interest and no value is subnormal. */
+/* exp(-80) ~ 1.8e-35: the gradient's exp is clamped here, so no value is subnormal. */
 #define A_MAX 80.0f
 
 static inline float bits_to_float(int32_t bits) { float f; memcpy(&f, &bits, 4); return f; }
@@ -42,22 +44,58 @@ static inline void exp_neg_parts(float a, float *q_out, float *scale_out) {
     *scale_out = bits_to_float(((int32_t)k + 127) << 23);   /* 2^k, k in [-116, 0] */
 }
 
+#define PIECES 32
+#define PIECE_WIDTH 0.75f
+#define DEGREE 5
+#define G_END 24.0f    /* PIECES * PIECE_WIDTH */
+#define G_LAST 23.999f /* clamps a inside the last piece */
+
+/* coefficients[k][i]: the power DEGREE - k of piece i, in u = a - i * PIECE_WIDTH */
+static float coefficients[DEGREE + 1][PIECES] __attribute__((aligned(64)));
+
+/* The table, (DEGREE + 1) × PIECES floats row-major; must be called once before any other function. */
+void softplus_set_table(const float *table) { memcpy(coefficients, table, sizeof coefficients); }
+
 static inline float softplus_one(float x) {
     float a = x < 0.0f ? -x : x;
-    a = a < A_MAX ? a : A_MAX;
-    float q, scale;
-    exp_neg_parts(a, &q, &scale);
-    float t = scale * q + scale;
-    float p = 5.253464449e-03f;
-    p = p * t - 2.958854474e-02f;
-    p = p * t + 7.836174965e-02f;
-    p = p * t - 1.367477924e-01f;
-    p = p * t + 1.911143661e-01f;
-    p = p * t - 2.484437227e-01f;
-    p = p * t + 3.331927061e-01f;
-    p = p * t - 4.999950230e-01f;
-    p = p * t + 1.0f;
-    return (x > 0.0f ? x : 0.0f) + t * p;
+    float clamped = a < G_LAST ? a : G_LAST;
+    int piece = (int)(clamped * (1.0f / PIECE_WIDTH));
+    float u = clamped - (float)piece * PIECE_WIDTH;
+    float p = coefficients[0][piece];
+    for (int k = 1; k <= DEGREE; k++) p = p * u + coefficients[k][piece];
+    return (x > 0.0f ? x : 0.0f) + (a < G_END ? p : 0.0f);
+}
+
+#if defined(__AVX512F__)
+#include <immintrin.h>
+static inline __m512 softplus16(__m512 x) {
+    const __m512 last = _mm512_set1_ps(G_LAST), zero = _mm512_setzero_ps();
+    __m512 a = _mm512_abs_ps(x);
+    __m512 clamped = _mm512_min_ps(a, last);
+    __m512i piece = _mm512_cvttps_epi32(_mm512_mul_ps(clamped, _mm512_set1_ps(1.0f / PIECE_WIDTH)));
+    __m512 u = _mm512_fnmadd_ps(_mm512_cvtepi32_ps(piece), _mm512_set1_ps(PIECE_WIDTH), clamped);
+    __m512 p = _mm512_permutex2var_ps(_mm512_load_ps(coefficients[0]), piece, _mm512_load_ps(coefficients[0] + 16));
+    for (int k = 1; k <= DEGREE; k++)
+        p = _mm512_fmadd_ps(p, u, _mm512_permutex2var_ps(_mm512_load_ps(coefficients[k]), piece,
+                                                         _mm512_load_ps(coefficients[k] + 16)));
+    p = _mm512_mask_mov_ps(p, _mm512_cmp_ps_mask(a, _mm512_set1_ps(G_END), _CMP_GE_OQ), zero);
+    return _mm512_add_ps(_mm512_max_ps(x, zero), p);
+}
+#endif
+
+/* z[i] = softplus(z[i]) for n contiguous floats. */
+static inline void softplus_inplace(float *z, int64_t n) {
+#if defined(__AVX512F__)
+    int64_t i = 0;
+    for (; i + 16 <= n; i += 16) _mm512_storeu_ps(z + i, softplus16(_mm512_loadu_ps(z + i)));
+    if (i < n) {
+        __mmask16 tail = (__mmask16)((1u << (n - i)) - 1u);
+        _mm512_mask_storeu_ps(z + i, tail, softplus16(_mm512_maskz_loadu_ps(tail, z + i)));
+    }
+#else
+    #pragma omp simd
+    for (int64_t i = 0; i < n; i++) z[i] = softplus_one(z[i]);
+#endif
 }
 
 /* z (cols) = x_row + table_row + p0 w_p[0] + p1 w_p[1] + bias, each term optional. */
@@ -78,18 +116,21 @@ static inline void pre_activation(float *restrict z, const float *x_row, const f
         #pragma omp simd
         for (int64_t c = 0; c < cols; c++) z[c] += bias[c];
     }
-    #pragma omp simd
-    for (int64_t c = 0; c < cols; c++) z[c] = softplus_one(z[c]);
+    softplus_inplace(z, cols);
 }
 
 /* out[r] = softplus(x[r] + table[table_rows[r]] + p[r] @ w_p + bias) for rows×cols row-major arrays.
    x, table (with table_rows), p (rows×2, with w_p 2×cols) and bias (cols) may each be NULL; out may be x. */
 void softplus_rows(const float *x, const float *table, const int64_t *table_rows, const float *p,
                    const float *w_p, const float *bias, float *out, int64_t rows, int64_t cols) {
-    if (x && !table && !p && !bias) {   /* plain Softplus: one flat loop */
+    if (x && !table && !p && !bias) {   /* plain Softplus: flat blocks */
         int64_t n = rows * cols;
-        #pragma omp parallel for simd schedule(static) if (n >= PARALLEL_MIN)
-        for (int64_t i = 0; i < n; i++) out[i] = softplus_one(x[i]);
+        #pragma omp parallel for schedule(static) if (n >= PARALLEL_MIN)
+        for (int64_t start = 0; start < n; start += 4096) {
+            int64_t count = n - start < 4096 ? n - start : 4096;
+            if (out != x) memcpy(out + start, x + start, count * sizeof(float));
+            softplus_inplace(out + start, count);
+        }
         return;
     }
     #pragma omp parallel for schedule(static) if (rows * cols >= PARALLEL_MIN)
@@ -169,7 +210,8 @@ void norm_softplus(const float *x, const float *scale, const float *shift, float
         const float *xr = x + r * cols;
         float *outr = out + r * cols;
         #pragma omp simd
-        for (int64_t c = 0; c < cols; c++) outr[c] = softplus_one(xr[c] * scale[c] + shift[c]);
+        for (int64_t c = 0; c < cols; c++) outr[c] = xr[c] * scale[c] + shift[c];
+        softplus_inplace(outr, cols);
     }
 }
 

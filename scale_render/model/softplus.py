@@ -1,9 +1,11 @@
 """Softplus(β=1) for the decoder on a small C kernel (``softplus.c``), with torch's as the fallback.
 
-torch's CPU Softplus spends about 1 ns per element per core on log1p here: a third of the
-decoder's inference time at paper size. The kernel computes the same function to about 1 ulp
-in vectorised single precision, adds the preceding Linear's bias in the same pass, and takes
-its gradient from the output (so autograd keeps the tensor the next Linear keeps anyway).
+torch's CPU Softplus spends about 1 ns per element per core on exp and log1p here: a third of
+the decoder's inference time at paper size. The kernel computes the same function to float32
+rounding (max(x, 0) plus a piecewise polynomial table of log1p(exp(−|x|)), fitted below), does a
+decoder layer's other per-element work in the same pass (bias, per-patch part, p part, a head's
+last product), fuses BatchNorm with it in training, and takes Softplus' gradient from the output
+(so autograd keeps the tensor the next Linear keeps anyway).
 
 The kernel is compiled once per machine with the system C compiler (``cc``, or ``$CC``) for
 this CPU, linked against the OpenMP runtime torch has loaded so it shares torch's threads, and
@@ -24,6 +26,7 @@ import sys
 from functools import lru_cache
 from pathlib import Path
 
+import numpy as np
 import torch
 from torch.nn import functional as F
 
@@ -87,6 +90,10 @@ def load_kernel() -> ctypes.CDLL | None:
         _notice(str(err))
         return None
     pointer, size = ctypes.c_void_p, ctypes.c_int64
+    lib.softplus_set_table.argtypes = [pointer]
+    lib.softplus_set_table.restype = None
+    table = softplus_table()
+    lib.softplus_set_table(table.ctypes.data)
     lib.softplus_rows.argtypes = [pointer] * 7 + [size, size]
     lib.softplus_project.argtypes = [pointer] * 5 + [size, size, size]
     lib.softplus_backward.argtypes = [pointer] * 3 + [size]
@@ -98,6 +105,20 @@ def load_kernel() -> ctypes.CDLL | None:
                  "norm_softplus_backward_sums", "norm_softplus_backward_input"):
         getattr(lib, name).restype = None
     return lib
+
+
+# the kernel's piecewise g(a) = log1p(exp(-a)): PIECES pieces of PIECE_WIDTH, degree DEGREE (softplus.c)
+PIECES, PIECE_WIDTH, DEGREE = 32, 0.75, 5
+
+
+@lru_cache(maxsize=1)
+def softplus_table() -> np.ndarray:
+    """(DEGREE + 1)×PIECES float32: row k holds power DEGREE − k of each piece's polynomial in
+    u = a − i·PIECE_WIDTH, a least-squares fit of g at 200 Chebyshev points of the piece (maximum
+    error 2.3e-8 before float32 rounding)."""
+    nodes = (np.cos(np.linspace(0.0, np.pi, 200)) + 1.0) * (PIECE_WIDTH / 2)  # u in [0, width]
+    rows = [np.polyfit(nodes, np.log1p(np.exp(-(i * PIECE_WIDTH + nodes))), DEGREE) for i in range(PIECES)]
+    return np.ascontiguousarray(np.array(rows).T, dtype=np.float32)
 
 
 def _notice(reason: str) -> None:
