@@ -59,15 +59,16 @@ def gather_patches(per_patch: torch.Tensor, patch_index: torch.Tensor) -> torch.
     """
     batch, patches, channels = per_patch.shape
     total = patch_index.shape[0]
-    if per_patch.requires_grad and total % patches == 0 and torch.equal(patch_index, _grid_index(patches, total // patches)):
-        m = total // patches
+    m = total // patches
+    if per_patch.requires_grad and total == m * patches and \
+            torch.equal(patch_index, _grid_index(patches, m, str(patch_index.device))):
         return per_patch[:, :, None].expand(batch, patches, m, channels).reshape(batch, total, channels)
     return per_patch[:, patch_index]
 
 
 @lru_cache(maxsize=8)
-def _grid_index(patches: int, points_per_patch: int) -> torch.Tensor:
-    return torch.arange(patches).repeat_interleave(points_per_patch)
+def _grid_index(patches: int, points_per_patch: int, device: str) -> torch.Tensor:
+    return torch.arange(patches, device=device).repeat_interleave(points_per_patch)
 
 
 class NormAct(nn.Module):
@@ -178,7 +179,7 @@ class PatchDecoder(nn.Module):
         for start in range(0, total, chunk):
             index, p = patch_index[start:start + chunk], positions[start:start + chunk]
             if batch > 1:  # rows are (body, point); each body has its own table rows
-                index = (index[None] + patches * torch.arange(batch)[:, None]).reshape(-1)
+                index = (index[None] + patches * torch.arange(batch, device=index.device)[:, None]).reshape(-1)
                 p = p.repeat(batch, 1)
             tables = (patch1, index) if patch1 is not None else (None, None)
             h = softplus_rows(None, folded.b1, *tables, p, folded.w1_point)

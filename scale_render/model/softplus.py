@@ -157,7 +157,8 @@ def softplus_rows(x: torch.Tensor | None, bias: torch.Tensor | None = None, tabl
     rows = next(t.shape[0] for t in (x, table_rows, p) if t is not None)
     cols = next(t.shape[-1] for t in (x, table, w_p, bias) if t is not None)
     if out is None:
-        out = torch.empty(rows, cols, dtype=next(t.dtype for t in (x, table, w_p) if t is not None))
+        like = next(t for t in (x, table, w_p) if t is not None)
+        out = torch.empty(rows, cols, dtype=like.dtype, device=like.device)
     lib = _kernel_for(out, x, bias, table, table_rows, p, w_p)
     if lib is None:
         z = x.to(out.dtype) if x is not None else out.new_zeros(rows, cols)

@@ -138,3 +138,20 @@ def test_fused_training_layers_equal_the_separate_modules(monkeypatch, flags):
             # a bias before a BatchNorm has an exactly zero gradient; the separate modules give rounding noise
             scale = torch.maximum(scale, separate[key[:-4] + "weight"].abs().max())
         assert (fused[key] - expected).abs().max() <= 1e-4 * scale, key
+
+
+def test_gathering_patches_on_the_grid_is_the_indexed_gather_with_its_gradient():
+    from scale_render.model.decoder import gather_patches
+
+    torch.manual_seed(0)
+    per_patch = torch.randn(2, 7, 5, requires_grad=True)
+    grid_index, _ = grid_pairs(7, patch_grid(4))
+    weights = torch.randn(2, 28, 5)
+    (gather_patches(per_patch, grid_index) * weights).sum().backward()
+    expanded_grad = per_patch.grad.clone()
+    per_patch.grad = None
+    (per_patch[:, grid_index] * weights).sum().backward()
+    assert torch.equal(gather_patches(per_patch, grid_index), per_patch[:, grid_index])
+    assert torch.allclose(expanded_grad, per_patch.grad, atol=1e-6)
+    shuffled = grid_index[torch.randperm(28)]
+    assert torch.equal(gather_patches(per_patch, shuffled), per_patch[:, shuffled])
