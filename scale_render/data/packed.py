@@ -13,7 +13,6 @@ Nothing here unpickles: strings are stored as numpy unicode scalars and read wit
 from __future__ import annotations
 
 import json
-import os
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from scale_render.errors import InputError
-from smplpix.runs import atomic_write_text
+from smplpix.runs import atomic_write, atomic_write_text
 
 FORMAT_VERSION = 1
 SPLITS = ("train", "test")
@@ -85,24 +84,26 @@ def check_sample(sample: Sample, source: str = "sample") -> None:
 def write_sample(path: Path, sample: Sample) -> None:
     """Write one frame atomically (temporary file in the same folder, then rename)."""
     check_sample(sample, str(path))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "wb") as f:
-        np.savez(f, **{
-            f"posmap{sample.resolution}": sample.posmap.astype(np.float32),
-            "body_verts": sample.body_verts.astype(np.float32),
-            "scan_pc": sample.points.astype(np.float32),
-            "scan_n": sample.normals.astype(np.float32),
-            "scan_c": sample.colors.astype(np.float32),
-            "scan_name": np.str_(sample.name),
-            "pose": sample.pose.astype(np.float32),
-            "trans": sample.trans.astype(np.float32),
-            "outfit": np.str_(sample.outfit),
-            "sequence": np.str_(sample.sequence),
-            "frame": np.int64(sample.frame),
-            "format_version": np.int64(FORMAT_VERSION),
-        })
-    os.replace(tmp, path)
+    arrays = {
+        f"posmap{sample.resolution}": sample.posmap.astype(np.float32),
+        "body_verts": sample.body_verts.astype(np.float32),
+        "scan_pc": sample.points.astype(np.float32),
+        "scan_n": sample.normals.astype(np.float32),
+        "scan_c": sample.colors.astype(np.float32),
+        "scan_name": np.str_(sample.name),
+        "pose": sample.pose.astype(np.float32),
+        "trans": sample.trans.astype(np.float32),
+        "outfit": np.str_(sample.outfit),
+        "sequence": np.str_(sample.sequence),
+        "frame": np.int64(sample.frame),
+        "format_version": np.int64(FORMAT_VERSION),
+    }
+
+    def write(tmp: Path) -> None:
+        with open(tmp, "wb") as f:  # a file object: np.savez given a path would append ".npz"
+            np.savez(f, **arrays)
+
+    atomic_write(path, write)
 
 
 def read_sample(path: str | Path) -> Sample:
