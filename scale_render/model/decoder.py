@@ -18,7 +18,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from scale_render.model.softplus import (
-    fused_norm_softplus_ready, norm_softplus, softplus, softplus_project, softplus_rows,
+    decoder_forward, fused_norm_softplus_ready, norm_softplus, softplus, softplus_project, softplus_rows,
 )
 
 
@@ -160,29 +160,50 @@ class PatchDecoder(nn.Module):
 
 
     def _forward_folded(self, patch_input: torch.Tensor, patch_index: torch.Tensor, positions: torch.Tensor,
-                        chunk: int = INFERENCE_CHUNK) -> dict[str, torch.Tensor]:
+                        chunk: int = INFERENCE_CHUNK, dtype: torch.dtype | None = None) -> dict[str, torch.Tensor]:
         """Inference: the same function with each BatchNorm folded into its Linear, run over
         chunks of points so the activations stay in cache. Each Linear runs as a plain product; its
         bias and the per-patch and p parts are added by the Softplus kernel in the same pass (see
-        ``softplus.py``). The heads' first layers run as one product, their last in the kernel."""
-        if torch.is_autocast_enabled("cpu"):  # the bf16 path: the folded weights in that type, no per-call casts
-            dtype = torch.get_autocast_dtype("cpu")
+        ``softplus.py``). The heads' first layers run as one product, their last in the kernel.
+        ``dtype`` (bfloat16 under autocast) is the type of the big products and the activations
+        between layers; per-patch tables, biases, the p parts and the outputs stay float32."""
+        if torch.is_autocast_enabled("cpu"):  # the bf16 path: the big products in that type
             with torch.autocast("cpu", enabled=False):
-                return self._forward_folded(patch_input.to(dtype), patch_index, positions.to(dtype), chunk)
-        folded = self._folded(patch_input.dtype)
+                return self._forward_folded(patch_input.float(), patch_index, positions.float(), chunk,
+                                            torch.get_autocast_dtype("cpu"))
+        folded = self._folded(dtype or patch_input.dtype)
         batch, patches, width = patch_input.shape[0], patch_input.shape[1], folded.b1.shape[0]
+        activation = folded.w5.dtype  # of h between layers: the products' type
         # the per-patch parts of layers 1 and 4, once per patch: (B·K)×W tables
+        patch_input, positions = patch_input.float(), positions.float()
         patch1 = (patch_input @ folded.w1_patch).reshape(-1, width) if folded.w1_patch is not None else None
         patch4 = (patch_input @ folded.w4_patch).reshape(-1, width) if folded.w4_patch is not None else None
-        total, heads = patch_index.shape[0], len(folded.head_names)
-        out = patch_input.new_empty(heads, batch, total, 3)
+        out = self._forward_blocks(folded, patch1, patch4, patch_index, positions, batch, patches) \
+            if activation == torch.float32 else None
+        if out is None:
+            out = self._forward_chunks(folded, patch1, patch4, patch_index, positions, batch, patches, chunk)
+        result = dict(zip(folded.head_names, out.unbind(0)))
+        if "normals" in result:
+            result["normals"] = F.normalize(result["normals"], dim=-1)
+        if "colors" in result:
+            result["colors"] = torch.sigmoid(result["colors"])
+        return result
+
+    @staticmethod
+    def _forward_chunks(folded: "FoldedDecoder", patch1, patch4, patch_index: torch.Tensor, positions: torch.Tensor,
+                        batch: int, patches: int, chunk: int) -> torch.Tensor:
+        """The folded decoder as torch products and kernel passes over chunks of points: heads×B×P×3."""
+        width, total, heads = folded.b1.shape[0], patch_index.shape[0], len(folded.head_names)
+        activation = folded.w5.dtype
+        out = positions.new_empty(heads, batch, total, 3)
         for start in range(0, total, chunk):
             index, p = patch_index[start:start + chunk], positions[start:start + chunk]
             if batch > 1:  # rows are (body, point); each body has its own table rows
                 index = (index[None] + patches * torch.arange(batch, device=index.device)[:, None]).reshape(-1)
                 p = p.repeat(batch, 1)
             tables = (patch1, index) if patch1 is not None else (None, None)
-            h = softplus_rows(None, folded.b1, *tables, p, folded.w1_point)
+            h = softplus_rows(None, folded.b1, *tables, p, folded.w1_point,
+                              out=positions.new_empty(p.shape[0], width, dtype=activation))
             for w, b in folded.trunk:
                 z = h @ w
                 h = softplus_rows(z, b, out=z)
@@ -198,12 +219,23 @@ class PatchDecoder(nn.Module):
                 head = softplus_project(h6[:, i * width:(i + 1) * width] @ folded.w7[i], folded.b7[i],
                                         folded.w8[i], folded.b8[i])
                 out[i, :, start:start + chunk] = head.view(batch, -1, 3)
-        result = dict(zip(folded.head_names, out.unbind(0)))
-        if "normals" in result:
-            result["normals"] = F.normalize(result["normals"], dim=-1)
-        if "colors" in result:
-            result["colors"] = torch.sigmoid(result["colors"])
-        return result
+        return out
+
+    @staticmethod
+    def _forward_blocks(folded: "FoldedDecoder", patch1, patch4, patch_index: torch.Tensor,
+                        positions: torch.Tensor, batch: int, patches: int) -> torch.Tensor | None:
+        """Every point in one call of the C decoder (``softplus.decoder_forward``): heads×B×P×3, or
+        None where it is not available."""
+        width, total = folded.b1.shape[0], patch_index.shape[0]
+        rows = patch_index if batch == 1 else \
+            (patch_index[None] + patches * torch.arange(batch, device=patch_index.device)[:, None]).reshape(-1)
+        p = positions.contiguous() if batch == 1 else positions.repeat(batch, 1)
+        weights = [folded.w1_point, folded.b1, *folded.trunk[0], *folded.trunk[1], folded.w4_point, folded.w4_trunk,
+                   folded.b4, folded.w5, folded.b5, folded.w6, folded.b6]
+        for i in range(len(folded.head_names)):
+            weights += [folded.w7[i], folded.b7[i], folded.w8[i], folded.b8[i]]
+        out = decoder_forward(weights, len(folded.head_names), width, patch1, patch4, rows.contiguous(), p)
+        return None if out is None else out.view(-1, batch, total, 3)
 
     def _folded(self, dtype: torch.dtype) -> "FoldedDecoder":
         """The folded weights in ``dtype``, rebuilt only when a parameter or BatchNorm statistic has changed."""
@@ -218,7 +250,9 @@ class PatchDecoder(nn.Module):
 
 @dataclass
 class FoldedDecoder:
-    """A PatchDecoder's eval-mode weights with BatchNorm folded in, transposed for ``x @ w`` (in×out)."""
+    """A PatchDecoder's eval-mode weights with BatchNorm folded in, transposed for ``x @ w`` (in×out).
+    The big products' weights are in the inference dtype; the rest, read by the kernel or
+    applied once per patch, in float32."""
 
     w1_point: torch.Tensor
     w1_patch: torch.Tensor | None
@@ -250,16 +284,17 @@ def fold_decoder(decoder: PatchDecoder, dtype: torch.dtype = torch.float32) -> F
     layer6 = [fold_linear_norm(head.l6, head.n6) for _, head in heads]
     layer7 = [fold_linear_norm(head.l7, head.n7) for _, head in heads]
 
-    def t(w: torch.Tensor | None) -> torch.Tensor | None:
-        return None if w is None else w.T.to(dtype).contiguous()
+    def t(w: torch.Tensor | None, to: torch.dtype = dtype) -> torch.Tensor | None:
+        return None if w is None else w.T.to(to).contiguous()
 
-    def b(bias: torch.Tensor) -> torch.Tensor:
-        return bias.to(dtype).contiguous()
+    def b(bias: torch.Tensor) -> torch.Tensor:  # what the kernel reads stays float32
+        return bias.float().contiguous()
 
+    f32 = torch.float32
     return FoldedDecoder(
-        w1_point=t(w1_point), w1_patch=t(w1_patch), b1=b(b1),
+        w1_point=t(w1_point, f32), w1_patch=t(w1_patch, f32), b1=b(b1),
         trunk=[(t(w), b(bias)) for w, bias in trunk],
-        w4_point=t(w4[:, -2:]), w4_trunk=t(w4[:, :-2]), w4_patch=t(w4_patch), b4=b(b4),
+        w4_point=t(w4[:, -2:], f32), w4_trunk=t(w4[:, :-2]), w4_patch=t(w4_patch, f32), b4=b(b4),
         w5=t(w5), b5=b(b5), head_names=[name for name, _ in heads],
         w6=t(torch.cat([w for w, _ in layer6])), b6=b(torch.cat([bias for _, bias in layer6])),
         w7=[t(w) for w, _ in layer7], b7=[b(bias) for _, bias in layer7],

@@ -99,7 +99,7 @@ static inline void softplus_inplace(float *z, int64_t n) {
 }
 
 /* z (cols) = x_row + table_row + p0 w_p[0] + p1 w_p[1] + bias, each term optional. */
-static inline void pre_activation(float *restrict z, const float *x_row, const float *table_row,
+static inline void pre_activation(float *z, const float *x_row, const float *table_row,
                                   const float *p_row, const float *w_p, const float *bias, int64_t cols) {
     if (x_row) { if (z != x_row) memcpy(z, x_row, cols * sizeof(float)); }
     else memset(z, 0, cols * sizeof(float));
@@ -147,6 +147,55 @@ void softplus_project(const float *x, const float *bias, const float *w_out_t, c
     for (int64_t r = 0; r < rows; r++) {
         float z[4096] __attribute__((aligned(64)));
         pre_activation(z, x + r * cols, 0, 0, 0, bias, cols);
+        for (int64_t j = 0; j < outs; j++) {
+            const float *w = w_out_t + j * cols;
+            float sum = 0.0f;
+            #pragma omp simd reduction(+:sum)
+            for (int64_t c = 0; c < cols; c++) sum += z[c] * w[c];
+            projected[r * outs + j] = sum + (b_out ? b_out[j] : 0.0f);
+        }
+    }
+}
+
+/* ---- bfloat16 activations (the bf16 inference path: products in bf16, this arithmetic in float32) ---- */
+
+static inline float bf16_to_float(uint16_t h) { return bits_to_float((int32_t)((uint32_t)h << 16)); }
+
+static inline uint16_t float_to_bf16(float f) {   /* round to nearest even */
+    uint32_t bits;
+    memcpy(&bits, &f, 4);
+    bits += 0x7FFFu + ((bits >> 16) & 1u);
+    return (uint16_t)(bits >> 16);
+}
+
+/* softplus_rows with x and out in bfloat16 (the other inputs float32); cols <= 4096. */
+void softplus_rows_bf16(const uint16_t *x, const float *table, const int64_t *table_rows, const float *p,
+                        const float *w_p, const float *bias, uint16_t *out, int64_t rows, int64_t cols) {
+    #pragma omp parallel for schedule(static) if (rows * cols >= PARALLEL_MIN)
+    for (int64_t r = 0; r < rows; r++) {
+        float z[4096] __attribute__((aligned(64)));
+        if (x) {
+            const uint16_t *xr = x + r * cols;
+            #pragma omp simd
+            for (int64_t c = 0; c < cols; c++) z[c] = bf16_to_float(xr[c]);
+        }
+        pre_activation(z, x ? z : 0, table ? table + table_rows[r] * cols : 0, p ? p + 2 * r : 0, w_p, bias, cols);
+        uint16_t *outr = out + r * cols;
+        #pragma omp simd
+        for (int64_t c = 0; c < cols; c++) outr[c] = float_to_bf16(z[c]);
+    }
+}
+
+/* softplus_project with x in bfloat16 (the rest float32); cols <= 4096. */
+void softplus_project_bf16(const uint16_t *x, const float *bias, const float *w_out_t, const float *b_out,
+                           float *projected, int64_t rows, int64_t cols, int64_t outs) {
+    #pragma omp parallel for schedule(static) if (rows * cols >= PARALLEL_MIN)
+    for (int64_t r = 0; r < rows; r++) {
+        float z[4096] __attribute__((aligned(64)));
+        const uint16_t *xr = x + r * cols;
+        #pragma omp simd
+        for (int64_t c = 0; c < cols; c++) z[c] = bf16_to_float(xr[c]);
+        pre_activation(z, z, 0, 0, 0, bias, cols);
         for (int64_t j = 0; j < outs; j++) {
             const float *w = w_out_t + j * cols;
             float sum = 0.0f;
@@ -267,4 +316,97 @@ void norm_softplus_backward_input(const float *grad_y, const float *y, const flo
             out[c] = gamma[c] * invstd[c] * (g - mean_g[c] - xhat * mean_g_xhat[c]);
         }
     }
+}
+
+/* ---- The whole folded decoder for float32, on MKL's sgemm (the one inside torch) ---------------
+
+   Each thread takes blocks of BLOCK_ROWS points and carries them through every layer in its own
+   buffers (at most 128 × 768 floats, in L2), calling single-threaded sgemm; the kernel's passes
+   then read what the product just wrote. torch's products over whole chunks ran about 10 %
+   below the measured matmul rate and left the activations in L3 between the product and its
+   Softplus. */
+
+#include <stdlib.h>
+
+#define BLOCK_ROWS 128
+
+typedef void (*sgemm_fn)(const char *transa, const char *transb, const int *m, const int *n, const int *k,
+                         const float *alpha, const float *a, const int *lda, const float *b, const int *ldb,
+                         const float *beta, float *c, const int *ldc);
+typedef int (*set_threads_fn)(int);
+static sgemm_fn blas_sgemm = 0;
+static set_threads_fn blas_set_threads_local = 0;
+
+/* sgemm_ and MKL_Set_Num_Threads_Local, as found in torch's libtorch_cpu. */
+void decoder_set_blas(void *sgemm, void *set_threads_local) {
+    blas_sgemm = (sgemm_fn)sgemm;
+    blas_set_threads_local = (set_threads_fn)set_threads_local;
+}
+
+/* c (rows×n, row-major, ld ldc) = a (rows×k, ld lda) @ b (k×n, ld n). */
+static inline void product(const float *a, int lda, const float *b, int k, int n, float *c, int ldc, int rows) {
+    const float one = 1.0f, zero = 0.0f;
+    /* row-major C = A B is column-major C^T = B^T A^T */
+    blas_sgemm("N", "N", &n, &rows, &k, &one, b, &n, a, &lda, &zero, c, &ldc);
+}
+
+/* The folded decoder on rows points (see decoder.FoldedDecoder for the weights' shapes):
+   weights = {w1_point, b1, w2, b2, w3, b3, w4_point, w4_trunk, b4, w5, b5, w6, b6,
+              then per head w7, b7, w8 (3×W), b8}; table1/table4 (with table_rows) may be NULL.
+   out: heads × rows × 3. Returns 0, or -1 without BLAS. */
+int decoder_forward(const float *const *weights, int64_t heads, int64_t width, const float *table1,
+                    const float *table4, const int64_t *table_rows, const float *p, float *out, int64_t rows) {
+    if (!blas_sgemm || width > 4096) return -1;
+    const float *w1p = weights[0], *b1 = weights[1], *w2 = weights[2], *b2 = weights[3], *w3 = weights[4],
+                *b3 = weights[5], *w4p = weights[6], *w4 = weights[7], *b4 = weights[8], *w5 = weights[9],
+                *b5 = weights[10], *w6 = weights[11], *b6 = weights[12];
+    const int W = (int)width, HW = (int)(heads * width);
+    int64_t blocks = (rows + BLOCK_ROWS - 1) / BLOCK_ROWS;
+    #pragma omp parallel
+    {
+        int previous = blas_set_threads_local ? blas_set_threads_local(1) : 0;
+        float *h = aligned_alloc(64, sizeof(float) * BLOCK_ROWS * width);
+        float *z = aligned_alloc(64, sizeof(float) * BLOCK_ROWS * width);
+        float *h6 = aligned_alloc(64, sizeof(float) * BLOCK_ROWS * heads * width);
+        #pragma omp for schedule(static)
+        for (int64_t block = 0; block < blocks; block++) {
+            int64_t start = block * BLOCK_ROWS;
+            int n = (int)(start + BLOCK_ROWS <= rows ? BLOCK_ROWS : rows - start);
+            for (int r = 0; r < n; r++)
+                pre_activation(h + r * W, 0, table1 ? table1 + table_rows[start + r] * W : 0,
+                               p + 2 * (start + r), w1p, b1, W);
+            product(h, W, w2, W, W, z, W, n);
+            for (int r = 0; r < n; r++) pre_activation(z + r * W, z + r * W, 0, 0, 0, b2, W);
+            product(z, W, w3, W, W, h, W, n);
+            for (int r = 0; r < n; r++) pre_activation(h + r * W, h + r * W, 0, 0, 0, b3, W);
+            product(h, W, w4, W, W, z, W, n);
+            for (int r = 0; r < n; r++)
+                pre_activation(z + r * W, z + r * W, table4 ? table4 + table_rows[start + r] * W : 0,
+                               p + 2 * (start + r), w4p, b4, W);
+            product(z, W, w5, W, W, h, W, n);
+            for (int r = 0; r < n; r++) pre_activation(h + r * W, h + r * W, 0, 0, 0, b5, W);
+            product(h, W, w6, W, HW, h6, HW, n);
+            for (int r = 0; r < n; r++) pre_activation(h6 + r * HW, h6 + r * HW, 0, 0, 0, b6, HW);
+            for (int64_t i = 0; i < heads; i++) {
+                const float *w7 = weights[13 + 4 * i], *b7 = weights[14 + 4 * i], *w8 = weights[15 + 4 * i],
+                            *b8 = weights[16 + 4 * i];
+                product(h6 + i * W, HW, w7, W, W, z, W, n);
+                float *head_out = out + (i * rows + start) * 3;
+                for (int r = 0; r < n; r++) {
+                    float *zr = z + r * W;
+                    pre_activation(zr, zr, 0, 0, 0, b7, W);
+                    for (int j = 0; j < 3; j++) {
+                        const float *wj = w8 + j * W;
+                        float sum = 0.0f;
+                        #pragma omp simd reduction(+:sum)
+                        for (int c = 0; c < W; c++) sum += zr[c] * wj[c];
+                        head_out[r * 3 + j] = sum + b8[j];
+                    }
+                }
+            }
+        }
+        free(h); free(z); free(h6);
+        if (blas_set_threads_local) blas_set_threads_local(previous);
+    }
+    return 0;
 }

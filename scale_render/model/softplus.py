@@ -97,14 +97,53 @@ def load_kernel() -> ctypes.CDLL | None:
     lib.softplus_rows.argtypes = [pointer] * 7 + [size, size]
     lib.softplus_project.argtypes = [pointer] * 5 + [size, size, size]
     lib.softplus_backward.argtypes = [pointer] * 3 + [size]
+    lib.softplus_rows_bf16.argtypes = [pointer] * 7 + [size, size]
+    lib.softplus_project_bf16.argtypes = [pointer] * 5 + [size, size, size]
     lib.column_moments.argtypes = [pointer, size, size, pointer, pointer]
     lib.norm_softplus.argtypes = [pointer] * 4 + [size, size]
     lib.norm_softplus_backward_sums.argtypes = [pointer] * 5 + [size, size, pointer, pointer]
     lib.norm_softplus_backward_input.argtypes = [pointer] * 9 + [size, size]
+    lib.decoder_set_blas.argtypes = [pointer, pointer]
+    lib.decoder_forward.argtypes = [pointer, size, size, pointer, pointer, pointer, pointer, pointer, size]
+    lib.decoder_forward.restype = ctypes.c_int
+    lib.decoder_set_blas.restype = None
+    blas = _torch_blas()
+    lib.has_blas = blas is not None
+    if blas is not None:
+        lib.decoder_set_blas(*blas)
     for name in ("softplus_rows", "softplus_project", "softplus_backward", "column_moments", "norm_softplus",
-                 "norm_softplus_backward_sums", "norm_softplus_backward_input"):
+                 "norm_softplus_backward_sums", "norm_softplus_backward_input", "softplus_rows_bf16",
+                 "softplus_project_bf16"):
         getattr(lib, name).restype = None
     return lib
+
+
+def _torch_blas() -> tuple[int, int] | None:
+    """Addresses of ``sgemm_`` and ``MKL_Set_Num_Threads_Local`` (the C one; the lower-case
+    symbol is Fortran's, by pointer) in torch's own libtorch_cpu
+    (x86 Linux wheels carry MKL), or None."""
+    try:
+        torch_cpu = ctypes.CDLL(str(Path(torch.__file__).parent / "lib" / "libtorch_cpu.so"))
+        sgemm, set_threads = torch_cpu.sgemm_, torch_cpu.MKL_Set_Num_Threads_Local
+    except (OSError, AttributeError):
+        return None
+    return ctypes.cast(sgemm, ctypes.c_void_p).value, ctypes.cast(set_threads, ctypes.c_void_p).value
+
+
+def decoder_forward(weights: list[torch.Tensor], heads: int, width: int, table1: torch.Tensor | None,
+                    table4: torch.Tensor | None, table_rows: torch.Tensor, p: torch.Tensor) -> torch.Tensor | None:
+    """The whole folded float32 decoder in one call (``decoder_forward`` in softplus.c), or None
+    when the kernel or torch's MKL is not there. ``weights`` in the C function's order, all
+    contiguous float32; tables (B·K)×W; table_rows N long; p N×2 → heads×N×3."""
+    lib = _kernel_for(p, table_rows, table1, table4, *weights)
+    if lib is None or not lib.has_blas:
+        return None
+    pointers = (ctypes.c_void_p * len(weights))(*[w.data_ptr() for w in weights])
+    out = torch.empty(heads, p.shape[0], 3)
+    if lib.decoder_forward(pointers, heads, width, _ptr(table1), _ptr(table4), table_rows.data_ptr(),
+                           p.data_ptr(), out.data_ptr(), p.shape[0]) != 0:
+        return None
+    return out
 
 
 # the kernel's piecewise g(a) = log1p(exp(-a)): PIECES pieces of PIECE_WIDTH, degree DEGREE (softplus.c)
@@ -131,9 +170,12 @@ def kernel_name() -> str:
 
 
 def _kernel_for(*tensors: torch.Tensor | None) -> ctypes.CDLL | None:
+    """The kernel when the first tensor is float32 (or bfloat16, for the functions with a bf16
+    variant) and every other one float32 or int64, all contiguous on the CPU."""
     present = [t for t in tensors if t is not None]
-    if all(t.device.type == "cpu" and t.is_contiguous() and t.dtype in (torch.float32, torch.int64) for t in present) \
-            and present[0].dtype == torch.float32:
+    if present[0].dtype in (torch.float32, torch.bfloat16) and \
+            all(t.dtype in (torch.float32, torch.int64) for t in present[1:]) and \
+            all(t.device.type == "cpu" and t.is_contiguous() for t in present):
         return load_kernel()
     return None
 
@@ -148,9 +190,10 @@ def softplus_rows(x: torch.Tensor | None, bias: torch.Tensor | None = None, tabl
     """One decoder layer's activation, no autograd: softplus(x + table[table_rows] + p @ w_p + bias).
 
     Args:
-        x: N×C pre-activation (a product's output) or None. bias: C or None.
+        x: N×C pre-activation (a product's output; float32, or bfloat16 with out) or None. bias: C or None.
         table: T×C per-patch rows with table_rows N long (the row of each point), or None.
-        p: N×2 with w_p 2×C, or None. out: N×C to write (may be x); new when None.
+        p: N×2 with w_p 2×C, or None. out: N×C to write (may be x; float32 or bfloat16, the other
+            inputs float32); new float32 when None.
     Returns:
         out, N×C.
     """
@@ -159,7 +202,9 @@ def softplus_rows(x: torch.Tensor | None, bias: torch.Tensor | None = None, tabl
     if out is None:
         like = next(t for t in (x, table, w_p) if t is not None)
         out = torch.empty(rows, cols, dtype=like.dtype, device=like.device)
-    lib = _kernel_for(out, x, bias, table, table_rows, p, w_p)
+    lib = _kernel_for(out, bias, table, table_rows, p, w_p)
+    if x is not None and (x.dtype != out.dtype or not x.is_contiguous() or x.device != out.device):
+        lib = None
     if lib is None:
         z = x.to(out.dtype) if x is not None else out.new_zeros(rows, cols)
         if table is not None:
@@ -169,20 +214,23 @@ def softplus_rows(x: torch.Tensor | None, bias: torch.Tensor | None = None, tabl
         if bias is not None:
             z = z + bias
         return out.copy_(F.softplus(z))
-    lib.softplus_rows(_ptr(x), _ptr(table), _ptr(table_rows), _ptr(p), _ptr(w_p), _ptr(bias), out.data_ptr(), rows, cols)
+    run = lib.softplus_rows_bf16 if out.dtype == torch.bfloat16 else lib.softplus_rows
+    run(_ptr(x), _ptr(table), _ptr(table_rows), _ptr(p), _ptr(w_p), _ptr(bias), out.data_ptr(), rows, cols)
     return out
 
 
 def softplus_project(x: torch.Tensor, bias: torch.Tensor | None, weight: torch.Tensor,
                      weight_bias: torch.Tensor | None) -> torch.Tensor:
-    """softplus(x + bias) followed by a small Linear, no autograd: x N×C, bias C, weight O×C (a
-    Linear's weight, O ≤ 16), weight_bias O → N×O. The N×C activations are never stored."""
+    """softplus(x + bias) followed by a small Linear, no autograd: x N×C (float32 or bfloat16),
+    bias C, weight O×C (a Linear's weight), weight_bias O → N×O float32. The N×C activations are
+    never stored."""
     lib = _kernel_for(x, bias, weight, weight_bias)
     if lib is None or x.shape[1] > 4096:
-        return F.linear(F.softplus(x + bias if bias is not None else x), weight, weight_bias)
-    out = x.new_empty(x.shape[0], weight.shape[0])
-    lib.softplus_project(x.data_ptr(), _ptr(bias), weight.data_ptr(), _ptr(weight_bias), out.data_ptr(),
-                         x.shape[0], x.shape[1], weight.shape[0])
+        return F.linear(F.softplus(x.float() + bias if bias is not None else x.float()), weight.float(), weight_bias)
+    out = torch.empty(x.shape[0], weight.shape[0])
+    run = lib.softplus_project_bf16 if x.dtype == torch.bfloat16 else lib.softplus_project
+    run(x.data_ptr(), _ptr(bias), weight.data_ptr(), _ptr(weight_bias), out.data_ptr(), x.shape[0], x.shape[1],
+        weight.shape[0])
     return out
 
 

@@ -6,15 +6,23 @@ import pytest
 import torch
 from torch.nn import functional as F
 
+from scale_render.model import decoder as decoder_module
 from scale_render.model import softplus as kernel
 from scale_render.model.decoder import PatchDecoder, grid_pairs, patch_grid
 
 
-@pytest.fixture(params=["c", "torch"])
+@pytest.fixture(params=["c", "c-chunks", "torch"])
 def backend(request, monkeypatch):
+    """The C decoder on MKL; the kernel under torch's products over chunks; torch alone."""
+    if request.param == "c-chunks":
+        monkeypatch.setattr(decoder_module, "decoder_forward", lambda *args: None)
     if request.param == "torch":
         monkeypatch.setattr(kernel, "load_kernel", lambda: None)
     return request.param
+
+
+def test_the_c_decoder_runs_on_torchs_mkl_here():
+    assert kernel.load_kernel().has_blas
 
 
 def test_the_kernel_is_built_on_this_machine():
