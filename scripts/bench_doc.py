@@ -76,14 +76,20 @@ Paper size: native 32² atlas ({scale['points']} points = 615 patches × 16), de
 | official network's forward + backward, batch 4, same run | {scale['reference_train_step_ms']} ms → our whole step {scale['train_speedup_vs_reference']:.2f}× faster per sample, our forward + backward {scale['reference_train_step_ms'] / (scale['train_step_ms'] - scale['train_nn_ms']):.2f}× (target ≥ 2) |
 | the 4,100 ms of SPEC §14 | our whole step {4100 / scale['train_step_ms']:.2f}× faster per sample |
 
-This CPU's speed drifts by up to a third between minutes (the matmul rate has read 180–290
-GFLOP/s), so `bench scale` measures in {scale['rounds']} interleaved rounds (ours, bf16, the
-official network's layers from `scale_render/reference_scale.py`, the matmul rate) and reports
-medians of per-round ratios; training in {scale['train_rounds']} rounds. The official numbers
+This CPU's speed drifts by up to a third within seconds (the matmul rate has read 180–310
+GFLOP/s), so `bench scale` measures in {scale['rounds']} interleaved rounds (three frames of ours, three times a frame's FLOPs
+of the decoder's product, a frame of the official network's layers from
+`scale_render/reference_scale.py`, three bf16 frames) and reports medians of per-round ratios; training in {scale['train_rounds']} rounds. The official numbers
 exclude its nearest-neighbour search (a CUDA Chamfer kernel); ours include the CPU KD-tree search.
-Five runs of `bench scale` on 2026-12-14 gave a floor ratio of 1.44–1.51 (median 1.47) and
-2.07–2.42× over the official network: the ratio is highest when the CPU is fastest, as the
-non-product work (Softplus, gathers, the UNet's small convolutions) does not speed up with it.
+Five runs of `bench scale` on 2026-12-15 gave a floor ratio of 1.23–1.28 and 2.80–2.93× over the
+official network for inference; for training, 1.91–2.54× for our whole step and 2.1–2.9× for
+forward + backward alone (the official network's 2.0–2.8 s varies the most).
+
+Where the float32 inference time goes: the decoder runs in one C call (`softplus.c`,
+`decoder_forward`) that takes blocks of 128 points through every layer in each thread's own
+buffers on torch's MKL `sgemm`, so each Softplus pass reads what its product just wrote in L2; the
+decoder alone runs at about 1.05× its FLOP floor. The rest is the UNet (about 4 ms for 0.08 GFLOP:
+its 4.2 M weights are read every frame) and the articulation.
 The training step's ground truth is 40,000 points uniform over each posed body, 1 cm out, and the
 residual head starts scaled down so predictions lie near the body as they do after the first
 epoch (an untrained head puts them about 1 m away, where each query walks most of the tree).
