@@ -90,6 +90,12 @@ Where the float32 inference time goes: the decoder runs in one C call (`softplus
 buffers on torch's MKL `sgemm`, so each Softplus pass reads what its product just wrote in L2; the
 decoder alone runs at about 1.05× its FLOP floor. The rest is the UNet (about 4 ms for 0.08 GFLOP:
 its 4.2 M weights are read every frame) and the articulation.
+
+bfloat16 (`--bf16` in `eval`, autocast elsewhere) runs the decoder's products in bf16 on AMX and
+the kernel's arithmetic in float32. Its accuracy on the shipped blazerlong model's 160 held-out
+frames (`scale-render eval --run scale_render/assets/models/blazerlong --data /work/data/blazerlong
+--split test --seeds 3 [--bf16]`, 2026-12-15): Chamfer 4.897 against 4.902 ×1e-4 m² in float32
+(−0.1 %; target within 1 %), normal difference 5.791 against 5.778 ×1e-1.
 The training step's ground truth is 40,000 points uniform over each posed body, 1 cm out, and the
 residual head starts scaled down so predictions lie near the body as they do after the first
 epoch (an untrained head puts them about 1 m away, where each query walks most of the tree).
