@@ -353,7 +353,7 @@ static inline void product(const float *a, int lda, const float *b, int k, int n
 /* The folded decoder on rows points (see decoder.FoldedDecoder for the weights' shapes):
    weights = {w1_point, b1, w2, b2, w3, b3, w4_point, w4_trunk, b4, w5, b5, w6, b6,
               then per head w7, b7, w8 (3×W), b8}; table1/table4 (with table_rows) may be NULL.
-   out: heads × rows × 3. Returns 0, or -1 without BLAS. */
+   out: heads × rows × 3. Returns 0, or -1 without BLAS or memory (the caller falls back). */
 int decoder_forward(const float *const *weights, int64_t heads, int64_t width, const float *table1,
                     const float *table4, const int64_t *table_rows, const float *p, float *out, int64_t rows) {
     if (!blas_sgemm || width > 4096) return -1;
@@ -362,14 +362,20 @@ int decoder_forward(const float *const *weights, int64_t heads, int64_t width, c
                 *b5 = weights[10], *w6 = weights[11], *b6 = weights[12];
     const int W = (int)width, HW = (int)(heads * width);
     int64_t blocks = (rows + BLOCK_ROWS - 1) / BLOCK_ROWS;
+    int failed = 0;
     #pragma omp parallel
     {
         int previous = blas_set_threads_local ? blas_set_threads_local(1) : 0;
         float *h = aligned_alloc(64, sizeof(float) * BLOCK_ROWS * width);
         float *z = aligned_alloc(64, sizeof(float) * BLOCK_ROWS * width);
         float *h6 = aligned_alloc(64, sizeof(float) * BLOCK_ROWS * heads * width);
+        if (!h || !z || !h6) {
+            #pragma omp atomic write
+            failed = 1;
+        }
+        #pragma omp barrier
         #pragma omp for schedule(static)
-        for (int64_t block = 0; block < blocks; block++) {
+        for (int64_t block = 0; block < (failed ? 0 : blocks); block++) {
             int64_t start = block * BLOCK_ROWS;
             int n = (int)(start + BLOCK_ROWS <= rows ? BLOCK_ROWS : rows - start);
             for (int r = 0; r < n; r++)
@@ -408,5 +414,5 @@ int decoder_forward(const float *const *weights, int64_t heads, int64_t width, c
         free(h); free(z); free(h6);
         if (blas_set_threads_local) blas_set_threads_local(previous);
     }
-    return 0;
+    return failed ? -1 : 0;
 }

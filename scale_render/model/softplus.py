@@ -33,7 +33,9 @@ from torch.nn import functional as F
 from scale_render.cache import cache_dir
 
 SOURCE = Path(__file__).with_name("softplus.c")
-_FLAGS = ["-O3", "-march=native", "-mprefer-vector-width=512", "-fno-math-errno", "-fPIC", "-shared"]
+_FLAGS = ["-O3", "-march=native", "-fno-math-errno", "-fPIC", "-shared"]
+if platform.machine().lower() in ("x86_64", "amd64"):
+    _FLAGS.insert(2, "-mprefer-vector-width=512")  # GCC's default 256 halves AVX-512's width (an x86 flag)
 
 
 def _torch_openmp_dir() -> Path | None:
