@@ -206,7 +206,7 @@ def _render_config(args, motion: str, out: str | None):
                         renderer_run=args.renderer_run, modes=args.grid or [args.mode], size=args.size, fps=args.fps,
                         turntable=0.0 if args.camera == "fixed" else args.turntable,
                         frames=_frame_range(getattr(args, "frames", None)), raster=args.raster,
-                        frames_dir=getattr(args, "frames_dir", None), device=args.device)
+                        frames_dir=getattr(args, "frames_dir", None), device=args.device, bf16=args.bf16)
 
 
 def cmd_render_batch(args) -> int:
@@ -366,6 +366,9 @@ def _add_render_options(p) -> None:
     p.add_argument("--camera", choices=["turntable", "fixed"], default="turntable", help="orbit, or a fixed front view")
     p.add_argument("--raster", default="auto", choices=["auto", "gl", "cpu"], help="point rasteriser")
     p.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
+    p.add_argument("--bf16", action="store_true",
+                   help="run SCALE and the renderer network in bfloat16 (about 2× faster on CPUs with AMX or "
+                        "AVX-512 bf16; see docs/bench.md for its accuracy)")
 
 
 def build_parser() -> argparse.ArgumentParser:

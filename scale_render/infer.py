@@ -155,12 +155,15 @@ def dress(model: ScaleModel, layout, body, poses: torch.Tensor | np.ndarray, tra
 
 def dress_posed(model: ScaleModel, layout, faces: torch.Tensor, posed, per_patch: int | None = None,
                 points: int | None = None, adaptive: bool = False, seed: int = 0,
-                frame_mode: str = "paper") -> DressedBodies:
+                frame_mode: str = "paper", bf16: bool = False) -> DressedBodies:
     """:func:`dress` for bodies already posed (a :class:`~scale_render.body.base.PosedBody`), for
-    callers that also need the posed body itself."""
+    callers that also need the posed body itself. ``bf16``: the network (only: the body's
+    geometry stays float32) under bfloat16 autocast."""
     inputs = body_inputs(posed.vertices, faces, layout, posed.root_rotation, posed.root_position, frame_mode)
-    with torch.no_grad():
+    device = inputs.posmap.device.type
+    with torch.no_grad(), torch.autocast(device, dtype=torch.bfloat16, enabled=bf16):
         out, index = decode_frame(model, inputs, per_patch, points, adaptive, seed=seed)
+    out = type(out)(*(None if t is None else t.float() for t in (out.points, out.normals, out.colors, out.residuals)))
     world = denormalise_by_root(out.points, posed.root_rotation, posed.root_position)
     normals = None if out.normals is None else out.normals @ posed.root_rotation.transpose(1, 2)
     return DressedBodies(world, normals, out.colors, index, posed.vertices)

@@ -52,6 +52,7 @@ class RenderConfig:
         elevation: camera elevation in degrees.
         neural_size: image side the renderer network paints at before upsampling to ``size``
             (0: the size it was trained at; it never paints larger than ``size``).
+        bf16: run SCALE and the renderer network under bfloat16 autocast.
     """
 
     motion: str
@@ -69,6 +70,7 @@ class RenderConfig:
     device: str = "cpu"
     elevation: float = 8.0
     neural_size: int = 0
+    bf16: bool = False
 
     def __post_init__(self) -> None:
         for mode in self.modes:
@@ -185,7 +187,7 @@ class FramePainter:
         dressed = None
         if any(m != "body" for m in modes):
             dressed = dress_posed(self.model, self.layout, self.body.faces, posed, per_patch=self.per_patch,
-                                  frame_mode=self.scale_config.model.frame_mode)
+                                  frame_mode=self.scale_config.model.frame_mode, bf16=self.config.bf16)
             started = self._time("scale", started)
             points = dressed.points[0]
             if self.point_radius is None:
@@ -205,8 +207,9 @@ class FramePainter:
                 work = camera.resized(self.neural_size, self.neural_size) if self.neural_size < camera.width else camera
                 splat = self.rasteriser.rasterise(points, colors, work, input_point_size(work.width))
                 started = self._time("raster", started)
-                with torch.no_grad():
-                    out = paint(self.network, splat.rgb[None], splat.depth[None], splat.mask[None])
+                with torch.no_grad(), torch.autocast(self.config.device.split(":")[0], dtype=torch.bfloat16,
+                                                     enabled=self.config.bf16):
+                    out = paint(self.network, splat.rgb[None], splat.depth[None], splat.mask[None]).float()
                 if work is not camera:
                     out = torch.nn.functional.interpolate(out, size=(camera.height, camera.width), mode="bilinear",
                                                           align_corners=False)

@@ -93,6 +93,20 @@ def test_neural_mode_with_the_shipped_renderer(tmp_path):
     assert lit_neural > 0.8 * lit_points  # the network fills the body, it does not erase it
 
 
+def test_bf16_frames_look_like_float32_frames(tmp_path):
+    """--bf16 changes the network's arithmetic, not the picture: PNG frames within a few levels."""
+    frames = {}
+    for name, extra in (("fp32", []), ("bf16", ["--bf16"])):
+        folder = tmp_path / name
+        assert main(["render", "--motion", str(CLIP), "--frames-dir", str(folder), "--frames", "0:2", "--size", "128",
+                     "--grid", "neural", "points", "--raster", "cpu", *extra]) == 0
+        frames[name] = [imageio.imread(p).astype(int) for p in sorted(folder.glob("frame_*.png"))]
+    assert len(frames["bf16"]) == 2
+    for a, b in zip(frames["fp32"], frames["bf16"]):
+        assert (a.max(-1) > 40).mean() > 0.03
+        assert np.abs(a - b).mean() < 2.0
+
+
 def test_demo_writes_its_three_outputs(tmp_path, capsys):
     assert main(["demo", "--out", str(tmp_path / "demo"), "--frames", "0:4", "--size", "64", "--raster", "cpu"]) == 0
     names = sorted(p.name for p in (tmp_path / "demo").iterdir())
