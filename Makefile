@@ -5,7 +5,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 PIP    := $(VENV)/bin/pip
 STAMP  := $(VENV)/.installed
-# gcc + libc6-dev build the Softplus kernel once per machine (scale_render/model/softplus.c)
+# gcc + libc6-dev build the decoder kernel once per machine (scale_render/model/decoder_kernel.c)
 APT_PACKAGES := libegl1 libgl1 xvfb xauth xdotool gcc libc6-dev
 # Pinned: a bare "torch" would resolve to a multi-GB CUDA build; 2.13.0 is the CPU wheel on disk.
 TORCH  := torch==2.13.0

@@ -67,7 +67,7 @@ def bench_scale(threads: int | None = None, batch: int = 4, gt_points: int = 400
     from scale_render.model.config import ScaleModelConfig
     from scale_render.model.losses import LossWeights, nearest_indices, scale_losses
     from scale_render.model.scale import ScaleModel, body_inputs
-    from scale_render.model.softplus import kernel_name
+    from scale_render.model.decoder_kernel import kernel_name
     from scale_render.reference_scale import ReferenceScale
     from scale_render.uv.info import body_uv_layout
     from scale_render.uv.posmap import normalise_by_root
@@ -197,7 +197,7 @@ def bench_scale(threads: int | None = None, batch: int = 4, gt_points: int = 400
     return {
         "ms_per_frame": round(ms, 2), "points": points, "gflop_per_frame": round(flops / 1e9, 3),
         "matmul_gflops": round(rate, 1), "floor_ms": round(flops / (rate * 1e9) * 1000, 2),
-        "ratio_to_floor": round(ratio, 3), "softplus_kernel": kernel_name(),
+        "ratio_to_floor": round(ratio, 3), "decoder_kernel": kernel_name(),
         "bf16_ms_per_frame": round(_median(per_round["bf16"]), 2),
         "reference_ms_per_frame": round(_median(per_round["reference"]), 2),
         "speedup_vs_reference": round(speedup, 3),

@@ -261,7 +261,7 @@ def cmd_bench(args) -> int:
     from scale_render.bench import bench_scale
 
     result = bench_scale(threads=args.threads)
-    print(f"SCALE inference (paper size, {result['points']} points, Softplus kernel: {result['softplus_kernel']}): "
+    print(f"SCALE inference (paper size, {result['points']} points, decoder kernel: {result['decoder_kernel']}): "
           f"{result['ms_per_frame']} ms/frame fp32, {result['bf16_ms_per_frame']} ms bf16")
     print(f"  {result['gflop_per_frame']} GFLOP/frame, matmul {result['matmul_gflops']} GFLOP/s measured now, "
           f"floor {result['floor_ms']} ms, ratio {result['ratio_to_floor']}")

@@ -65,7 +65,7 @@ Paper size: native 32² atlas ({scale['points']} points = 615 patches × 16), de
 
 | figure | value |
 |---|---|
-| inference, float32 (Softplus kernel: `{scale['softplus_kernel']}`) | {scale['ms_per_frame']} ms/frame |
+| inference, float32 (decoder kernel: `{scale['decoder_kernel']}`) | {scale['ms_per_frame']} ms/frame |
 | inference, bfloat16 autocast | {scale['bf16_ms_per_frame']} ms/frame |
 | FLOPs per frame (matrix products + convolutions) | {scale['gflop_per_frame']} GFLOP |
 | float32 matmul rate measured in the same run (decoder shape) | {scale['matmul_gflops']} GFLOP/s |
@@ -85,7 +85,7 @@ Five runs of `bench scale` on 2026-12-15 gave a floor ratio of 1.23–1.28 and 2
 official network for inference; for training, 1.91–2.54× for our whole step and 2.1–2.9× for
 forward + backward alone (the official network's 2.0–2.8 s varies the most).
 
-Where the float32 inference time goes: the decoder runs in one C call (`softplus.c`,
+Where the float32 inference time goes: the decoder runs in one C call (`decoder_kernel.c`,
 `decoder_forward`) that takes blocks of 128 points through every layer in each thread's own
 buffers on torch's MKL `sgemm`, so each Softplus pass reads what its product just wrote in L2; the
 decoder alone runs at about 1.05× its FLOP floor. The rest is the UNet (about 4 ms for 0.08 GFLOP:

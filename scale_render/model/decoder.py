@@ -17,7 +17,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from scale_render.model.softplus import (
+from scale_render.model.decoder_kernel import (
     decoder_forward, fused_norm_softplus_ready, norm_softplus, softplus, softplus_project, softplus_rows,
 )
 
@@ -85,7 +85,7 @@ class NormAct(nn.Module):
     def after_linear(self, layer, x: torch.Tensor, *args) -> torch.Tensor:
         """``self(layer(x))`` for an nn.Linear or a PatchLinear (``layer(*args, x)``). In training
         on the kernel the Linear runs without its bias and BatchNorm + Softplus run fused
-        (``softplus.norm_softplus``): the same values, gradients and running statistics."""
+        (``decoder_kernel.norm_softplus``): the same values, gradients and running statistics."""
         linear = layer.point if isinstance(layer, PatchLinear) else layer
         z = layer(*args, x, with_bias=False) if args else F.linear(x, linear.weight)
         shape = z.shape
@@ -163,8 +163,8 @@ class PatchDecoder(nn.Module):
                         chunk: int = INFERENCE_CHUNK, dtype: torch.dtype | None = None) -> dict[str, torch.Tensor]:
         """Inference: the same function with each BatchNorm folded into its Linear, run over
         chunks of points so the activations stay in cache. Each Linear runs as a plain product; its
-        bias and the per-patch and p parts are added by the Softplus kernel in the same pass (see
-        ``softplus.py``). The heads' first layers run as one product, their last in the kernel.
+        bias and the per-patch and p parts are added by the decoder kernel in the same pass (see
+        ``decoder_kernel.py``). The heads' first layers run as one product, their last in the kernel.
         ``dtype`` (bfloat16 under autocast) is the type of the big products and the activations
         between layers; per-patch tables, biases, the p parts and the outputs stay float32."""
         if torch.is_autocast_enabled("cpu"):  # the bf16 path: the big products in that type
@@ -224,7 +224,7 @@ class PatchDecoder(nn.Module):
     @staticmethod
     def _forward_blocks(folded: "FoldedDecoder", patch1, patch4, patch_index: torch.Tensor,
                         positions: torch.Tensor, batch: int, patches: int) -> torch.Tensor | None:
-        """Every point in one call of the C decoder (``softplus.decoder_forward``): heads×B×P×3, or
+        """Every point in one call of the C decoder (``decoder_kernel.decoder_forward``): heads×B×P×3, or
         None where it is not available."""
         width, total = folded.b1.shape[0], patch_index.shape[0]
         rows = patch_index if batch == 1 else \

@@ -1,10 +1,11 @@
-/* Softplus(beta = 1) layers of the SCALE decoder and Softplus' gradient, on float32 arrays.
+/* The SCALE decoder's hot paths: Softplus(beta = 1) layers, Softplus' gradient, BatchNorm +
+   Softplus for training and the whole float32 decoder on MKL's sgemm.
 
    torch's CPU Softplus evaluates exp and log1p with Sleef at about 1 ns per element per core
    here: a third of the decoder's inference time. Here
        softplus(x) = max(x, 0) + g(|x|),  g(a) = log1p(exp(-a)),
    with g piecewise: 32 pieces of width 0.75 on [0, 24), a degree-5 polynomial on each (fitted
-   by softplus.py, which passes the table in), 0 beyond (g(24) = 3.8e-11). Absolute error about
+   by decoder_kernel.py, which passes the table in), 0 beyond (g(24) = 3.8e-11). Absolute error about
    1.1e-7 after float32 rounding, as torch's own. With AVX-512 the six coefficients of a lane's
    piece come from two-register permutes, so a vector of 16 costs about 20 instructions (0.25 ns
    per element per core here against 0.7 for Cephes' exp and log1p); elsewhere the same

@@ -1,16 +1,21 @@
-"""Softplus(β=1) for the decoder on a small C kernel (``softplus.c``), with torch's as the fallback.
+"""The SCALE decoder's hot paths on a small C kernel (``decoder_kernel.c``), torch as the fallback.
 
 torch's CPU Softplus spends about 1 ns per element per core on exp and log1p here: a third of
-the decoder's inference time at paper size. The kernel computes the same function to float32
-rounding (max(x, 0) plus a piecewise polynomial table of log1p(exp(−|x|)), fitted below), does a
-decoder layer's other per-element work in the same pass (bias, per-patch part, p part, a head's
-last product), fuses BatchNorm with it in training, and takes Softplus' gradient from the output
-(so autograd keeps the tensor the next Linear keeps anyway).
+the decoder's inference time at paper size. The kernel computes Softplus(β=1) to float32
+rounding (max(x, 0) plus a piecewise polynomial table of log1p(exp(−|x|)), fitted below) and
+does a decoder layer's other per-element work in the same pass (bias, per-patch part, p part, a
+head's last product). On top of it:
+
+* inference: the whole float32 decoder in one call on torch's own MKL ``sgemm``
+  (:func:`decoder_forward`), or row passes between torch's products (:func:`softplus_rows`,
+  :func:`softplus_project`; float32 or bfloat16 activations);
+* training: BatchNorm + Softplus as one autograd function (:func:`norm_softplus`) and Softplus
+  with its gradient taken from its output (:func:`softplus`).
 
 The kernel is compiled once per machine with the system C compiler (``cc``, or ``$CC``) for
 this CPU, linked against the OpenMP runtime torch has loaded so it shares torch's threads, and
 cached under ``$SCALE_RENDER_CACHE/kernels/``. Without a compiler, or with
-``SCALE_RENDER_SOFTPLUS=torch``, every function here falls back to torch's own operations with
+``SCALE_RENDER_KERNEL=torch``, every function here falls back to torch's own operations with
 the same results to float rounding.
 """
 
@@ -32,7 +37,7 @@ from torch.nn import functional as F
 
 from scale_render.cache import cache_dir
 
-SOURCE = Path(__file__).with_name("softplus.c")
+SOURCE = Path(__file__).with_name("decoder_kernel.c")
 _FLAGS = ["-O3", "-march=native", "-fno-math-errno", "-fPIC", "-shared"]
 if platform.machine().lower() in ("x86_64", "amd64"):
     _FLAGS.insert(2, "-mprefer-vector-width=512")  # GCC's default 256 halves AVX-512's width (an x86 flag)
@@ -67,7 +72,7 @@ def _compile_command(compiler: str, openmp_dir: Path | None, target: Path) -> li
 @lru_cache(maxsize=1)
 def load_kernel() -> ctypes.CDLL | None:
     """The compiled kernel (built on first use and cached), or None when it cannot be built or is disabled."""
-    if os.environ.get("SCALE_RENDER_SOFTPLUS", "").lower() == "torch" or sys.platform != "linux":
+    if os.environ.get("SCALE_RENDER_KERNEL", "").lower() == "torch" or sys.platform != "linux":
         return None
     compiler = shutil.which(os.environ.get("CC", "cc"))
     if compiler is None:
@@ -76,7 +81,7 @@ def load_kernel() -> ctypes.CDLL | None:
     openmp_dir = _torch_openmp_dir()
     key = hashlib.sha256("\n".join([SOURCE.read_text(), " ".join(_compile_command(compiler, openmp_dir, Path("x"))),
                                     _cpu_signature(), torch.__version__]).encode()).hexdigest()[:16]
-    target = cache_dir() / "kernels" / f"softplus-{key}.so"
+    target = cache_dir() / "kernels" / f"decoder_kernel-{key}.so"
     if not target.exists():
         target.parent.mkdir(parents=True, exist_ok=True)
         tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")  # parallel processes may build at once
@@ -134,7 +139,7 @@ def _torch_blas() -> tuple[int, int] | None:
 
 def decoder_forward(weights: list[torch.Tensor], heads: int, width: int, table1: torch.Tensor | None,
                     table4: torch.Tensor | None, table_rows: torch.Tensor, p: torch.Tensor) -> torch.Tensor | None:
-    """The whole folded float32 decoder in one call (``decoder_forward`` in softplus.c), or None
+    """The whole folded float32 decoder in one call (``decoder_forward`` in decoder_kernel.c), or None
     when the kernel or torch's MKL is not there. ``weights`` in the C function's order, all
     contiguous float32; tables (B·K)×W; table_rows N long; p N×2 → heads×N×3."""
     lib = _kernel_for(p, table_rows, table1, table4, *weights)
@@ -148,7 +153,7 @@ def decoder_forward(weights: list[torch.Tensor], heads: int, width: int, table1:
     return out
 
 
-# the kernel's piecewise g(a) = log1p(exp(-a)): PIECES pieces of PIECE_WIDTH, degree DEGREE (softplus.c)
+# the kernel's piecewise g(a) = log1p(exp(-a)): PIECES pieces of PIECE_WIDTH, degree DEGREE (decoder_kernel.c)
 PIECES, PIECE_WIDTH, DEGREE = 32, 0.75, 5
 
 
@@ -163,7 +168,7 @@ def softplus_table() -> np.ndarray:
 
 
 def _notice(reason: str) -> None:
-    print(f"scale-render: fast Softplus kernel unavailable ({reason}); using torch's (slower)", file=sys.stderr)
+    print(f"scale-render: fast decoder kernel unavailable ({reason}); using torch's (slower)", file=sys.stderr)
 
 
 def kernel_name() -> str:
@@ -261,7 +266,7 @@ def softplus(x: torch.Tensor) -> torch.Tensor:
 
 
 class _NormSoftplus(torch.autograd.Function):
-    """Training-mode BatchNorm1d + Softplus on N×C (see ``softplus.c``)."""
+    """Training-mode BatchNorm1d + Softplus on N×C (see ``decoder_kernel.c``)."""
 
     @staticmethod
     def forward(ctx, x, gamma, beta, linear_bias, running_mean, running_var, momentum: float, eps: float):

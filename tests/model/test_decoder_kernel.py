@@ -1,4 +1,4 @@
-"""The compiled Softplus kernel: its values and gradient against torch, its fused decoder layers
+"""The compiled decoder kernel: its values and gradient against torch, its fused decoder layers
 against their torch composition, and the folded inference decoder against the training graph,
 with the kernel and with torch's fallback."""
 
@@ -7,7 +7,7 @@ import torch
 from torch.nn import functional as F
 
 from scale_render.model import decoder as decoder_module
-from scale_render.model import softplus as kernel
+from scale_render.model import decoder_kernel as kernel
 from scale_render.model.decoder import PatchDecoder, grid_pairs, patch_grid
 
 
@@ -26,7 +26,7 @@ def test_the_c_decoder_runs_on_torchs_mkl_here():
 
 
 def test_the_kernel_is_built_on_this_machine():
-    """make installs gcc, so a missing kernel here is a bug (the fallback is ~1.4× slower)."""
+    """make installs gcc, so a missing kernel here is a bug (the fallback is about twice as slow)."""
     assert kernel.kernel_name() == "c"
 
 
