@@ -172,8 +172,10 @@ def _notice(reason: str) -> None:
 
 
 def kernel_name() -> str:
-    """``"c"`` when the compiled kernel serves Softplus, else ``"torch"``."""
-    return "c" if load_kernel() is not None else "torch"
+    """``"c+mkl"`` (the kernel, and the float32 decoder on MKL's sgemm), ``"c"`` (the kernel
+    between torch's products) or ``"torch"`` (no kernel)."""
+    lib = load_kernel()
+    return "torch" if lib is None else "c+mkl" if lib.has_blas else "c"
 
 
 def _kernel_for(*tensors: torch.Tensor | None) -> ctypes.CDLL | None:

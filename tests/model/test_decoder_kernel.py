@@ -22,12 +22,12 @@ def backend(request, monkeypatch):
 
 
 def test_the_c_decoder_runs_on_torchs_mkl_here():
-    assert kernel.load_kernel().has_blas
+    assert kernel.kernel_name() == "c+mkl"
 
 
 def test_the_kernel_is_built_on_this_machine():
     """make installs gcc, so a missing kernel here is a bug (the fallback is about twice as slow)."""
-    assert kernel.kernel_name() == "c"
+    assert kernel.kernel_name() in ("c", "c+mkl")
 
 
 def edge_values() -> torch.Tensor:
