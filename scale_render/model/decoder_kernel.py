@@ -61,8 +61,8 @@ def _cpu_signature() -> str:
     return platform.processor() or platform.machine()
 
 
-def _compile_command(compiler: str, openmp_dir: Path | None, target: Path) -> list[str]:
-    command = [compiler, *_FLAGS, str(SOURCE), "-o", str(target)]
+def _compile_command(compiler: str, openmp_dir: Path | None, target: Path, extra_flags: tuple[str, ...] = ()) -> list[str]:
+    command = [compiler, *_FLAGS, *extra_flags, str(SOURCE), "-o", str(target)]
     if openmp_dir is not None:
         # linking torch's own libgomp (same soname, already loaded) makes the kernel use torch's thread pool
         command += ["-fopenmp", f"-L{openmp_dir}", f"-Wl,-rpath,{openmp_dir}"]
@@ -74,18 +74,26 @@ def load_kernel() -> ctypes.CDLL | None:
     """The compiled kernel (built on first use and cached), or None when it cannot be built or is disabled."""
     if os.environ.get("SCALE_RENDER_KERNEL", "").lower() == "torch" or sys.platform != "linux":
         return None
+    return build_kernel(cache_dir() / "kernels")
+
+
+def build_kernel(folder: Path, extra_flags: tuple[str, ...] = ()) -> ctypes.CDLL | None:
+    """Compile (unless already there) and load the kernel in ``folder``, named by a hash of the
+    source, the command, this CPU's flags and torch's version; None (with a notice) on failure.
+    ``extra_flags`` go to the compiler (the tests build the portable, non-AVX-512 variant)."""
     compiler = shutil.which(os.environ.get("CC", "cc"))
     if compiler is None:
         _notice("no C compiler (cc) found")
         return None
     openmp_dir = _torch_openmp_dir()
-    key = hashlib.sha256("\n".join([SOURCE.read_text(), " ".join(_compile_command(compiler, openmp_dir, Path("x"))),
-                                    _cpu_signature(), torch.__version__]).encode()).hexdigest()[:16]
-    target = cache_dir() / "kernels" / f"decoder_kernel-{key}.so"
+    command = _compile_command(compiler, openmp_dir, Path("x"), extra_flags)
+    key = hashlib.sha256("\n".join([SOURCE.read_text(), " ".join(command), _cpu_signature(),
+                                    torch.__version__]).encode()).hexdigest()[:16]
+    target = Path(folder) / f"decoder_kernel-{key}.so"
     if not target.exists():
         target.parent.mkdir(parents=True, exist_ok=True)
         tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")  # parallel processes may build at once
-        result = subprocess.run(_compile_command(compiler, openmp_dir, tmp), capture_output=True, text=True)
+        result = subprocess.run(_compile_command(compiler, openmp_dir, tmp, extra_flags), capture_output=True, text=True)
         if result.returncode != 0:
             tmp.unlink(missing_ok=True)
             _notice(f"{compiler} failed: {result.stderr.strip().splitlines()[-1] if result.stderr.strip() else result.returncode}")

@@ -2,6 +2,8 @@
 against their torch composition, and the folded inference decoder against the training graph,
 with the kernel and with torch's fallback."""
 
+import platform
+
 import pytest
 import torch
 from torch.nn import functional as F
@@ -163,3 +165,19 @@ def test_gathering_patches_on_the_grid_is_the_indexed_gather_with_its_gradient()
     assert torch.allclose(expanded_grad, per_patch.grad, atol=1e-6)
     shuffled = grid_index[torch.randperm(28)]
     assert torch.equal(gather_patches(per_patch, shuffled), per_patch[:, shuffled])
+
+
+@pytest.mark.skipif(platform.machine().lower() not in ("x86_64", "amd64"), reason="an x86 flag")
+def test_the_portable_build_without_avx512_gives_the_same_values(tmp_path, monkeypatch):
+    """Machines without AVX-512 read the same table through plain loads (the other branch of decoder_kernel.c)."""
+    portable = kernel.build_kernel(tmp_path, ("-mno-avx512f",))
+    assert portable is not None
+    monkeypatch.setattr(kernel, "load_kernel", lambda: portable)
+    x = edge_values()
+    assert torch.allclose(kernel.softplus(x), F.softplus(x), atol=2e-7, rtol=2e-7)
+    torch.manual_seed(0)
+    rows, cols = 50, 40
+    z, bias = torch.randn(rows, cols) * 3, torch.randn(cols)
+    table, table_rows, p, w_p = torch.randn(9, cols), torch.randint(0, 9, (rows,)), torch.rand(rows, 2), torch.randn(2, cols)
+    assert torch.allclose(kernel.softplus_rows(z, bias, table, table_rows, p, w_p),
+                          F.softplus(z + table[table_rows] + p @ w_p + bias), atol=1e-6)
