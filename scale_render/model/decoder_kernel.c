@@ -5,12 +5,13 @@
    here: a third of the decoder's inference time. Here
        softplus(x) = max(x, 0) + g(|x|),  g(a) = log1p(exp(-a)),
    with g piecewise: 32 pieces of width 0.75 on [0, 24), a degree-5 polynomial on each (fitted
-   by decoder_kernel.py, which passes the table in), 0 beyond (g(24) = 3.8e-11). Absolute error about
-   1.1e-7 after float32 rounding, as torch's own. With AVX-512 the six coefficients of a lane's
-   piece come from two-register permutes, so a vector of 16 costs about 20 instructions (0.25 ns
-   per element per core here against 0.7 for Cephes' exp and log1p); elsewhere the same
-   table is read by plain (vectorised gather) loads. The loops run on torch's own OpenMP pool:
-   the library is linked against the libgomp torch has loaded, so torch.set_num_threads applies.
+   by decoder_kernel.py, which passes the table in), 0 beyond (g(24) = 3.8e-11). Absolute error
+   about 1.1e-7 after float32 rounding, as torch's own. With AVX-512 the six coefficients of a
+   lane's piece come from two-register permutes, so a vector of 16 costs about 20 instructions
+   (0.25 ns per element per core here against 0.7 for exp and log1p polynomials); without it,
+   exp and log1p polynomials that the compiler vectorises (see softplus_one). The loops run on
+   torch's own OpenMP pool: the library is linked against the libgomp torch has loaded, so
+   torch.set_num_threads applies.
 
    A decoder layer's other per-element work happens in the same pass over each row, while the
    row is in L1: the Linear's bias, the per-patch part of a factorised layer (a row of a table),
@@ -57,15 +58,29 @@ static float coefficients[DEGREE + 1][PIECES] __attribute__((aligned(64)));
 /* The table, (DEGREE + 1) × PIECES floats row-major; must be called once before any other function. */
 void softplus_set_table(const float *table) { memcpy(coefficients, table, sizeof coefficients); }
 
+#if !defined(__AVX512F__)
+/* Without AVX-512's two-register permutes the table would be read by scalar loads (several
+   times slower than torch), so here g(a) = log1p(t), t = exp(-a), with Cephes' exp and
+   log1p(t) = t q(t), q of degree 8 (a Chebyshev least-squares fit of log1p(t) / t on [0, 1]):
+   about 30 instructions per vector that the compiler vectorises, absolute error about 1.2e-7. */
 static inline float softplus_one(float x) {
     float a = x < 0.0f ? -x : x;
-    float clamped = a < G_LAST ? a : G_LAST;
-    int piece = (int)(clamped * (1.0f / PIECE_WIDTH));
-    float u = clamped - (float)piece * PIECE_WIDTH;
-    float p = coefficients[0][piece];
-    for (int k = 1; k <= DEGREE; k++) p = p * u + coefficients[k][piece];
-    return (x > 0.0f ? x : 0.0f) + (a < G_END ? p : 0.0f);
+    a = a < A_MAX ? a : A_MAX;
+    float q, scale;
+    exp_neg_parts(a, &q, &scale);
+    float t = scale * q + scale;
+    float p = 5.253464449e-03f;
+    p = p * t - 2.958854474e-02f;
+    p = p * t + 7.836174965e-02f;
+    p = p * t - 1.367477924e-01f;
+    p = p * t + 1.911143661e-01f;
+    p = p * t - 2.484437227e-01f;
+    p = p * t + 3.331927061e-01f;
+    p = p * t - 4.999950230e-01f;
+    p = p * t + 1.0f;
+    return (x > 0.0f ? x : 0.0f) + t * p;
 }
+#endif
 
 #if defined(__AVX512F__)
 #include <immintrin.h>
