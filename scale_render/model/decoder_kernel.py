@@ -38,7 +38,8 @@ from torch.nn import functional as F
 from scale_render.cache import cache_dir
 
 SOURCE = Path(__file__).with_name("decoder_kernel.c")
-_FLAGS = ["-O3", "-march=native", "-fno-math-errno", "-fPIC", "-shared"]
+# -fno-trapping-math: without AVX-512's masks GCC vectorises the selects only when FP traps may be ignored
+_FLAGS = ["-O3", "-march=native", "-fno-math-errno", "-fno-trapping-math", "-fPIC", "-shared"]
 if platform.machine().lower() in ("x86_64", "amd64"):
     _FLAGS.insert(2, "-mprefer-vector-width=512")  # GCC's default 256 halves AVX-512's width (an x86 flag)
 
