@@ -135,6 +135,18 @@ static inline void pre_activation(float *z, const float *x_row, const float *tab
     softplus_inplace(z, cols);
 }
 
+/* projected[j] = z . w_out_t[j] + b_out[j] for j < outs (w_out_t outs×cols, b_out may be NULL). */
+static inline void project_row(const float *z, const float *w_out_t, const float *b_out, float *projected,
+                               int64_t cols, int64_t outs) {
+    for (int64_t j = 0; j < outs; j++) {
+        const float *w = w_out_t + j * cols;
+        float sum = 0.0f;
+        #pragma omp simd reduction(+:sum)
+        for (int64_t c = 0; c < cols; c++) sum += z[c] * w[c];
+        projected[j] = sum + (b_out ? b_out[j] : 0.0f);
+    }
+}
+
 /* out[r] = softplus(x[r] + table[table_rows[r]] + p[r] @ w_p + bias) for rows×cols row-major arrays.
    x, table (with table_rows), p (rows×2, with w_p 2×cols) and bias (cols) may each be NULL; out may be x. */
 void softplus_rows(const float *x, const float *table, const int64_t *table_rows, const float *p,
@@ -163,13 +175,7 @@ void softplus_project(const float *x, const float *bias, const float *w_out_t, c
     for (int64_t r = 0; r < rows; r++) {
         float z[4096] __attribute__((aligned(64)));
         pre_activation(z, x + r * cols, 0, 0, 0, bias, cols);
-        for (int64_t j = 0; j < outs; j++) {
-            const float *w = w_out_t + j * cols;
-            float sum = 0.0f;
-            #pragma omp simd reduction(+:sum)
-            for (int64_t c = 0; c < cols; c++) sum += z[c] * w[c];
-            projected[r * outs + j] = sum + (b_out ? b_out[j] : 0.0f);
-        }
+        project_row(z, w_out_t, b_out, projected + r * outs, cols, outs);
     }
 }
 
@@ -212,13 +218,7 @@ void softplus_project_bf16(const uint16_t *x, const float *bias, const float *w_
         #pragma omp simd
         for (int64_t c = 0; c < cols; c++) z[c] = bf16_to_float(xr[c]);
         pre_activation(z, z, 0, 0, 0, bias, cols);
-        for (int64_t j = 0; j < outs; j++) {
-            const float *w = w_out_t + j * cols;
-            float sum = 0.0f;
-            #pragma omp simd reduction(+:sum)
-            for (int64_t c = 0; c < cols; c++) sum += z[c] * w[c];
-            projected[r * outs + j] = sum + (b_out ? b_out[j] : 0.0f);
-        }
+        project_row(z, w_out_t, b_out, projected + r * outs, cols, outs);
     }
 }
 
@@ -417,13 +417,7 @@ int decoder_forward(const float *const *weights, int64_t heads, int64_t width, c
                 for (int r = 0; r < n; r++) {
                     float *zr = z + r * W;
                     pre_activation(zr, zr, 0, 0, 0, b7, W);
-                    for (int j = 0; j < 3; j++) {
-                        const float *wj = w8 + j * W;
-                        float sum = 0.0f;
-                        #pragma omp simd reduction(+:sum)
-                        for (int c = 0; c < W; c++) sum += zr[c] * wj[c];
-                        head_out[r * 3 + j] = sum + b8[j];
-                    }
+                    project_row(zr, w8, b8, head_out + r * 3, W, 3);
                 }
             }
         }
