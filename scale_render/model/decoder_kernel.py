@@ -92,14 +92,20 @@ def build_kernel(folder: Path, extra_flags: tuple[str, ...] = ()) -> ctypes.CDLL
                                     torch.__version__]).encode()).hexdigest()[:16]
     target = Path(folder) / f"decoder_kernel-{key}.so"
     if not target.exists():
-        target.parent.mkdir(parents=True, exist_ok=True)
         tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")  # parallel processes may build at once
-        result = subprocess.run(_compile_command(compiler, openmp_dir, tmp, extra_flags), capture_output=True, text=True)
-        if result.returncode != 0:
-            tmp.unlink(missing_ok=True)
-            _notice(f"{compiler} failed: {result.stderr.strip().splitlines()[-1] if result.stderr.strip() else result.returncode}")
+        try:
+            target.parent.mkdir(parents=True, exist_ok=True)
+            result = subprocess.run(_compile_command(compiler, openmp_dir, tmp, extra_flags), capture_output=True,
+                                    text=True)
+            if result.returncode != 0:
+                tmp.unlink(missing_ok=True)
+                last = result.stderr.strip().splitlines()[-1] if result.stderr.strip() else result.returncode
+                _notice(f"{compiler} failed: {last}")
+                return None
+            os.replace(tmp, target)
+        except OSError as err:
+            _notice(f"cannot build it in {target.parent}: {err.strerror or err}")
             return None
-        os.replace(tmp, target)
     try:
         lib = ctypes.CDLL(str(target))
     except OSError as err:

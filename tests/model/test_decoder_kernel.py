@@ -181,3 +181,11 @@ def test_the_portable_build_without_avx512_gives_the_same_values(tmp_path, monke
     table, table_rows, p, w_p = torch.randn(9, cols), torch.randint(0, 9, (rows,)), torch.rand(rows, 2), torch.randn(2, cols)
     assert torch.allclose(kernel.softplus_rows(z, bias, table, table_rows, p, w_p),
                           F.softplus(z + table[table_rows] + p @ w_p + bias), atol=1e-6)
+
+
+def test_an_unwritable_cache_falls_back_with_one_notice(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    assert kernel.build_kernel(blocker / "kernels") is None
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "fast decoder kernel unavailable" in err[0] and "cannot build it" in err[0]
