@@ -47,23 +47,24 @@ class PatchLinear(nn.Module):
         B×P×Cq (or 1×P×Cq) → B×P×out (without the bias when ``with_bias`` is False)."""
         out = self.point(point_input) if with_bias else F.linear(point_input, self.point.weight)
         if self.patch is not None and patch_input is not None:
-            out = out + gather_patches(self.patch(patch_input), patch_index)
+            out = add_patch_rows(out, self.patch(patch_input), patch_index)
         return out
 
 
-def gather_patches(per_patch: torch.Tensor, patch_index: torch.Tensor) -> torch.Tensor:
-    """Each point's row of a per-patch tensor: B×K×C, P patch indices → B×P×C.
+def add_patch_rows(per_point: torch.Tensor, per_patch: torch.Tensor, patch_index: torch.Tensor) -> torch.Tensor:
+    """per_point plus each point's row of per_patch: B×P×C (or 1×P×C) + B×K×C, P patch indices → B×P×C.
 
-    When the points come patch by patch, M each (the regular grid of training), this is an
-    expand: its gradient is a sum over M instead of index_put's scattered adds (4× faster here).
+    When the points come patch by patch, M each (the regular grid of training), this is a
+    broadcasting add over a B×K×M×C view: one pass, and the gradient of per_patch is a sum over M
+    instead of index_put's scattered adds (4× faster here).
     """
     batch, patches, channels = per_patch.shape
     total = patch_index.shape[0]
     m = total // patches
-    if per_patch.requires_grad and total == m * patches and \
-            torch.equal(patch_index, _grid_index(patches, m, str(patch_index.device))):
-        return per_patch[:, :, None].expand(batch, patches, m, channels).reshape(batch, total, channels)
-    return per_patch[:, patch_index]
+    if total == m * patches and torch.equal(patch_index, _grid_index(patches, m, str(patch_index.device))):
+        out = per_point.view(per_point.shape[0], patches, m, channels) + per_patch[:, :, None]
+        return out.view(out.shape[0], total, channels)
+    return per_point + per_patch[:, patch_index]
 
 
 @lru_cache(maxsize=8)

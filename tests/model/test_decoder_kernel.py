@@ -150,21 +150,25 @@ def test_fused_training_layers_equal_the_separate_modules(monkeypatch, flags):
         assert (fused[key] - expected).abs().max() <= 1e-4 * scale, key
 
 
-def test_gathering_patches_on_the_grid_is_the_indexed_gather_with_its_gradient():
-    from scale_render.model.decoder import gather_patches
+def test_adding_patch_rows_on_the_grid_is_the_indexed_add_with_its_gradients():
+    from scale_render.model.decoder import add_patch_rows
 
     torch.manual_seed(0)
-    per_patch = torch.randn(2, 7, 5, requires_grad=True)
     grid_index, _ = grid_pairs(7, patch_grid(4))
     weights = torch.randn(2, 28, 5)
-    (gather_patches(per_patch, grid_index) * weights).sum().backward()
-    expanded_grad = per_patch.grad.clone()
-    per_patch.grad = None
-    (per_patch[:, grid_index] * weights).sum().backward()
-    assert torch.equal(gather_patches(per_patch, grid_index), per_patch[:, grid_index])
-    assert torch.allclose(expanded_grad, per_patch.grad, atol=1e-6)
-    shuffled = grid_index[torch.randperm(28)]
-    assert torch.equal(gather_patches(per_patch, shuffled), per_patch[:, shuffled])
+
+    def gradients(add, index):
+        per_point = torch.randn(2, 28, 5, generator=torch.Generator().manual_seed(1)).requires_grad_()
+        per_patch = torch.randn(2, 7, 5, generator=torch.Generator().manual_seed(2)).requires_grad_()
+        out = add(per_point, per_patch, index)
+        (out * weights).sum().backward()
+        return out.detach(), per_point.grad, per_patch.grad
+
+    for index in (grid_index, grid_index[torch.randperm(28)]):
+        ours = gradients(add_patch_rows, index)
+        indexed = gradients(lambda a, b, i: a + b[:, i], index)
+        for mine, theirs in zip(ours, indexed):
+            assert torch.allclose(mine, theirs, atol=1e-6)
 
 
 @pytest.mark.skipif(platform.machine().lower() not in ("x86_64", "amd64"), reason="an x86 flag")
