@@ -58,7 +58,7 @@ def add_patch_rows(per_point: torch.Tensor, per_patch: torch.Tensor, patch_index
     broadcasting add over a B×K×M×C view: one pass, and the gradient of per_patch is a sum over M
     instead of index_put's scattered adds (4× faster here).
     """
-    batch, patches, channels = per_patch.shape
+    _, patches, channels = per_patch.shape
     total = patch_index.shape[0]
     m = total // patches
     if total == m * patches and torch.equal(patch_index, _grid_index(patches, m, str(patch_index.device))):
