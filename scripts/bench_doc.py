@@ -81,9 +81,9 @@ GFLOP/s), so `bench scale` measures in {scale['rounds']} interleaved rounds (thr
 of the decoder's product, a frame of the official network's layers from
 `scale_render/reference_scale.py`, three bf16 frames) and reports medians of per-round ratios; training in {scale['train_rounds']} rounds. The official numbers
 exclude its nearest-neighbour search (a CUDA Chamfer kernel); ours include the CPU KD-tree search.
-Five runs of `bench scale` on 2026-12-15 gave a floor ratio of 1.23–1.28 and 2.80–2.93× over the
-official network for inference; for training, 1.91–2.54× for our whole step and 2.1–2.9× for
-forward + backward alone (the official network's 2.0–2.8 s varies the most).
+Six runs of `bench scale` on 2026-12-15 gave a floor ratio of 1.23–1.28 and 2.78–2.93× over the
+official network for inference; for training, 1.91–3.05× for our whole step and 2.1–3.6× for
+forward + backward alone (the official network's 2.0–3.3 s varies the most).
 
 Where the float32 inference time goes: the decoder runs in one C call (`decoder_kernel.c`,
 `decoder_forward`) that takes blocks of 128 points through every layer in each thread's own
