@@ -244,28 +244,58 @@ void softplus_backward(const float *grad_out, const float *y, float *grad_in, in
 
 #define ROW_BLOCK 64
 
-/* sum[c] = sum_r x[r, c], sumsq[c] = sum_r x[r, c]^2, in double; cols <= 4096. */
-void column_moments(const float *x, int64_t rows, int64_t cols, double *sum, double *sumsq) {
-    for (int64_t c = 0; c < cols; c++) sum[c] = sumsq[c] = 0.0;
+/* The two per-column sums of a row-major rows×cols array that BatchNorm needs, in double:
+   MOMENTS: first = sum_r x, second = sum_r x^2 (the forward's statistics);
+   GRADIENT_SUMS: with g = grad_y * sigmoid (from y = softplus output) and xhat = (x - mean) * invstd,
+   first = sum_r g, second = sum_r g * xhat (the backward's). Each thread sums blocks of ROW_BLOCK
+   rows in float, adds them into its own double totals, then into the result; cols <= 4096. */
+enum pair_sums { MOMENTS, GRADIENT_SUMS };
+
+static inline float sigmoid_from_softplus(float y) {
+    float a = y < A_MAX ? y : A_MAX;
+    float q, scale;
+    exp_neg_parts(a, &q, &scale);
+    return -(scale * q + (scale - 1.0f));
+}
+
+static void column_pair_sums(enum pair_sums kind, const float *x, const float *grad_y, const float *y,
+                             const float *mean, const float *invstd, int64_t rows, int64_t cols,
+                             double *first, double *second) {
+    for (int64_t c = 0; c < cols; c++) first[c] = second[c] = 0.0;
     #pragma omp parallel if (rows * cols >= PARALLEL_MIN)
     {
-        double local_sum[4096], local_sq[4096];
-        float block_sum[4096] __attribute__((aligned(64))), block_sq[4096] __attribute__((aligned(64)));
-        for (int64_t c = 0; c < cols; c++) local_sum[c] = local_sq[c] = 0.0;
+        double local_first[4096], local_second[4096];
+        float block_first[4096] __attribute__((aligned(64))), block_second[4096] __attribute__((aligned(64)));
+        for (int64_t c = 0; c < cols; c++) local_first[c] = local_second[c] = 0.0;
         #pragma omp for schedule(static)
         for (int64_t start = 0; start < rows; start += ROW_BLOCK) {
             int64_t end = start + ROW_BLOCK < rows ? start + ROW_BLOCK : rows;
-            for (int64_t c = 0; c < cols; c++) block_sum[c] = block_sq[c] = 0.0f;
+            for (int64_t c = 0; c < cols; c++) block_first[c] = block_second[c] = 0.0f;
             for (int64_t r = start; r < end; r++) {
-                const float *row = x + r * cols;
-                #pragma omp simd
-                for (int64_t c = 0; c < cols; c++) { block_sum[c] += row[c]; block_sq[c] += row[c] * row[c]; }
+                const float *xr = x + r * cols;
+                if (kind == MOMENTS) {
+                    #pragma omp simd
+                    for (int64_t c = 0; c < cols; c++) { block_first[c] += xr[c]; block_second[c] += xr[c] * xr[c]; }
+                } else {
+                    const float *gr = grad_y + r * cols, *yr = y + r * cols;
+                    #pragma omp simd
+                    for (int64_t c = 0; c < cols; c++) {
+                        float g = gr[c] * sigmoid_from_softplus(yr[c]);
+                        block_first[c] += g;
+                        block_second[c] += g * ((xr[c] - mean[c]) * invstd[c]);
+                    }
+                }
             }
-            for (int64_t c = 0; c < cols; c++) { local_sum[c] += block_sum[c]; local_sq[c] += block_sq[c]; }
+            for (int64_t c = 0; c < cols; c++) { local_first[c] += block_first[c]; local_second[c] += block_second[c]; }
         }
         #pragma omp critical
-        for (int64_t c = 0; c < cols; c++) { sum[c] += local_sum[c]; sumsq[c] += local_sq[c]; }
+        for (int64_t c = 0; c < cols; c++) { first[c] += local_first[c]; second[c] += local_second[c]; }
     }
+}
+
+/* sum[c] = sum_r x[r, c], sumsq[c] = sum_r x[r, c]^2, in double; cols <= 4096. */
+void column_moments(const float *x, int64_t rows, int64_t cols, double *sum, double *sumsq) {
+    column_pair_sums(MOMENTS, x, 0, 0, 0, 0, rows, cols, sum, sumsq);
 }
 
 /* out[r, c] = softplus(x[r, c] * scale[c] + shift[c]). */
@@ -280,41 +310,11 @@ void norm_softplus(const float *x, const float *scale, const float *shift, float
     }
 }
 
-static inline float sigmoid_from_softplus(float y) {
-    float a = y < A_MAX ? y : A_MAX;
-    float q, scale;
-    exp_neg_parts(a, &q, &scale);
-    return -(scale * q + (scale - 1.0f));
-}
-
 /* With g = grad_y * sigmoid (from y) and xhat = (x - mean) * invstd:
    sum_g[c] = sum_r g, sum_g_xhat[c] = sum_r g * xhat (double); cols <= 4096. */
 void norm_softplus_backward_sums(const float *grad_y, const float *y, const float *x, const float *mean,
                                  const float *invstd, int64_t rows, int64_t cols, double *sum_g, double *sum_g_xhat) {
-    for (int64_t c = 0; c < cols; c++) sum_g[c] = sum_g_xhat[c] = 0.0;
-    #pragma omp parallel if (rows * cols >= PARALLEL_MIN)
-    {
-        double local_g[4096], local_gx[4096];
-        float block_g[4096] __attribute__((aligned(64))), block_gx[4096] __attribute__((aligned(64)));
-        for (int64_t c = 0; c < cols; c++) local_g[c] = local_gx[c] = 0.0;
-        #pragma omp for schedule(static)
-        for (int64_t start = 0; start < rows; start += ROW_BLOCK) {
-            int64_t end = start + ROW_BLOCK < rows ? start + ROW_BLOCK : rows;
-            for (int64_t c = 0; c < cols; c++) block_g[c] = block_gx[c] = 0.0f;
-            for (int64_t r = start; r < end; r++) {
-                const float *gr = grad_y + r * cols, *yr = y + r * cols, *xr = x + r * cols;
-                #pragma omp simd
-                for (int64_t c = 0; c < cols; c++) {
-                    float g = gr[c] * sigmoid_from_softplus(yr[c]);
-                    block_g[c] += g;
-                    block_gx[c] += g * ((xr[c] - mean[c]) * invstd[c]);
-                }
-            }
-            for (int64_t c = 0; c < cols; c++) { local_g[c] += block_g[c]; local_gx[c] += block_gx[c]; }
-        }
-        #pragma omp critical
-        for (int64_t c = 0; c < cols; c++) { sum_g[c] += local_g[c]; sum_g_xhat[c] += local_gx[c]; }
-    }
+    column_pair_sums(GRADIENT_SUMS, x, grad_y, y, mean, invstd, rows, cols, sum_g, sum_g_xhat);
 }
 
 /* grad_x = gamma * invstd * (g - mean_g - xhat * mean_g_xhat), g and xhat as above. */
