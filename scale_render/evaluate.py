@@ -39,8 +39,6 @@ def evaluate_run(run: str | Path, data: str | Path, split: str = "test", seeds: 
 
     With ``bf16`` the network runs under bfloat16 autocast (the fast inference path).
     """
-    from contextlib import nullcontext
-
     from tqdm import tqdm
 
     from scale_render.body import load_body
@@ -57,10 +55,8 @@ def evaluate_run(run: str | Path, data: str | Path, split: str = "test", seeds: 
             for start in tqdm(range(0, len(frames), batch_size), desc=f"eval seed {seed}", disable=not progress):
                 index = torch.arange(start, min(start + batch_size, len(frames)))
                 inputs, gt_p, gt_n, gt_c = frames.batch(index, device)
-                with torch.autocast(device.split(":")[0], dtype=torch.bfloat16) if bf16 else nullcontext():
-                    out = model(inputs, grid).flat()
-                out = type(out)(*(None if t is None else t.float() for t in (out.points, out.normals, out.colors,
-                                                                              out.residuals)))
+                with torch.autocast(device.split(":")[0], dtype=torch.bfloat16, enabled=bf16):
+                    out = model(inputs, grid).flat().float()
                 for b in range(index.shape[0]):
                     m = frame_metrics(out.points[b], None if out.normals is None else out.normals[b],
                                       None if out.colors is None else out.colors[b], gt_p[b], gt_n[b], gt_c[b])

@@ -163,7 +163,7 @@ def dress_posed(model: ScaleModel, layout, faces: torch.Tensor, posed, per_patch
     device = inputs.posmap.device.type
     with torch.no_grad(), torch.autocast(device, dtype=torch.bfloat16, enabled=bf16):
         out, index = decode_frame(model, inputs, per_patch, points, adaptive, seed=seed)
-    out = type(out)(*(None if t is None else t.float() for t in (out.points, out.normals, out.colors, out.residuals)))
+    out = out.float()
     world = denormalise_by_root(out.points, posed.root_rotation, posed.root_position)
     normals = None if out.normals is None else out.normals @ posed.root_rotation.transpose(1, 2)
     return DressedBodies(world, normals, out.colors, index, posed.vertices)

@@ -68,6 +68,13 @@ class ScaleOutput:
 
         return ScaleOutput(f(self.points), f(self.normals), f(self.colors), f(self.residuals))
 
+    def float(self) -> "ScaleOutput":
+        """The same fields in float32 (after a bfloat16 forward)."""
+        def f(x):
+            return None if x is None else x.float()
+
+        return ScaleOutput(f(self.points), f(self.normals), f(self.colors), f(self.residuals))
+
 
 class ScaleModel(nn.Module):
     """The SCALE network for one UV layout.
