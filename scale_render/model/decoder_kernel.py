@@ -277,7 +277,7 @@ class _Softplus(torch.autograd.Function):
 
 def softplus(x: torch.Tensor) -> torch.Tensor:
     """Softplus(β=1) with autograd: any shape, float. Same values as ``F.softplus`` to float rounding."""
-    if _kernel_for(x) is None:
+    if x.dtype != torch.float32 or _kernel_for(x) is None:  # the kernel reads float32 only
         return F.softplus(x)
     return _Softplus.apply(x)
 

@@ -193,3 +193,9 @@ def test_an_unwritable_cache_falls_back_with_one_notice(tmp_path, capsys):
     assert kernel.build_kernel(blocker / "kernels") is None
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "fast decoder kernel unavailable" in err[0] and "cannot build it" in err[0]
+
+
+def test_softplus_of_other_dtypes_is_torchs():
+    x = torch.linspace(-6, 6, 101)
+    for dtype in (torch.bfloat16, torch.float64):
+        assert torch.equal(kernel.softplus(x.to(dtype)), F.softplus(x.to(dtype)))
