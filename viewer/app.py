@@ -21,11 +21,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from scale_render.motion.skeleton import SMPL_JOINTS
+from scale_render.render import DEFAULT_OUTFIT
+
 MODE_KEYS = ("points", "normals", "patches", "neural", "body")
-JOINT_NAMES = ("pelvis", "left hip", "right hip", "spine 1", "left knee", "right knee", "spine 2", "left ankle",
-               "right ankle", "spine 3", "left foot", "right foot", "neck", "left collar", "right collar", "head",
-               "left shoulder", "right shoulder", "left elbow", "right elbow", "left wrist", "right wrist",
-               "left hand", "right hand")
 HELP = ("Space play/pause   <- -> step   [ ] speed   1-5 mode   drag orbit   right-drag pan   wheel zoom",
         "click/J/K pick joint   Q/A W/S E/D rotate it   R reset pose   P screenshot   H help   Esc quit")
 NEURAL_MAX_SIZE = 256
@@ -38,7 +37,7 @@ class ViewerOptions:
     """What the window shows (``scale-render view`` options)."""
 
     motion: str
-    outfit: str = "blazerlong"
+    outfit: str = DEFAULT_OUTFIT
     scale_run: str | None = None
     renderer_run: str | None = None
     mode: str = "points"
@@ -197,7 +196,7 @@ def run_viewer(options: ViewerOptions) -> int:
         def decorate(self, frame: np.ndarray, index: int) -> np.ndarray:
             s = self.state
             lines = [f"{s.mode}  frame {index}/{motion.num_frames}  x{s.speed:g}  {'playing' if s.playing else 'paused'}"
-                     f"  {self.paint_ms:.0f} ms  joint: {JOINT_NAMES[s.joint]}"]
+                     f"  {self.paint_ms:.0f} ms  joint: {SMPL_JOINTS[s.joint].replace('_', ' ')}"]
             if getattr(self, "error", None):
                 lines.append(f"error: {self.error}"[:110])
             if s.show_help:
