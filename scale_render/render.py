@@ -121,6 +121,14 @@ def ground_offset(body, poses: np.ndarray, trans: np.ndarray, samples: int = 64)
     return -lowest
 
 
+def grounded_clip(body, poses: np.ndarray, trans: np.ndarray, fps: float) -> tuple[np.ndarray, np.ndarray]:
+    """A clip's pelvis positions with its feet on the floor (:func:`ground_offset`), and the
+    camera's aim points (:func:`smoothed_targets`): (trans F×3, aims F×3)."""
+    trans = trans.copy()
+    trans[:, 2] += ground_offset(body, poses, trans)
+    return trans, smoothed_targets(trans, fps)
+
+
 def smoothed_targets(trans: np.ndarray, fps: float, seconds: float = 1.0) -> np.ndarray:
     """Camera aim points F×3: the pelvis, box-filtered over ``seconds`` (so the camera does not shake)."""
     width = max(1, int(round(seconds * fps)))
@@ -315,9 +323,8 @@ def render_motion(config: RenderConfig, progress: bool = True, body=None, keep: 
     if not (0 <= start < stop <= motion.num_frames):
         raise InputError("--frames", f"expected START:END within 0:{motion.num_frames} (at {config.fps:g} fps), "
                                      f"got {start}:{stop}")
-    poses, trans = motion.poses[start:stop], motion.trans[start:stop].copy()
-    trans[:, 2] += ground_offset(body, poses, trans)
-    aims = smoothed_targets(trans, config.fps)
+    poses = motion.poses[start:stop]
+    trans, aims = grounded_clip(body, poses, motion.trans[start:stop], config.fps)
     timings: dict[str, float] = {s: 0.0 for s in STAGES}
     frames_dir = Path(config.frames_dir) if config.frames_dir else None
     writer = VideoWriter(Path(config.out), config.fps) if config.out else None

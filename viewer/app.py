@@ -103,13 +103,11 @@ def run_viewer(options: ViewerOptions) -> int:
 
     from scale_render.body import load_body
     from scale_render.motion import load_motion
-    from scale_render.render import RenderConfig, body_camera, ground_offset, smoothed_targets
+    from scale_render.render import RenderConfig, body_camera, grounded_clip, to_uint8
 
     motion = load_motion(options.motion, fps=options.fps)
     body = load_body("anny")
-    trans = motion.trans.copy()
-    trans[:, 2] += ground_offset(body, motion.poses, trans)
-    aims = smoothed_targets(trans, options.fps)
+    trans, aims = grounded_clip(body, motion.poses, motion.trans, options.fps)
 
     class Viewer(mglw.WindowConfig):
         gl_version = (3, 3)
@@ -138,6 +136,7 @@ def run_viewer(options: ViewerOptions) -> int:
             self.last_camera = None
             self.last_joints: torch.Tensor | None = None
             self.paint_ms = 0.0
+            self.error: str | None = None  # the last paint's failure, shown on screen
 
         def painter(self, mode: str) -> FramePainter:
             from scale_render.render import FramePainter
@@ -180,7 +179,7 @@ def run_viewer(options: ViewerOptions) -> int:
             self.paint_ms = 1000 * (time.perf_counter() - started)
             self.last_camera = camera
             self.last_joints = painter.last_joints
-            frame = (image.clamp(0, 1) * 255 + 0.5).to(torch.uint8).numpy()
+            frame = to_uint8(image)
             if size != options.size:
                 from PIL import Image
 
@@ -197,7 +196,7 @@ def run_viewer(options: ViewerOptions) -> int:
             s = self.state
             lines = [f"{s.mode}  frame {index}/{motion.num_frames}  x{s.speed:g}  {'playing' if s.playing else 'paused'}"
                      f"  {self.paint_ms:.0f} ms  joint: {SMPL_JOINTS[s.joint].replace('_', ' ')}"]
-            if getattr(self, "error", None):
+            if self.error:
                 lines.append(f"error: {self.error}"[:110])
             if s.show_help:
                 lines += list(HELP)
