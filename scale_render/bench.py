@@ -26,30 +26,21 @@ def count_flops(run) -> float:
     return float(counter.get_total_flops())
 
 
+def _median(values: list[float]) -> float:
+    ordered = sorted(values)
+    return ordered[len(ordered) // 2]
+
+
 def median_ms(fn, repeats: int = 7, warmup: int = 2) -> float:
+    """Median milliseconds of ``repeats`` back-to-back calls after ``warmup`` untimed ones."""
     for _ in range(warmup):
         fn()
     times = []
     for _ in range(repeats):
         start = time.perf_counter()
         fn()
-        times.append(time.perf_counter() - start)
-    times.sort()
-    return 1000 * times[len(times) // 2]
-
-
-def matmul_gflops(rows: int, width: int, dtype=torch.float32, repeats: int = 49) -> float:
-    """Measured GFLOP/s of a rows×width @ width×width product (the decoder's shape), the median
-    over about as long as one inference measurement: a few products alone catch this CPU's
-    short bursts (up to 1.5× the sustained rate)."""
-    a, b = torch.randn(rows, width, dtype=dtype), torch.randn(width, width, dtype=dtype)
-    ms = median_ms(lambda: a @ b, repeats=repeats)
-    return 2.0 * rows * width * width / (ms / 1000) / 1e9
-
-
-def _median(values: list[float]) -> float:
-    ordered = sorted(values)
-    return ordered[len(ordered) // 2]
+        times.append(1000 * (time.perf_counter() - start))
+    return _median(times)
 
 
 def bench_scale(threads: int | None = None, batch: int = 4, gt_points: int = 40000, rounds: int = 15,
@@ -102,15 +93,6 @@ def bench_scale(threads: int | None = None, batch: int = 4, gt_points: int = 400
     product_flops = 2.0 * a.shape[0] * a.shape[1] * b.shape[1]
     products = max(1, round(flops / product_flops))  # about one frame's FLOPs of the decoder's product
 
-    def timed(fn, calls: int = 3) -> float:
-        """Median ms of ``calls`` back-to-back calls (the first warms the caches after the other work)."""
-        times = []
-        for _ in range(calls):
-            start = time.perf_counter()
-            fn()
-            times.append(1000 * (time.perf_counter() - start))
-        return _median(times)
-
     def matmuls():
         for _ in range(products):
             a @ b
@@ -119,10 +101,11 @@ def bench_scale(threads: int | None = None, batch: int = 4, gt_points: int = 400
         fn()
     per_round: dict[str, list[float]] = {"ours": [], "bf16": [], "reference": [], "rate": []}
     for _ in range(rounds):
-        per_round["ours"].append(timed(infer))
-        per_round["rate"].append(products * product_flops / timed(matmuls) / 1e6)
-        per_round["reference"].append(timed(infer_reference, calls=1))
-        per_round["bf16"].append(timed(lambda: infer(torch.bfloat16)))
+        # three calls each (one of the slow reference); the first warms the caches after the other work
+        per_round["ours"].append(median_ms(infer, repeats=3, warmup=0))
+        per_round["rate"].append(products * product_flops / median_ms(matmuls, repeats=3, warmup=0) / 1e6)
+        per_round["reference"].append(median_ms(infer_reference, repeats=1, warmup=0))
+        per_round["bf16"].append(median_ms(lambda: infer(torch.bfloat16), repeats=3, warmup=0))
     ms, rate = _median(per_round["ours"]), _median(per_round["rate"])
     ratio = _median([t / (flops / (r * 1e9) * 1000) for t, r in zip(per_round["ours"], per_round["rate"])])
     speedup = _median([ref / t for ref, t in zip(per_round["reference"], per_round["ours"])])
