@@ -54,7 +54,7 @@ def bench_scale(threads: int | None = None, batch: int = 4, gt_points: int = 400
     ratios are medians of per-round ratios.
     """
     from scale_render.body import load_body
-    from scale_render.geometry import sample_surface
+    from scale_render.geometry import interpolate, sample_surface
     from scale_render.model.config import ScaleModelConfig
     from scale_render.model.losses import LossWeights, nearest_indices, scale_losses
     from scale_render.model.scale import ScaleModel, body_inputs
@@ -125,8 +125,8 @@ def bench_scale(threads: int | None = None, batch: int = 4, gt_points: int = 400
     # a scan-like ground truth: points uniform over each posed body's surface, 1 cm out
     generator = torch.Generator().manual_seed(0)
     surface = normalise_by_root(posed.vertices, posed.root_rotation, posed.root_position)
-    gt_p = torch.stack([(bary[..., None] * v[body.faces[face_ids]]).sum(1) for v in surface
-                        for face_ids, bary in [sample_surface(v, body.faces, gt_points, generator)]])
+    gt_p = torch.stack([interpolate(v, body.faces, *sample_surface(v, body.faces, gt_points, generator))
+                        for v in surface])
     gt_p = gt_p + 0.01 * torch.nn.functional.normalize(torch.randn_like(gt_p), dim=-1)
     gt_n = torch.nn.functional.normalize(torch.randn_like(gt_p), dim=-1)
     gt_c = torch.rand_like(gt_p)
@@ -210,15 +210,13 @@ def conv_gflops(channels: int = 64, size: int = 128) -> float:
 def _standing_cloud(num_points: int):
     """Points and colours on the posed default body standing, and a camera framing it."""
     from scale_render.body import load_body
-    from scale_render.geometry import sample_surface
-    from scale_render.neural import frame_camera
+    from scale_render.geometry import interpolate, sample_surface
 
     body = load_body("anny")
     posed = body.pose(torch.zeros(1, 24, 3), torch.tensor([[0.0, 0.0, 0.95]]))
     vertices = posed.vertices[0]
     faces = body.surface_faces
-    face_ids, bary = sample_surface(vertices, faces, num_points, torch.Generator().manual_seed(0))
-    points = (bary[..., None] * vertices[faces[face_ids]]).sum(1)
+    points = interpolate(vertices, faces, *sample_surface(vertices, faces, num_points, torch.Generator().manual_seed(0)))
     colors = (points - points.min(0).values) / (points.max(0).values - points.min(0).values)
     return points, colors, vertices
 

@@ -6,7 +6,7 @@ import numpy as np
 import torch
 from PIL import Image, ImageDraw
 
-from scale_render.geometry import face_normals, sample_surface
+from scale_render.geometry import face_normals, interpolate, sample_surface
 from smplpix.camera import Camera, frame_bounds
 from smplpix.raster import rasterise_points
 
@@ -44,10 +44,9 @@ def shaded_surface_points(vertices: torch.Tensor, faces: torch.Tensor, samples: 
         (points N×3, colours N×3 in [0, 1]).
     """
     face_ids, bary = samples
-    corners = faces[face_ids]
-    points = (bary[..., None] * vertices[corners]).sum(1)
+    points = interpolate(vertices, faces, face_ids, bary)
     if albedo.dim() == 2:
-        albedo = (bary[..., None] * albedo[corners]).sum(1)
+        albedo = interpolate(albedo, faces, face_ids, bary)
     return points, shade_lambert(face_normals(vertices, faces)[face_ids], albedo, camera)
 
 
