@@ -181,13 +181,14 @@ class FramePainter:
         self.timings[stage] = self.timings.get(stage, 0.0) + now - started
         return now
 
-    def paint(self, pose: np.ndarray, trans: np.ndarray, camera) -> dict[str, torch.Tensor]:
+    def paint(self, pose: np.ndarray, trans: np.ndarray, camera, modes: list[str] | None = None) -> dict[str, torch.Tensor]:
+        """The image of each of ``modes`` (default: the config's; any of them) of one frame."""
         from scale_render.infer import dress_posed
         from scale_render.neural import input_point_size
         from smplpix.unet import paint
 
         started = time.perf_counter()
-        modes = self.config.modes
+        modes = modes or self.config.modes
         images: dict[str, torch.Tensor] = {}
         posed = self.body.pose_numpy(pose[None], trans[None])  # once, for every mode of this frame
         self.last_joints = posed.joints[0]

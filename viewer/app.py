@@ -124,8 +124,12 @@ def run_viewer(options: ViewerOptions) -> int:
 
             self.state = ViewState(mode=options.mode)
             self.rasteriser = GLPointRasteriser(self.ctx)
-            self.painters: dict[str, FramePainter] = {}
             self.timings: dict[str, float] = {}
+            # one painter for every mode: the models load once, each frame is posed once
+            config = RenderConfig(motion=options.motion, out=None, frames_dir=".", outfit=options.outfit,
+                                  scale_run=options.scale_run, renderer_run=options.renderer_run,
+                                  modes=list(MODE_KEYS), size=options.size, fps=options.fps)
+            self.painter = FramePainter(config, body, self.rasteriser, self.timings)
             self.texture = self.ctx.texture((options.size, options.size), 3)
             self.texture.filter = (moderngl.LINEAR, moderngl.LINEAR)
             self.program = self.ctx.program(vertex_shader=QUAD_VERTEX, fragment_shader=QUAD_FRAGMENT)
@@ -137,17 +141,6 @@ def run_viewer(options: ViewerOptions) -> int:
             self.last_joints: torch.Tensor | None = None
             self.paint_ms = 0.0
             self.error: str | None = None  # the last paint's failure, shown on screen
-
-        def painter(self, mode: str) -> FramePainter:
-            from scale_render.render import FramePainter
-
-            if mode not in self.painters:
-                size = min(options.size, NEURAL_MAX_SIZE) if mode == "neural" else options.size
-                config = RenderConfig(motion=options.motion, out=None, frames_dir=".", outfit=options.outfit,
-                                      scale_run=options.scale_run, renderer_run=options.renderer_run, modes=[mode],
-                                      size=size, fps=options.fps)
-                self.painters[mode] = FramePainter(config, body, self.rasteriser, self.timings)
-            return self.painters[mode]
 
         def camera(self, size: int):
             s = self.state
@@ -164,13 +157,13 @@ def run_viewer(options: ViewerOptions) -> int:
             if s.playing:
                 s.frame = (s.frame + s.speed * frame_time * options.fps) % motion.num_frames
             index = int(s.frame) % motion.num_frames
-            painter = self.painter(s.mode)
-            size = painter.config.size
+            painter = self.painter
+            size = min(options.size, NEURAL_MAX_SIZE) if s.mode == "neural" else options.size
             camera = self.camera(size)
             pose = rotate_joint(motion.poses[index], s.pose_offsets)
             started = time.perf_counter()
             try:
-                image = painter.paint(pose, trans[index], camera)[s.mode]
+                image = painter.paint(pose, trans[index], camera, [s.mode])[s.mode]
             except Exception as err:  # e.g. no shipped renderer: say so on screen, keep the window
                 image = torch.zeros(size, size, 3)
                 self.error = str(err)
