@@ -149,7 +149,9 @@ def cmd_train(args) -> int:
     from scale_render.train import make_config, train
 
     overrides = _config_overrides(args, ("data", "out", "device", "epochs", "batch_size", "micro_batches", "lr", "seed",
-                                         "threads"))
+                                         "threads", "max_minutes", "init_from", "eval_data", "lr_schedule"))
+    if args.color:
+        overrides["model"] = {**overrides.get("model", {}), "color": args.color}
     config = make_config(args.preset, overrides)
     summary = train(config, resume=args.resume)
     print(f"train: finished at step {summary.get('step')}; run in {config.out}")
@@ -422,6 +424,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="run folder")
     p.add_argument("--config", help="JSON file of config values (see below)")
     p.add_argument("--preset", default="paper", choices=list(PRESETS), help="starting values")
+    p.add_argument("--init-from", metavar="RUN_OR_OUTFIT",
+                   help="warm start from a run folder or a shipped outfit's weights (same names and shapes)")
+    p.add_argument("--max-minutes", type=float, help="training-time budget; the run ends with final weights")
+    p.add_argument("--eval-data", help="packed dataset whose test split is evaluated during training (eval_log.csv)")
+    p.add_argument("--lr-schedule", choices=["constant", "cosine"], help="learning-rate schedule")
+    p.add_argument("--color", choices=["mlp", "fourier", "texture"], help="colour representation (model.color)")
     _add_training_options(p)
     p.set_defaults(func=cmd_train)
 

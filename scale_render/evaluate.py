@@ -39,19 +39,28 @@ def evaluate_run(run: str | Path, data: str | Path, split: str = "test", seeds: 
 
     With ``bf16`` the network runs under bfloat16 autocast (the fast inference path).
     """
-    from tqdm import tqdm
-
     from scale_render.body import load_body
     from scale_render.train import load_split, load_trained
 
     body = load_body("anny")
     model, config, layout = load_trained(run, body, device)
     frames = load_split(data, split, body, layout, config.model.frame_mode, gt_points=10**9, seed=0, progress=progress)
+    result = evaluate_model(model, frames, seeds, batch_size, progress, device, bf16)
+    return {**result, "run": str(run), "split": split}
+
+
+def evaluate_model(model, frames, seeds: int = 3, batch_size: int = 4, progress: bool = True, device: str = "cpu",
+                   bf16: bool = False) -> dict:
+    """The metrics of an eval-mode model on loaded frames (``train.FrameTensors``), averaged
+    over ``seeds`` rounds of random positions p and over the frames."""
+    from tqdm import tqdm
+
     sums: dict[str, float] = {}
     count = 0
+    points_per_patch = model.config.patch_points
     with torch.no_grad():
         for seed in range(seeds):
-            grid = random_patch_grid(config.model.patch_points, seed).to(device)
+            grid = random_patch_grid(points_per_patch, seed).to(device)
             for start in tqdm(range(0, len(frames), batch_size), desc=f"eval seed {seed}", disable=not progress):
                 index = torch.arange(start, min(start + batch_size, len(frames)))
                 inputs, gt_p, gt_n, gt_c = frames.batch(index, device)
@@ -65,8 +74,7 @@ def evaluate_run(run: str | Path, data: str | Path, split: str = "test", seeds: 
                     count += 1
     means = {k: v / count for k, v in sums.items()}
     result = {"chamfer_l2_1e4": means["chamfer_l2"] * 1e4, "frames": len(frames), "seeds": seeds,
-              "points_per_frame": model.num_patches * config.model.patch_points, "run": str(run), "split": split,
-              "precision": "bf16" if bf16 else "fp32"}
+              "points_per_frame": model.num_patches * points_per_patch, "precision": "bf16" if bf16 else "fp32"}
     if "normal_diff" in means:
         result["normal_diff_1e1"] = means["normal_diff"] * 10
     if "color_l1" in means:

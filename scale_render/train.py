@@ -45,6 +45,22 @@ class TrainConfig:
         seed: data order and initialisation. device: cpu or cuda.
         checkpoint_minutes: also checkpoint mid-epoch this often.
         threads: torch CPU threads (0 = all cores).
+        color_lr: Adam learning rate of a separate colour model (texture or Fourier MLP): a
+            texel is reached by few points per step, so it needs larger steps than the network.
+        jitter_grid: draw each step's M positions p at random, one in each cell of the √M×√M
+            grid (False: the fixed cell centres, as the official code). Evaluation and adaptive
+            upsampling decode at any p, so training sees them all.
+        lr_schedule: ``constant`` or ``cosine`` (linear warm-up over ``warmup``, then a cosine
+            to zero), over the time budget when ``max_minutes`` is set, else over all epochs.
+        warmup: fraction of the run spent warming up (cosine schedule).
+        max_minutes: training-time budget of this call (0: none); the run then ends with its
+            final weights and a last row in its logs.
+        init_from: warm start: a run folder or a shipped outfit name whose weights initialise
+            every tensor of the same name and shape (the rest keep their fresh initialisation).
+        eval_data: packed dataset whose test split is evaluated during training (the learning
+            curve, ``eval_log.csv``); "" for none.
+        eval_minutes: evaluate every this many minutes of training time (and at the end).
+        eval_frames: held-out frames per evaluation (evenly spaced over the split).
     """
 
     data: str = ""
@@ -64,11 +80,51 @@ class TrainConfig:
     device: str = "cpu"
     checkpoint_minutes: float = 5.0
     threads: int = 0
+    color_lr: float = 3e-2
+    jitter_grid: bool = True
+    lr_schedule: str = "constant"
+    warmup: float = 0.05
+    max_minutes: float = 0.0
+    init_from: str = ""
+    eval_data: str = ""
+    eval_minutes: float = 5.0
+    eval_frames: int = 40
+
+    def __post_init__(self) -> None:
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise InputError("train config", f"lr_schedule: expected one of {', '.join(LR_SCHEDULES)}, got '{self.lr_schedule}'")
+        if not 0 <= self.warmup < 1:
+            raise InputError("train config", f"warmup: expected a fraction in [0, 1), got {self.warmup}")
 
     def weights(self, epoch: int) -> LossWeights:
         late = epoch >= self.normal_color_from
         return LossWeights(self.chamfer_weight, self.residual_weight,
                            self.normal_weight if late else 0.0, self.color_weight if late else 0.0)
+
+
+LR_SCHEDULES = ("constant", "cosine")
+
+
+def lr_factor(schedule: str, warmup: float):
+    """``fraction done -> learning-rate factor`` of a schedule (None for constant)."""
+    import math
+
+    if schedule == "constant":
+        return None
+
+    def cosine(done: float) -> float:
+        if done < warmup:
+            return max(done / warmup, 1e-3)
+        return 0.5 * (1 + math.cos(math.pi * (done - warmup) / (1 - warmup)))
+
+    return cosine
+
+
+def jittered_grid(points_per_patch: int, generator: torch.Generator) -> torch.Tensor:
+    """M positions p, one uniformly at random in each cell of the √M×√M grid: M×2 in [0, 1]²."""
+    side = int(round(points_per_patch ** 0.5))
+    cells = torch.stack(torch.meshgrid(torch.arange(side), torch.arange(side), indexing="ij"), dim=-1).reshape(-1, 2)
+    return (cells + torch.rand(cells.shape, generator=generator)) / side
 
 
 PRESETS: dict[str, dict] = {
@@ -78,7 +134,7 @@ PRESETS: dict[str, dict] = {
             "model": {"mlp_width": 128, "unet_width": 16}},
     # Seconds: for tests and smoke runs.
     "tiny": {"epochs": 2, "batch_size": 4, "normal_color_from": 1, "gt_points": 2048, "checkpoint_minutes": 0.0,
-             "model": {"uv_res": 16, "patch_points": 4, "mlp_width": 32, "unet_width": 8}},
+             "model": {"uv_res": 16, "patch_points": 4, "mlp_width": 32, "unet_width": 8, "color_texels": 2}},
 }
 
 
@@ -129,6 +185,11 @@ class FrameTensors:
 
     def __len__(self) -> int:
         return len(self.names)
+
+    def subset(self, index: torch.Tensor) -> "FrameTensors":
+        """The frames ``index`` (a long tensor) only."""
+        fields = {f.name: getattr(self, f.name)[index] for f in dataclasses.fields(self) if f.name != "names"}
+        return FrameTensors(**fields, names=[self.names[i] for i in index.tolist()])
 
     def batch(self, index: torch.Tensor, device: str = "cpu") -> tuple[BodyInputs, torch.Tensor, torch.Tensor, torch.Tensor]:
         inputs = BodyInputs(self.posmap[index].to(device), self.body_points[index].to(device), self.frames[index].to(device))
@@ -211,16 +272,25 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, stop
                                          f"({dist_info.world_size} × {config.micro_batches})")
     body = load_body("anny")
     model, layout = build_model(config, body)
+    if config.init_from and not resume:
+        report = init_weights(model, resolve_model_path(config.init_from))
+        if dist_info.is_main and progress:
+            print(f"train: init from {config.init_from}: {report}")
     model.to(config.device)
-    optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
+    optimizer = make_optimizer(model, config)
     data = load_split(config.data, "train", body, layout, config.model.frame_mode, config.gt_points, config.seed,
                       progress=progress and dist_info.is_main)
     state = start_run(out, config, model, optimizer, resume, dist_info, config.device)
     trainable = torch.nn.parallel.DistributedDataParallel(model) if dist_info.enabled else model
+    after_step = held_out_curve(model, config, body, layout, out) if config.eval_data and dist_info.is_main else None
 
     def step_losses(indices, epoch, micro_index, global_step):
         inputs, gt_p, gt_n, gt_c = data.batch(indices, config.device)
-        out_ = trainable(inputs).flat()
+        grid = None
+        if config.jitter_grid:  # seeded by the step: a resumed run draws the same positions
+            generator = torch.Generator().manual_seed(config.seed * 1000003 + global_step * 31 + micro_index)
+            grid = jittered_grid(config.model.patch_points, generator).to(config.device)
+        out_ = trainable(inputs, grid).flat()
         terms = scale_losses(out_.points, out_.normals, out_.colors, out_.residuals, gt_p, gt_n, gt_c,
                              config.weights(epoch))
         return terms.pop("total"), terms
@@ -232,7 +302,74 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, stop
                       epochs=config.epochs, batch_size=config.batch_size, micro_batches=config.micro_batches,
                       seed=config.seed, checkpoint_minutes=config.checkpoint_minutes, dist_info=dist_info,
                       state=state, step_losses=step_losses, postfix=postfix, desc="train SCALE", progress=progress,
-                      stop_after_steps=stop_after_steps)
+                      stop_after_steps=stop_after_steps, max_minutes=config.max_minutes,
+                      lr_factor=lr_factor(config.lr_schedule, config.warmup), after_step=after_step)
+
+
+def make_optimizer(model: ScaleModel, config: TrainConfig) -> torch.optim.Optimizer:
+    """Adam; a separate colour model (texture, Fourier MLP) in its own group at ``color_lr``."""
+    color = list(model.color.parameters()) if model.color is not None else []
+    ids = {id(t) for t in color}
+    groups = [{"params": [t for t in model.parameters() if id(t) not in ids], "lr": config.lr}]
+    if color:
+        groups.append({"params": color, "lr": config.color_lr})
+    return torch.optim.Adam(groups, lr=config.lr)
+
+
+def resolve_model_path(name: str) -> Path:
+    """A run folder, or the folder of the shipped model of that outfit name."""
+    from scale_render.assets import ASSETS
+
+    path = Path(name)
+    if path.is_dir():
+        return path
+    shipped = ASSETS / "models" / name
+    if name != "renderer" and (shipped / "model.safetensors").exists():
+        return shipped
+    raise InputError("--init-from", f"'{name}' is neither a run folder nor a shipped outfit")
+
+
+def init_weights(model: torch.nn.Module, run: Path) -> str:
+    """Copy a run's weights into ``model`` wherever name and shape agree; says what it took."""
+    from safetensors import SafetensorError
+    from safetensors.torch import load_file
+
+    weights = run / "model.safetensors"
+    weights = weights if weights.exists() else run / "checkpoint.safetensors"
+    try:
+        tensors = {k[len("model."):]: v for k, v in load_file(str(weights)).items() if k.startswith("model.")}
+    except (FileNotFoundError, SafetensorError, OSError) as err:
+        raise InputError(weights, f"cannot read weights ({err})") from None
+    own = model.state_dict()
+    taken = {k: v.to(own[k].dtype) for k, v in tensors.items() if k in own and own[k].shape == v.shape}
+    model.load_state_dict(taken, strict=False)
+    fresh = sorted({k.split(".")[0] + "." + k.split(".")[1] if "." in k else k for k in own if k not in taken})
+    return f"{len(taken)} of {len(own)} tensors" + (f"; fresh: {', '.join(fresh)}" if fresh else "")
+
+
+def held_out_curve(model: ScaleModel, config: TrainConfig, body, layout, out: Path):
+    """The ``after_step`` hook that evaluates ``eval_frames`` held-out frames every
+    ``eval_minutes`` of training time (and after the last step) into ``eval_log.csv``."""
+    from scale_render.evaluate import evaluate_model
+    from smplpix.runs import CSVLog
+
+    frames = load_split(config.eval_data, "test", body, layout, config.model.frame_mode, gt_points=10**9, seed=0)
+    keep = torch.linspace(0, len(frames) - 1, min(config.eval_frames, len(frames))).round().long().unique()
+    frames = frames.subset(keep)
+    log = CSVLog(out / "eval_log.csv")
+    last_at = [-1.0]
+
+    def after_step(summary: dict, trained_seconds: float, last: bool) -> None:
+        if not last and last_at[0] >= 0 and trained_seconds - last_at[0] < 60 * config.eval_minutes:
+            return
+        last_at[0] = trained_seconds
+        model.eval()
+        result = evaluate_model(model, frames, seeds=1, device=config.device, progress=False)
+        model.train()
+        log.write({"step": summary["step"], "epoch": summary["epoch"], "train_seconds": round(trained_seconds, 1),
+                   **{k: round(result[k], 5) for k in ("chamfer_l2_1e4", "normal_diff_1e1", "color_l1") if k in result}})
+
+    return after_step
 
 
 def load_trained(run: str | Path, body=None, device: str = "cpu") -> tuple[ScaleModel, TrainConfig, object]:

@@ -246,7 +246,8 @@ def start_run(out: Path, config: Any, model: torch.nn.Module, optimizer: torch.o
 def run_epochs(*, model: torch.nn.Module, optimizer: torch.optim.Optimizer, out: Path, config: Any, num_items: int,
                epochs: int, batch_size: int, micro_batches: int, seed: int, checkpoint_minutes: float,
                dist_info: Distributed, state: LoopState, step_losses, postfix, desc: str, progress: bool = True,
-               stop_after_steps: int | None = None, max_minutes: float = 0.0) -> dict:
+               stop_after_steps: int | None = None, max_minutes: float = 0.0, lr_factor=None,
+               after_step=None) -> dict:
     """The training loop both trainers share: seeded epochs, global batches split over processes
     and micro-batches, a CSV log, a progress bar, atomic checkpoints (at each epoch end, every
     ``checkpoint_minutes`` and when stopping early) and the final ``model.safetensors``.
@@ -259,6 +260,12 @@ def run_epochs(*, model: torch.nn.Module, optimizer: torch.optim.Optimizer, out:
         max_minutes: a training-time budget (0: none), summed over this call's steps. When it is
             spent the run ends as if its epochs were done (final weights written), for
             equal-time comparisons.
+        lr_factor: ``fraction of the run done -> factor`` of every parameter group's base
+            learning rate (None: constant). The fraction is of the time budget when there is
+            one, else of the steps of all epochs.
+        after_step: ``(summary row, trained seconds, last) -> None`` on the main process after
+            each step (``last``: the run ends after it), e.g. a held-out evaluation; it must
+            leave the model in training mode.
     Returns:
         the last step's summary row.
     """
@@ -277,6 +284,16 @@ def run_epochs(*, model: torch.nn.Module, optimizer: torch.optim.Optimizer, out:
                desc=desc, disable=not (progress and dist_info.is_main), dynamic_ncols=True)
     global_step = state.global_step
     trained_seconds = 0.0  # the time budget counts step time only (not start-up, checkpoints or pauses)
+    base_lrs = [group.setdefault("initial_lr", group["lr"]) for group in optimizer.param_groups]
+    total_steps = max(1, epochs * per_epoch)
+
+    def set_lr() -> None:
+        if lr_factor is None:
+            return
+        done = trained_seconds / (60 * max_minutes) if max_minutes > 0 else global_step / total_steps
+        factor = lr_factor(min(1.0, done))
+        for group, base in zip(optimizer.param_groups, base_lrs):
+            group["lr"] = base * factor
 
     def save(path: Path, with_optimizer: bool, epoch: int, step_in_epoch: int) -> None:
         save_checkpoint(path, model, optimizer if with_optimizer else None,
@@ -300,6 +317,7 @@ def run_epochs(*, model: torch.nn.Module, optimizer: torch.optim.Optimizer, out:
             batch = order[step * batch_size:(step + 1) * batch_size]
             mine = batch[dist_info.rank * local:(dist_info.rank + 1) * local]
             optimizer.zero_grad(set_to_none=True)
+            set_lr()
             totals: dict[str, float] = {}
             for m in range(micro_batches):
                 total, terms = step_losses(mine[m * micro:(m + 1) * micro], epoch, m, global_step)
@@ -320,6 +338,9 @@ def run_epochs(*, model: torch.nn.Module, optimizer: torch.optim.Optimizer, out:
             stopping = stop_after_steps is not None and steps_done >= stop_after_steps
             trained_seconds += summary["step_seconds"]
             out_of_time = max_minutes > 0 and trained_seconds > 60 * max_minutes
+            last = out_of_time or (epoch + 1 == epochs and finished_epoch)
+            if dist_info.is_main and after_step is not None:
+                after_step(summary, trained_seconds, last)
             if dist_info.is_main and (finished_epoch or due or stopping or out_of_time):
                 save(checkpoint, True, *((epoch + 1, 0) if finished_epoch else (epoch, step + 1)))
                 last_save = time.monotonic()

@@ -6,6 +6,7 @@ import math
 from dataclasses import dataclass
 
 from scale_render.errors import InputError
+from scale_render.model.color import COLOR_MODELS
 
 ENCODERS = ("unet", "pointnet", "global")
 
@@ -26,7 +27,12 @@ class ScaleModelConfig:
         encoder: ``unet`` (paper), ``pointnet`` (ablation: a PointNet over the body points)
             or ``global`` (ablation: one pose code for the whole body, PCN-style decoder).
         predict_normals: the normal head (False: ablation "no normal prediction").
-        predict_colors: the colour head.
+        predict_colors: predict colours at all.
+        color: how (``scale_render.model.color``): ``mlp`` (the paper's head on the decoder),
+            ``fourier`` (an MLP on Fourier features of the surface coordinate) or ``texture``
+            (a learned texture over the UV atlas).
+        color_texels: texels per patch side of the ``texture`` colour.
+        color_octaves: Fourier octaves of the ``fourier`` colour.
         frame_mode: local frames as in the paper (unit edges) or the official code.
         vert_offset: ablation "Vert-Offset": M = 1, one point per pixel (use a large uv_res).
     """
@@ -42,12 +48,19 @@ class ScaleModelConfig:
     encoder: str = "unet"
     predict_normals: bool = True
     predict_colors: bool = True
+    color: str = "mlp"
+    color_texels: int = 4
+    color_octaves: int = 10
     frame_mode: str = "paper"
     vert_offset: bool = False
 
     def __post_init__(self) -> None:
         if self.encoder not in ENCODERS:
             raise InputError("model config", f"encoder: expected one of {', '.join(ENCODERS)}, got '{self.encoder}'")
+        if self.color not in COLOR_MODELS:
+            raise InputError("model config", f"color: expected one of {', '.join(COLOR_MODELS)}, got '{self.color}'")
+        if not 1 <= self.color_texels <= 64:
+            raise InputError("model config", f"color_texels: expected 1 to 64 texels per patch side, got {self.color_texels}")
         if self.vert_offset:
             self.patch_points = 1
         side = math.isqrt(self.patch_points)

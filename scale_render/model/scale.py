@@ -13,6 +13,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from scale_render.model.color import build_color_model, surface_uv
 from scale_render.model.config import ScaleModelConfig
 from scale_render.model.decoder import PatchDecoder, grid_pairs, patch_grid
 from scale_render.model.unet import GlobalPoseEncoder, PointNetEncoder, PosmapUNet
@@ -96,7 +97,9 @@ class ScaleModel(nn.Module):
             self.encoder = PointNetEncoder(c.feature_dim)
         else:
             self.encoder = GlobalPoseEncoder(c.feature_dim, c.unet_width, c.uv_res)
-        self.decoder = PatchDecoder(c.feature_dim, c.mlp_width, c.use_uv_coords, c.predict_normals, c.predict_colors)
+        head_colors = c.predict_colors and c.color == "mlp"
+        self.decoder = PatchDecoder(c.feature_dim, c.mlp_width, c.use_uv_coords, c.predict_normals, head_colors)
+        self.color = build_color_model(c.color, c.uv_res, c.color_texels, c.color_octaves) if c.predict_colors else None
 
     @property
     def num_patches(self) -> int:
@@ -138,4 +141,8 @@ class ScaleModel(nn.Module):
                 normals = F.normalize((frames * normals[..., None, :]).sum(-1), dim=-1)
         else:
             points = residuals + t
-        return ScaleOutput(points, normals, decoded.get("colors"), residuals)
+        colors = decoded.get("colors")
+        if self.color is not None:  # pose-independent: one colour per point, shared by the batch
+            uv = surface_uv(self.pixel_uv, patch_index, positions, self.config.uv_res)
+            colors = self.color(uv)[None].expand(points.shape[0], -1, -1)
+        return ScaleOutput(points, normals, colors, residuals)

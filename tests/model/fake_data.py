@@ -13,12 +13,15 @@ from scale_render.uv.info import body_uv_layout, normalised_posmap
 
 
 def write_fake_dataset(root: Path, body, num_sequences: int = 4, frames: int = 3, points: int = 3000, uv_res: int = 16,
-                       seed: int = 0) -> Path:
+                       seed: int = 0, stripe_period: float = 0.0) -> Path:
+    """``stripe_period`` > 0: a printed garment instead, black and white bands of that height
+    (metres) on the body at rest, carried along as it moves."""
     generator = torch.Generator().manual_seed(seed)
     layout = body_uv_layout(body, uv_res)
     names = [f"seq{i}" for i in range(num_sequences)]
     split = split_sequences(names, 0.3, seed)
     faces = body.surface_faces
+    rest = body.pose(torch.zeros(1, 24, 3), torch.zeros(1, 3)).vertices[0]
     for name in names:
         poses = 0.25 * torch.randn(frames, 24, 3, generator=generator)
         poses[:, 0] = torch.tensor([1.5708, 0.0, 0.0]) + 0.2 * torch.randn(frames, 3, generator=generator)
@@ -31,6 +34,9 @@ def write_fake_dataset(root: Path, body, num_sequences: int = 4, frames: int = 3
             surface = (bary[..., None] * vertices[faces[face_ids]]).sum(1) + 0.02 * normals
             colors = torch.stack([(surface[:, 2] - trans[f, 2] + 1) / 2, torch.full((points,), 0.3),
                                   torch.full((points,), 0.6)], -1).clamp(0, 1)
+            if stripe_period > 0:
+                height = (bary[..., None] * rest[faces[face_ids]]).sum(1)[:, 1]  # y is up at rest
+                colors = (torch.floor(height / stripe_period) % 2)[:, None].expand(-1, 3).contiguous()
             write_sample(root / split[name] / f"{name}_{f:05d}.npz", Sample(
                 posmap=normalised_posmap(body, layout, type(posed)(posed.vertices[f:f + 1], posed.joints[f:f + 1],
                                                                    posed.root_rotation[f:f + 1], posed.root_position[f:f + 1]))[0].numpy(),

@@ -61,3 +61,42 @@ def test_evaluation_reports_the_paper_metrics(fake_data, tmp_path):
     result = evaluate_run(tmp_path / "run", fake_data, "test", seeds=2, progress=False)
     assert result["frames"] > 0 and result["seeds"] == 2
     assert result["chamfer_l2_1e4"] > 0 and 0 <= result["normal_diff_1e1"] <= 20 and 0 <= result["color_l1"] <= 1
+
+
+def test_warm_start_takes_every_matching_tensor_and_says_what_is_new(fake_data, tmp_path):
+    from scale_render.body import load_body
+    from scale_render.train import build_model, init_weights
+
+    source = make_config("tiny", {"data": str(fake_data), "out": str(tmp_path / "mlp"), "epochs": 1, "batch_size": 2})
+    train(source, progress=False)
+    trained, _, _ = load_trained(tmp_path / "mlp")
+    target = make_config("tiny", {"data": str(fake_data), "out": str(tmp_path / "tex"), "model": {"color": "texture"}})
+    model, _ = build_model(target, load_body("anny"))
+    report = init_weights(model, tmp_path / "mlp")
+    assert "fresh: color.logits" in report
+    for key, value in model.encoder.state_dict().items():
+        assert torch.equal(value, trained.encoder.state_dict()[key]), key
+    for key, value in model.decoder.l5.state_dict().items():
+        assert torch.equal(value, trained.decoder.l5.state_dict()[key])
+
+
+def test_a_budgeted_run_ends_with_weights_and_a_held_out_curve(fake_data, tmp_path):
+    config = make_config("tiny", {"data": str(fake_data), "out": str(tmp_path / "run"), "epochs": 1000,
+                                  "batch_size": 2, "max_minutes": 0.02, "eval_data": str(fake_data),
+                                  "eval_minutes": 0.005, "eval_frames": 2, "lr_schedule": "cosine"})
+    train(config, progress=False)
+    run = tmp_path / "run"
+    rows, curve = CSVLog(run / "log.csv").rows(), CSVLog(run / "eval_log.csv").rows()
+    assert (run / "model.safetensors").exists() and 1 < len(rows) < 1000 * 3
+    assert len(curve) >= 2 and curve[-1]["step"] == rows[-1]["step"]
+    assert all(float(r["chamfer_l2_1e4"]) > 0 for r in curve)
+    load_trained(run)
+
+
+def test_cosine_schedule_warms_up_then_decays_to_zero():
+    from scale_render.train import lr_factor
+
+    f = lr_factor("cosine", 0.1)
+    assert f(0.05) == pytest.approx(0.5) and f(0.1) == pytest.approx(1.0)
+    assert f(0.55) == pytest.approx(0.5) and f(1.0) == pytest.approx(0.0, abs=1e-9)
+    assert lr_factor("constant", 0.1) is None
