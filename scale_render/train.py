@@ -45,8 +45,9 @@ class TrainConfig:
         seed: data order and initialisation. device: cpu or cuda.
         checkpoint_minutes: also checkpoint mid-epoch this often.
         threads: torch CPU threads (0 = all cores).
-        color_lr: Adam learning rate of a separate colour model (texture or Fourier MLP): a
-            texel is reached by few points per step, so it needs larger steps than the network.
+        color_lr: Adam learning rate of a separate colour model; 0: its own default
+            (``COLOR_LRS``). A texel is reached by few points per step, so a texture needs far
+            larger steps than a network.
         jitter_grid: draw each step's M positions p at random, one in each cell of the √M×√M
             grid (False: the fixed cell centres, as the official code). Evaluation and adaptive
             upsampling decode at any p, so training sees them all.
@@ -80,7 +81,7 @@ class TrainConfig:
     device: str = "cpu"
     checkpoint_minutes: float = 5.0
     threads: int = 0
-    color_lr: float = 3e-2
+    color_lr: float = 0.0
     jitter_grid: bool = True
     lr_schedule: str = "constant"
     warmup: float = 0.05
@@ -103,6 +104,7 @@ class TrainConfig:
 
 
 LR_SCHEDULES = ("constant", "cosine")
+COLOR_LRS = {"texture": 0.1, "fourier": 3e-3}  # measured on a striped tiny set (tests/model/test_color.py)
 
 
 def lr_factor(schedule: str, warmup: float):
@@ -312,7 +314,7 @@ def make_optimizer(model: ScaleModel, config: TrainConfig) -> torch.optim.Optimi
     ids = {id(t) for t in color}
     groups = [{"params": [t for t in model.parameters() if id(t) not in ids], "lr": config.lr}]
     if color:
-        groups.append({"params": color, "lr": config.color_lr})
+        groups.append({"params": color, "lr": config.color_lr or COLOR_LRS[config.model.color]})
     return torch.optim.Adam(groups, lr=config.lr)
 
 

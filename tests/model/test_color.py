@@ -53,7 +53,6 @@ def striped_data(anny_body, tmp_path_factory):
 
 def _colour_run(data, out, color, seed=0, epochs=30):
     config = make_config("tiny", {"data": str(data), "out": str(out), "epochs": epochs, "batch_size": 2, "lr": 3e-3,
-                                  "color_lr": 0.1,
                                   "normal_color_from": 0, "seed": seed, "model": {"color": color}})
     train(config, progress=False)
     rows = CSVLog(out / "log.csv").rows()
