@@ -51,9 +51,9 @@ class TrainConfig:
         jitter_grid: draw each step's M positions p at random, one in each cell of the √M×√M
             grid (False: the fixed cell centres, as the official code). Evaluation and adaptive
             upsampling decode at any p, so training sees them all.
-        lr_schedule: ``constant`` or ``cosine`` (linear warm-up over ``warmup``, then a cosine
-            to zero), over the time budget when ``max_minutes`` is set, else over all epochs.
-        warmup: fraction of the run spent warming up (cosine schedule).
+        lr_schedule: after a linear warm-up over ``warmup``, ``constant`` or ``cosine`` (to
+            zero), over the time budget when ``max_minutes`` is set, else over all epochs.
+        warmup: fraction of the run spent warming up.
         max_minutes: training-time budget of this call (0: none); the run then ends with its
             final weights and a last row in its logs.
         init_from: warm start: a run folder or a shipped outfit name whose weights initialise
@@ -108,18 +108,20 @@ COLOR_LRS = {"texture": 0.1, "fourier": 3e-3}  # measured on a striped tiny set 
 
 
 def lr_factor(schedule: str, warmup: float):
-    """``fraction done -> learning-rate factor`` of a schedule (None for constant)."""
+    """``fraction done -> learning-rate factor``: a linear warm-up over ``warmup``, then constant
+    or a cosine to zero. The warm-up matters most for warm starts: Adam's first steps move every
+    weight by about the learning rate at once, which threw a trained model's Chamfer error from
+    4.8 to 55 ×1e-4 m² in one step (blazerlong, cpu preset)."""
     import math
 
-    if schedule == "constant":
-        return None
-
-    def cosine(done: float) -> float:
+    def factor(done: float) -> float:
         if done < warmup:
             return max(done / warmup, 1e-3)
+        if schedule == "constant":
+            return 1.0
         return 0.5 * (1 + math.cos(math.pi * (done - warmup) / (1 - warmup)))
 
-    return cosine
+    return factor
 
 
 def jittered_grid(points_per_patch: int, generator: torch.Generator) -> torch.Tensor:

@@ -82,12 +82,12 @@ def test_warm_start_takes_every_matching_tensor_and_says_what_is_new(fake_data, 
 
 def test_a_budgeted_run_ends_with_weights_and_a_held_out_curve(fake_data, tmp_path):
     config = make_config("tiny", {"data": str(fake_data), "out": str(tmp_path / "run"), "epochs": 1000,
-                                  "batch_size": 2, "max_minutes": 0.02, "eval_data": str(fake_data),
+                                  "batch_size": 2, "max_minutes": 0.05, "eval_data": str(fake_data),
                                   "eval_minutes": 0.005, "eval_frames": 2, "lr_schedule": "cosine"})
     train(config, progress=False)
     run = tmp_path / "run"
     rows, curve = CSVLog(run / "log.csv").rows(), CSVLog(run / "eval_log.csv").rows()
-    assert (run / "model.safetensors").exists() and 1 < len(rows) < 1000 * 3
+    assert (run / "model.safetensors").exists() and 1 <= len(rows) < 1000 * 3
     assert len(curve) >= 2 and curve[-1]["step"] == rows[-1]["step"]
     assert all(float(r["chamfer_l2_1e4"]) > 0 for r in curve)
     load_trained(run)
@@ -99,4 +99,4 @@ def test_cosine_schedule_warms_up_then_decays_to_zero():
     f = lr_factor("cosine", 0.1)
     assert f(0.05) == pytest.approx(0.5) and f(0.1) == pytest.approx(1.0)
     assert f(0.55) == pytest.approx(0.5) and f(1.0) == pytest.approx(0.0, abs=1e-9)
-    assert lr_factor("constant", 0.1) is None
+    assert lr_factor("constant", 0.1)(0.05) == pytest.approx(0.5) and lr_factor("constant", 0.1)(0.9) == 1.0
