@@ -139,11 +139,14 @@ class PairMaker:
         return colors
 
     def frame(self, sample, azimuths: tuple[float, ...] | None, generator: torch.Generator | None,
-              extra_point_sizes: tuple[float, ...] = ()) -> list[dict[str, RasterOutput]]:
+              extra_point_sizes: tuple[float, ...] = (), oracle: bool = False,
+              cameras: list[Camera] | None = None) -> list[dict[str, RasterOutput]]:
         """The projections of one packed frame: per camera ``input``, ``target`` and ``splat_<size>``.
 
         With ``azimuths`` None, ``views`` training cameras are drawn from ``generator``, which also
         draws the input dropout; with given azimuths (framed by :func:`frame_camera`) nothing is dropped.
+        ``cameras`` (given) replace both. With ``oracle``, also ``oracle_input``: the ground-truth points, subsampled to SCALE's
+        number of points, splatted like the input (what a perfect SCALE would give the network).
         """
         from scale_render.infer import dress
 
@@ -158,7 +161,9 @@ class PairMaker:
         gt_colors = torch.as_tensor(sample.colors, dtype=torch.float32)
         radius = c.target_radius * median_spacing(sample.points)
         vertices = dressed.vertices[0]
-        if azimuths is not None:
+        if cameras is not None:
+            pass
+        elif azimuths is not None:
             cameras = [frame_camera(vertices, c.size, a) for a in azimuths]
         else:
             cameras = [frame_camera(vertices, c.size, training_azimuth(generator),
@@ -179,6 +184,11 @@ class PairMaker:
             }
             for size in extra_point_sizes:
                 images[f"splat_{size:g}"] = self.rasteriser.rasterise(points, pred_colours, camera, size)
+            if oracle:
+                subset = torch.randperm(gt_points.shape[0], generator=torch.Generator().manual_seed(0))[:points.shape[0]]
+                images["oracle_input"] = self.rasteriser.rasterise(
+                    gt_points[subset], self.colours(gt_colors, gt_normals, camera)[subset], camera,
+                    input_point_size(c.size))
             result.append(images)
         return result
 
@@ -264,21 +274,22 @@ def train_renderer_run(pair_config: PairConfig | None, out: str | Path, override
         raise InputError("renderer config", str(err)) from None
 
 
-METHODS = ("network", "raw_splat", "large_splat", "pull_push")
+METHODS = ("network", "oracle", "raw_splat", "large_splat", "pull_push")
 LARGE_SPLAT = 3.0
 """Point size in pixels of the "larger splat" baseline (at 256²; scaled with the image size)."""
 
 
 def evaluate_renderer(run: str | Path, datas: list[str] | None = None, scale_runs: list[str] | None = None,
                       split: str = "test", max_frames: int | None = None, progress: bool = True,
-                      strip: str | Path | None = None, bf16: bool = False) -> dict:
+                      strip: str | Path | None = None, bf16: bool = False, temporal_frames: int = 12) -> dict:
     """PSNR and SSIM (whole image and inside the body mask) of the network and the three baselines.
 
     Frames of ``split`` (held-out sequences) of every dataset of the run (or of ``datas``, with
     the run's SCALE models or ``scale_runs``) seen from :data:`EVAL_AZIMUTHS`. Returns the
     ``eval-renderer`` JSON: ``{"methods": {name: {psnr, ssim, psnr_masked, ssim_masked}}, "frames", "views"}``.
     With ``strip`` it also writes a picture strip (input splat, pull-push, network, ground truth);
-    with ``bf16`` it adds ``network_bf16``, the network under bfloat16 autocast.
+    with ``bf16`` it adds ``network_bf16``, the network under bfloat16 autocast. ``oracle`` is the
+    network fed ground-truth points at SCALE's density; ``temporal`` is :func:`temporal_flicker`.
     """
     from tqdm import tqdm
 
@@ -318,12 +329,16 @@ def evaluate_renderer(run: str | Path, datas: list[str] | None = None, scale_run
                                               if makers else None)
             maker = makers[scale_run]
             sample = read_sample(path)
-            views = maker.frame(sample, EVAL_AZIMUTHS, None, extra_point_sizes=(large,))
+            views = maker.frame(sample, EVAL_AZIMUTHS, None, extra_point_sizes=(large,), oracle=True)
             stack = {k: torch.stack([v[k].rgb for v in views]).permute(0, 3, 1, 2) for k in views[0]}
             masks = {k: torch.stack([v[k].mask for v in views]) for k in views[0]}
             depth = torch.stack([v["input"].depth for v in views])
             rgb_in = stack["input"].permute(0, 2, 3, 1)
-            outputs = {"network": paint(network, rgb_in, depth, masks["input"]), "raw_splat": stack["input"],
+            oracle_depth = torch.stack([v["oracle_input"].depth for v in views])
+            outputs = {"network": paint(network, rgb_in, depth, masks["input"]),
+                       "oracle": paint(network, stack["oracle_input"].permute(0, 2, 3, 1), oracle_depth,
+                                       masks["oracle_input"]),
+                       "raw_splat": stack["input"],
                        "large_splat": stack[f"splat_{large:g}"],
                        # pull-push fills the whole frame: keep it to the same silhouette as the network
                        "pull_push": pull_push(stack["input"], masks["input"]).clamp(0, 1) * silhouette(
@@ -341,11 +356,56 @@ def evaluate_renderer(run: str | Path, datas: list[str] | None = None, scale_run
             if strip and any(i == start for start in np.cumsum([0] + [len(p) for _, p in sources[:-1]])):
                 strip_images.append(torch.cat([stack["input"][:2], outputs["pull_push"][:2], outputs["network"][:2],
                                                target[:2]], dim=3))
+        flicker = temporal_flicker(network, makers, pair_config, sources, split, temporal_frames)
     if strip and strip_images:
         save_strip(torch.cat(strip_images, dim=0), Path(strip))
     return {"methods": {m: {k: round(v / count, 4) for k, v in values.items()} for m, values in sums.items()},
-            "frames": len(frames), "views": len(EVAL_AZIMUTHS), "images": count, "split": split,
-            "size": pair_config.size, "run": str(run)}
+            "temporal": flicker, "frames": len(frames), "views": len(EVAL_AZIMUTHS), "images": count,
+            "split": split, "size": pair_config.size, "run": str(run)}
+
+
+def temporal_flicker(network, makers: dict[str, "PairMaker"], pair_config: PairConfig, sources, split: str,
+                     frames: int) -> dict:
+    """Temporal stability on held-out sequences seen by a fixed camera: for each method, the mean
+    absolute difference between consecutive frames (RGB in [0, 1], over the image) minus that of
+    the ground truth's. 0: it changes as much as the scene does; above: it flickers.
+
+    Uses the first ``frames`` consecutive frames of the first held-out sequence of every dataset.
+    """
+    from scale_render.data.packed import list_samples, read_sample
+    from smplpix.fill import pull_push
+    from smplpix.unet import paint, silhouette
+
+    diffs: dict[str, list[float]] = {}
+    for scale_run, data in zip(pair_config.scale_runs, pair_config.datas):
+        maker = makers.get(scale_run)
+        paths = list_samples(data, split)
+        if maker is None or len(paths) < 2:
+            continue
+        sequence = read_sample(paths[0]).sequence
+        clip = [read_sample(p) for p in paths[:frames]]
+        clip = [sample for sample in clip if sample.sequence == sequence]
+        camera = frame_camera(torch.as_tensor(clip[0].body_verts), pair_config.size, EVAL_AZIMUTHS[0])
+        previous: dict[str, torch.Tensor] = {}
+        for sample in clip:
+            view = maker.frame(sample, None, None, cameras=[camera])[0]
+            rgb, mask = view["input"].rgb[None], view["input"].mask[None]
+            images = {"ground_truth": view["target"].rgb.permute(2, 0, 1)[None],
+                      "network": paint(network, rgb, view["input"].depth[None], mask),
+                      "raw_splat": rgb.permute(0, 3, 1, 2),
+                      "pull_push": pull_push(rgb.permute(0, 3, 1, 2), mask).clamp(0, 1)
+                      * silhouette(mask, max(1, round(0.02 * pair_config.size)))}
+            for name, image in images.items():
+                if name in previous:
+                    diffs.setdefault(name, []).append(float((image - previous[name]).abs().mean()))
+                previous[name] = image
+    if not diffs:
+        return {}
+    mean = {name: sum(v) / len(v) for name, v in diffs.items()}
+    return {"consecutive_diff": {k: round(v, 5) for k, v in mean.items()},
+            "flicker_vs_ground_truth": {k: round(v - mean["ground_truth"], 5) for k, v in mean.items()
+                                        if k != "ground_truth"},
+            "pairs": len(diffs["ground_truth"])}
 
 
 def save_strip(rows: torch.Tensor, path: Path) -> None:
@@ -360,11 +420,20 @@ def save_strip(rows: torch.Tensor, path: Path) -> None:
 
 def renderer_table(result: dict) -> str:
     """A markdown table of an ``eval-renderer`` result."""
-    labels = {"network": "network (ours)", "network_bf16": "network (ours), bfloat16", "raw_splat": "raw point splat (1 px)",
+    labels = {"network": "network (ours)", "network_bf16": "network (ours), bfloat16",
+              "oracle": "network on ground-truth points (oracle: SCALE's density, no SCALE error)", "raw_splat": "raw point splat (1 px)",
               "large_splat": f"larger splat ({LARGE_SPLAT:g} px at 256²)", "pull_push": "pull-push hole filling"}
     lines = ["| method | PSNR (dB) ↑ | SSIM ↑ | PSNR in body mask ↑ | SSIM in body mask ↑ |", "|---|---|---|---|---|"]
     for name, m in result["methods"].items():
         lines.append(f"| {labels.get(name, name)} | {m['psnr']:.2f} | {m['ssim']:.4f} | {m['psnr_masked']:.2f} | "
                      f"{m['ssim_masked']:.4f} |")
+    temporal = result.get("temporal") or {}
+    if temporal:
+        lines += ["", f"Temporal stability (fixed camera, {temporal['pairs']} pairs of consecutive held-out frames): "
+                      "mean |frame t − frame t−1| minus the ground truth's (0: no flicker)", "",
+                  "| method | consecutive difference | flicker vs ground truth |", "|---|---|---|"]
+        for name, value in temporal["consecutive_diff"].items():
+            extra = temporal["flicker_vs_ground_truth"].get(name)
+            lines.append(f"| {labels.get(name, name)} | {value:.4f} | {'–' if extra is None else f'{extra:+.4f}'} |")
     return "\n".join(lines)
 

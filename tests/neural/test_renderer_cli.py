@@ -40,7 +40,10 @@ def test_train_then_evaluate_the_renderer(scale_run, tmp_path, capsys):
                  "--strip", str(tmp_path / "strip.png")])
     assert code == 0
     result = json.loads((tmp_path / "e.json").read_text())
-    assert set(result["methods"]) == {"network", "raw_splat", "large_splat", "pull_push"}
+    assert set(result["methods"]) == {"network", "oracle", "raw_splat", "large_splat", "pull_push"}
+    temporal = result["temporal"]
+    assert temporal["pairs"] >= 1 and temporal["consecutive_diff"]["ground_truth"] > 0
+    assert set(temporal["flicker_vs_ground_truth"]) == {"network", "raw_splat", "pull_push"}
     assert result["views"] == 4 and result["frames"] == len(list((data / "test").glob("*.npz")))
     raw, filled = result["methods"]["raw_splat"], result["methods"]["pull_push"]
     assert filled["psnr_masked"] > raw["psnr_masked"]  # filling holes beats leaving them black
