@@ -194,7 +194,7 @@ def cmd_eval_renderer(args) -> int:
     from scale_render.neural import evaluate_renderer, renderer_table
 
     result = evaluate_renderer(args.run, args.data, args.scale_run, args.split, max_frames=args.max_frames,
-                               strip=args.strip, bf16=args.bf16)
+                               strip=args.strip, bf16=args.bf16, size=args.size)
     print(f"{result['frames']} {args.split} frames × {result['views']} held-out views at {result['size']}²")
     print(renderer_table(result))
     _write_json(args.json, result)
@@ -208,7 +208,8 @@ def _render_config(args, motion: str, out: str | None):
                         renderer_run=args.renderer_run, modes=args.grid or [args.mode], size=args.size, fps=args.fps,
                         turntable=0.0 if args.camera == "fixed" else args.turntable,
                         frames=_frame_range(getattr(args, "frames", None)), raster=args.raster,
-                        frames_dir=getattr(args, "frames_dir", None), device=args.device, bf16=args.bf16)
+                        frames_dir=getattr(args, "frames_dir", None), device=args.device, bf16=args.bf16,
+                        neural_size=args.neural_size)
 
 
 def cmd_render_batch(args) -> int:
@@ -363,6 +364,9 @@ def _add_render_options(p) -> None:
     p.add_argument("--mode", default="neural", choices=MODES, help="what to draw")
     p.add_argument("--grid", nargs="+", choices=MODES, metavar="MODE", help="several modes side by side")
     p.add_argument("--size", type=int, default=512, help="image side in pixels")
+    p.add_argument("--neural-size", type=int, default=0, metavar="N",
+                   help="the fast path: the network paints at N² on SCALE's own points, then upsampled "
+                        "(0: natively at --size, on points upsampled with the image area)")
     p.add_argument("--fps", type=float, default=30.0, help="video frame rate (the motion is resampled)")
     p.add_argument("--turntable", type=float, default=8.0, metavar="SECONDS_PER_TURN", help="camera orbit speed")
     p.add_argument("--camera", choices=["turntable", "fixed"], default="turntable", help="orbit, or a fixed front view")
@@ -500,6 +504,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-frames", type=int, help="evaluate at most this many frames (evenly spread)")
     p.add_argument("--strip", help="also write a picture strip PNG here")
     p.add_argument("--bf16", action="store_true", help="also evaluate the network under bfloat16")
+    p.add_argument("--size", type=int, help="image side (default: the training size); SCALE's points scale "
+                                            "with the image area, so the network paints natively")
     p.add_argument("--json", help="also write the numbers here")
     p.set_defaults(func=cmd_eval_renderer)
 

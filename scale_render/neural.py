@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -34,9 +35,18 @@ BASE_SIZE = 256
 so any size sees the picture the renderer was trained on, scaled."""
 
 
-def input_point_size(size: int) -> float:
-    """Splat size in pixels of SCALE's points in the renderer's input at image side ``size``."""
-    return size / BASE_SIZE
+def input_point_size(size: int, density: float = 1.0) -> float:
+    """Splat size in pixels of SCALE's points in the renderer's input at image side ``size``,
+    with ``density`` times the model's points per patch (points spread over the same surface:
+    4× the points, half the width)."""
+    return size / BASE_SIZE / math.sqrt(density)
+
+
+def native_density(size: int) -> float:
+    """Points per patch, as a multiple of the model's M, that make an image of side ``size``
+    look to the network like a 256² one: the points scale with the image area (adaptive
+    upsampling), the splats stay one pixel wide, so the network paints natively at any size."""
+    return max(1.0, (size / BASE_SIZE) ** 2)
 
 
 @dataclass
@@ -46,7 +56,9 @@ class PairConfig:
     Attributes:
         scale_runs, datas: SCALE run folders and the packed dataset of each (paired; one
             renderer learns from all of them). size: image side in pixels.
-        views: cameras per training frame. per_patch: SCALE points per patch (0: the model's M).
+        views: cameras per training frame. per_patch: SCALE points per patch (0: the model's M
+            times ``density``). density: the model's M times this (0: :func:`native_density` of
+            ``size``, which is 1 up to 256²).
         input_dropout: largest share of SCALE points dropped from a training input (uniform in [0, it]).
         target_radius: ground-truth splat radius as a multiple of its median point spacing.
         color_source: ``rgb`` or ``normals`` (camera-space normals as colours).
@@ -58,6 +70,7 @@ class PairConfig:
     size: int = 256
     views: int = 2
     per_patch: int = 0
+    density: float = 0.0
     input_dropout: float = 0.3
     target_radius: float = 1.0
     color_source: str = "rgb"
@@ -151,8 +164,11 @@ class PairMaker:
         from scale_render.infer import dress
 
         c = self.config
+        model_m = self.scale_config.model.patch_points
+        per_patch = c.per_patch or max(1, round(model_m * (c.density or native_density(c.size))))
+        point_size = input_point_size(c.size, per_patch / model_m)
         dressed = dress(self.model, self.layout, self.body, sample.pose[None], sample.trans[None],
-                        per_patch=c.per_patch or None, frame_mode=self.scale_config.model.frame_mode)
+                        per_patch=per_patch, frame_mode=self.scale_config.model.frame_mode)
         points = dressed.points[0]
         normals = None if dressed.normals is None else dressed.normals[0]
         colors = None if dressed.colors is None else dressed.colors[0]
@@ -178,7 +194,7 @@ class PairMaker:
                 keep = torch.rand(points.shape[0], generator=generator) >= share
             pred_colours = self.colours(colors, normals, camera)
             images = {
-                "input": self.rasteriser.rasterise(points[keep], pred_colours[keep], camera, input_point_size(c.size)),
+                "input": self.rasteriser.rasterise(points[keep], pred_colours[keep], camera, point_size),
                 "target": self.rasteriser.rasterise(gt_points, self.colours(gt_colors, gt_normals, camera), camera,
                                                     radius_m=radius),
             }
@@ -187,8 +203,7 @@ class PairMaker:
             if oracle:
                 subset = torch.randperm(gt_points.shape[0], generator=torch.Generator().manual_seed(0))[:points.shape[0]]
                 images["oracle_input"] = self.rasteriser.rasterise(
-                    gt_points[subset], self.colours(gt_colors, gt_normals, camera)[subset], camera,
-                    input_point_size(c.size))
+                    gt_points[subset], self.colours(gt_colors, gt_normals, camera)[subset], camera, point_size)
             result.append(images)
         return result
 
@@ -281,7 +296,8 @@ LARGE_SPLAT = 3.0
 
 def evaluate_renderer(run: str | Path, datas: list[str] | None = None, scale_runs: list[str] | None = None,
                       split: str = "test", max_frames: int | None = None, progress: bool = True,
-                      strip: str | Path | None = None, bf16: bool = False, temporal_frames: int = 12) -> dict:
+                      strip: str | Path | None = None, bf16: bool = False, temporal_frames: int = 12,
+                      size: int | None = None) -> dict:
     """PSNR and SSIM (whole image and inside the body mask) of the network and the three baselines.
 
     Frames of ``split`` (held-out sequences) of every dataset of the run (or of ``datas``, with
@@ -306,6 +322,8 @@ def evaluate_renderer(run: str | Path, datas: list[str] | None = None, scale_run
         runs = scale_runs or [matching_scale_run(pair_config, data) for data in datas]
         pair_config = dataclasses.replace(pair_config, datas=list(datas), scale_runs=list(runs))
     pair_config = dataclasses.replace(pair_config, scale_runs=[str(resolve_scale_run(r)) for r in pair_config.scale_runs])
+    if size and size != pair_config.size:  # natively at another size: the points scale with the image area
+        pair_config = dataclasses.replace(pair_config, size=size, density=0.0, per_patch=0)
     network, config = load_renderer(run)
     sources = []
     for scale_run, data in zip(pair_config.scale_runs, pair_config.datas):
@@ -315,7 +333,7 @@ def evaluate_renderer(run: str | Path, datas: list[str] | None = None, scale_run
         if max_frames:
             paths = paths[::max(1, len(paths) // max_frames)][:max_frames]
         sources.append((scale_run, paths))
-    large = LARGE_SPLAT * pair_config.size / BASE_SIZE
+    large = LARGE_SPLAT * input_point_size(pair_config.size, pair_config.density or native_density(pair_config.size))
     methods = METHODS + (("network_bf16",) if bf16 else ())
     sums = {m: {"psnr": 0.0, "ssim": 0.0, "psnr_masked": 0.0, "ssim_masked": 0.0} for m in methods}
     count = 0

@@ -50,8 +50,10 @@ class RenderConfig:
         turntable: seconds per camera turn (0: fixed camera). frames: (start, stop) at ``fps``.
         raster: auto, gl or cpu. frames_dir: also write PNG frames there. device: cpu or cuda.
         elevation: camera elevation in degrees.
-        neural_size: image side the renderer network paints at before upsampling to ``size``
-            (0: the size it was trained at; it never paints larger than ``size``).
+        neural_size: 0 (default): the renderer network paints natively at ``size``, on SCALE's
+            points upsampled with the image area (``neural.native_density``; points, normals and
+            patches modes get the same points). N: it paints at N² on the model's own points
+            and the result is upsampled to ``size`` (the fast path; never larger than ``size``).
         bf16: run SCALE and the renderer network under bfloat16 autocast.
     """
 
@@ -102,16 +104,6 @@ def renderer_run_for(renderer_run: str | None) -> Path:
     if not (run / "model.safetensors").exists() and not (run / "checkpoint.safetensors").exists():
         raise InputError(run, "no renderer weights here (train one with scale-render train-renderer)")
     return run
-
-
-def renderer_training_size(run: Path) -> int:
-    """The image side a renderer run was trained at (its pairs.json), 256 when it has none."""
-    from scale_render.neural import BASE_SIZE, load_pair_config
-
-    try:
-        return load_pair_config(run).size
-    except InputError:
-        return BASE_SIZE
 
 
 def ground_offset(body, poses: np.ndarray, trans: np.ndarray, samples: int = 64) -> float:
@@ -170,8 +162,11 @@ class FramePainter:
 
             self.network, self.renderer_config = load_renderer(renderer_run_for(config.renderer_run), config.device)
             self.network = self.network.to(memory_format=torch.channels_last)
-            self.neural_size = config.neural_size or renderer_training_size(renderer_run_for(config.renderer_run))
-        self.per_patch = self.model.config.patch_points
+        from scale_render.neural import native_density
+
+        self.neural_size = config.neural_size
+        self.density = 1.0 if config.neural_size else native_density(config.size)
+        self.per_patch = max(1, round(self.model.config.patch_points * self.density))
         self.body_samples = None
         self.last_joints: torch.Tensor | None = None  # 24×3 of the last painted frame (the viewer picks them)
         self.point_radius: float | None = None  # from the first frame's point spacing, then fixed (no flicker)
@@ -211,10 +206,11 @@ class FramePainter:
                 images[mode] = self.rasteriser.rasterise(pts, cols, camera, radius_m=BODY_SPLAT_RADIUS).rgb
                 started = self._time("raster", started)
             elif mode == "neural":
-                # the network paints at the size it was trained for; larger outputs are upsampled
-                # (a CNN's receptive field is fixed in pixels: at 2× the size its holes are 2× too big)
-                work = camera.resized(self.neural_size, self.neural_size) if self.neural_size < camera.width else camera
-                splat = self.rasteriser.rasterise(points, colors, work, input_point_size(work.width))
+                # natively, the splat has the density the network was trained on at any size (its
+                # receptive field is fixed in pixels); with neural_size it paints small and is upsampled
+                work = camera.resized(self.neural_size, self.neural_size) \
+                    if self.neural_size and self.neural_size < camera.width else camera
+                splat = self.rasteriser.rasterise(points, colors, work, input_point_size(work.width, self.density))
                 started = self._time("raster", started)
                 with torch.no_grad(), torch.autocast(self.config.device.split(":")[0], dtype=torch.bfloat16,
                                                      enabled=self.config.bf16):

@@ -128,7 +128,8 @@ def run_viewer(options: ViewerOptions) -> int:
             # one painter for every mode: the models load once, each frame is posed once
             config = RenderConfig(motion=options.motion, out=None, frames_dir=".", outfit=options.outfit,
                                   scale_run=options.scale_run, renderer_run=options.renderer_run,
-                                  modes=list(MODE_KEYS), size=options.size, fps=options.fps)
+                                  modes=list(MODE_KEYS), size=options.size, fps=options.fps,
+                                  neural_size=NEURAL_MAX_SIZE)
             self.painter = FramePainter(config, body, self.rasteriser, self.timings)
             self.texture = self.ctx.texture((options.size, options.size), 3)
             self.texture.filter = (moderngl.LINEAR, moderngl.LINEAR)
