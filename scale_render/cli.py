@@ -175,7 +175,12 @@ def cmd_eval(args) -> int:
 def cmd_train_renderer(args) -> int:
     from scale_render.neural import PairConfig, train_renderer_run
 
-    overrides = _config_overrides(args, ("epochs", "batch_size", "micro_batches", "lr", "seed", "threads", "device"))
+    overrides = _config_overrides(args, ("epochs", "batch_size", "micro_batches", "lr", "seed", "threads", "device",
+                                         "max_minutes", "lr_schedule"))
+    if args.init_from:
+        from scale_render.render import renderer_run_for
+
+        overrides["init_from"] = str(renderer_run_for(None if args.init_from == "shipped" else args.init_from))
     if args.smplpix_size:
         overrides["network"] = {**overrides.get("network", {}), "width": 32, "levels": 5, "max_width": 512,
                                 "prefill": False}
@@ -353,6 +358,9 @@ def _add_training_options(p) -> None:
     p.add_argument("--lr", type=float, help="Adam learning rate")
     p.add_argument("--seed", type=int, help="data order and initialisation")
     p.add_argument("--threads", type=int, help="torch CPU threads (0: all cores)")
+    p.add_argument("--max-minutes", type=float, help="training-time budget of this call; the run then ends with its "
+                                                     "final weights")
+    p.add_argument("--lr-schedule", choices=["constant", "cosine"], help="learning-rate schedule after a linear warm-up")
 
 
 def _add_render_options(p) -> None:
@@ -430,9 +438,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--preset", default="paper", choices=list(PRESETS), help="starting values")
     p.add_argument("--init-from", metavar="RUN_OR_OUTFIT",
                    help="warm start from a run folder or a shipped outfit's weights (same names and shapes)")
-    p.add_argument("--max-minutes", type=float, help="training-time budget; the run ends with final weights")
     p.add_argument("--eval-data", help="packed dataset whose test split is evaluated during training (eval_log.csv)")
-    p.add_argument("--lr-schedule", choices=["constant", "cosine"], help="learning-rate schedule")
     p.add_argument("--color", choices=["mlp", "fourier", "texture"], help="colour representation (model.color)")
     _add_training_options(p)
     p.set_defaults(func=cmd_train)
@@ -493,6 +499,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--raster", default="auto", choices=["auto", "gl", "cpu"], help="point rasteriser")
     p.add_argument("--config", help="JSON file of config values (see below)")
     p.add_argument("--smplpix-size", action="store_true", help="the official SMPLpix network size (for comparison)")
+    p.add_argument("--init-from", metavar="RUN", help="warm start from a renderer run's weights ('shipped': the shipped renderer)")
     _add_training_options(p)
     p.set_defaults(func=cmd_train_renderer)
 

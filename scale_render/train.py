@@ -24,7 +24,8 @@ from scale_render.model.config import ScaleModelConfig
 from scale_render.model.losses import LossWeights, scale_losses
 from scale_render.model.scale import BodyInputs, ScaleModel, body_inputs
 from smplpix.runs import (
-    check_run_folder, load_config_dict, load_weights, run_epochs, start_process, start_run,
+    LR_SCHEDULES, check_run_folder, init_weights, load_config_dict, load_weights, lr_factor, run_epochs, start_process,
+    start_run,
 )
 
 
@@ -103,25 +104,7 @@ class TrainConfig:
                            self.normal_weight if late else 0.0, self.color_weight if late else 0.0)
 
 
-LR_SCHEDULES = ("constant", "cosine")
 COLOR_LRS = {"texture": 0.1, "fourier": 3e-3}  # measured on a striped tiny set (tests/model/test_color.py)
-
-
-def lr_factor(schedule: str, warmup: float):
-    """``fraction done -> learning-rate factor``: a linear warm-up over ``warmup``, then constant
-    or a cosine to zero. The warm-up matters most for warm starts: Adam's first steps move every
-    weight by about the learning rate at once, which threw a trained model's Chamfer error from
-    4.8 to 55 ×1e-4 m² in one step (blazerlong, cpu preset)."""
-    import math
-
-    def factor(done: float) -> float:
-        if done < warmup:
-            return max(done / warmup, 1e-3)
-        if schedule == "constant":
-            return 1.0
-        return 0.5 * (1 + math.cos(math.pi * (done - warmup) / (1 - warmup)))
-
-    return factor
 
 
 def jittered_grid(points_per_patch: int, generator: torch.Generator) -> torch.Tensor:
@@ -331,24 +314,6 @@ def resolve_model_path(name: str) -> Path:
     if name != "renderer" and (shipped / "model.safetensors").exists():
         return shipped
     raise InputError("--init-from", f"'{name}' is neither a run folder nor a shipped outfit")
-
-
-def init_weights(model: torch.nn.Module, run: Path) -> str:
-    """Copy a run's weights into ``model`` wherever name and shape agree; says what it took."""
-    from safetensors import SafetensorError
-    from safetensors.torch import load_file
-
-    weights = run / "model.safetensors"
-    weights = weights if weights.exists() else run / "checkpoint.safetensors"
-    try:
-        tensors = {k[len("model."):]: v for k, v in load_file(str(weights)).items() if k.startswith("model.")}
-    except (FileNotFoundError, SafetensorError, OSError) as err:
-        raise InputError(weights, f"cannot read weights ({err})") from None
-    own = model.state_dict()
-    taken = {k: v.to(own[k].dtype) for k, v in tensors.items() if k in own and own[k].shape == v.shape}
-    model.load_state_dict(taken, strict=False)
-    fresh = sorted({k.split(".")[0] + "." + k.split(".")[1] if "." in k else k for k in own if k not in taken})
-    return f"{len(taken)} of {len(own)} tensors" + (f"; fresh: {', '.join(fresh)}" if fresh else "")
 
 
 def held_out_curve(model: ScaleModel, config: TrainConfig, body, layout, out: Path):

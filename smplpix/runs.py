@@ -216,6 +216,44 @@ class RunError(ValueError):
     """A run folder or config that cannot be used as asked (the message says why)."""
 
 
+LR_SCHEDULES = ("constant", "cosine")
+
+
+def lr_factor(schedule: str, warmup: float):
+    """``fraction done -> learning-rate factor``: a linear warm-up over ``warmup``, then constant
+    or a cosine to zero. The warm-up matters most for warm starts: Adam's first steps move every
+    weight by about the learning rate at once, which threw a trained model's Chamfer error from
+    4.8 to 55 ×1e-4 m² in one step (blazerlong, cpu preset)."""
+    import math
+
+    def factor(done: float) -> float:
+        if done < warmup:
+            return max(done / warmup, 1e-3)
+        if schedule == "constant":
+            return 1.0
+        return 0.5 * (1 + math.cos(math.pi * (done - warmup) / (1 - warmup)))
+
+    return factor
+
+
+def init_weights(model: torch.nn.Module, run: Path) -> str:
+    """Copy a run's weights into ``model`` wherever name and shape agree; says what it took."""
+    from safetensors import SafetensorError
+    from safetensors.torch import load_file
+
+    weights = run / "model.safetensors"
+    weights = weights if weights.exists() else run / "checkpoint.safetensors"
+    try:
+        tensors = {k[len("model."):]: v for k, v in load_file(str(weights)).items() if k.startswith("model.")}
+    except (FileNotFoundError, SafetensorError, OSError) as err:
+        raise RunError(f"{weights}: cannot read weights ({err})") from None
+    own = model.state_dict()
+    taken = {k: v.to(own[k].dtype) for k, v in tensors.items() if k in own and own[k].shape == v.shape}
+    model.load_state_dict(taken, strict=False)
+    fresh = sorted({k.split(".")[0] + "." + k.split(".")[1] if "." in k else k for k in own if k not in taken})
+    return f"{len(taken)} of {len(own)} tensors" + (f"; fresh: {', '.join(fresh)}" if fresh else "")
+
+
 def check_run_folder(out: Path, resume: bool) -> None:
     """Refuse to resume a run without a checkpoint, or to start one over an existing run."""
     checkpoint = Path(out) / "checkpoint.safetensors"

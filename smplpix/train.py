@@ -16,7 +16,8 @@ import torch
 from smplpix.losses import ImageLoss, ImageLossWeights
 from smplpix.pairs import ImagePairs
 from smplpix.runs import (
-    RunError, check_run_folder, load_config_dict, load_weights, run_epochs, start_process, start_run,
+    LR_SCHEDULES, RunError, check_run_folder, init_weights, load_config_dict, load_weights, lr_factor, run_epochs,
+    start_process, start_run,
 )
 from smplpix.unet import RendererConfig, RendererUNet
 
@@ -38,6 +39,9 @@ class RendererTrainConfig:
         device: cpu or cuda. checkpoint_minutes: also checkpoint mid-epoch this often.
         threads: torch CPU threads (0 = all cores).
         max_minutes: training-time budget of one call (0: none; for equal-time comparisons).
+        lr_schedule, warmup: ``constant`` or ``cosine`` after a linear warm-up over that
+            fraction of the run (``runs.lr_factor``).
+        init_from: warm start from this renderer run's weights (tensors of the same name and shape).
     """
 
     pairs: str = ""
@@ -54,6 +58,13 @@ class RendererTrainConfig:
     checkpoint_minutes: float = 5.0
     threads: int = 0
     max_minutes: float = 0.0
+    lr_schedule: str = "constant"
+    warmup: float = 0.05
+    init_from: str = ""
+
+    def __post_init__(self) -> None:
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ConfigError(f"lr_schedule: expected one of {', '.join(LR_SCHEDULES)}, got '{self.lr_schedule}'")
 
 
 def renderer_config_from_dict(values: dict) -> RendererTrainConfig:
@@ -83,7 +94,12 @@ def train_renderer(config: RendererTrainConfig, resume: bool = False, progress: 
                           f"({dist_info.world_size} × {config.micro_batches})")
     pairs = ImagePairs.load(config.pairs)
     torch.manual_seed(config.seed)
-    model = RendererUNet(config.network).to(config.device)
+    model = RendererUNet(config.network)
+    if config.init_from and not resume:
+        report = init_weights(model, Path(config.init_from))
+        if progress and dist_info.is_main:
+            print(f"train-renderer: init from {config.init_from}: {report}")
+    model = model.to(config.device)
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
     loss_fn = ImageLoss(config.loss).to(config.device)
     state = start_run(out, config, model, optimizer, resume, dist_info, config.device)
@@ -103,7 +119,8 @@ def train_renderer(config: RendererTrainConfig, resume: bool = False, progress: 
                       epochs=config.epochs, batch_size=config.batch_size, micro_batches=config.micro_batches,
                       seed=config.seed, checkpoint_minutes=config.checkpoint_minutes, dist_info=dist_info,
                       state=state, step_losses=step_losses, postfix=postfix, desc="train renderer",
-                      progress=progress, stop_after_steps=stop_after_steps, max_minutes=config.max_minutes)
+                      progress=progress, stop_after_steps=stop_after_steps, max_minutes=config.max_minutes,
+                      lr_factor=lr_factor(config.lr_schedule, config.warmup))
 
 
 def load_renderer(run: str | Path, device: str = "cpu") -> tuple[RendererUNet, RendererTrainConfig]:

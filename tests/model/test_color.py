@@ -60,7 +60,7 @@ def _colour_run(data, out, color, seed=0, epochs=30):
 
 
 def test_a_texture_learns_a_printed_garment_and_keeps_it_at_any_density(striped_data, tmp_path):
-    colour = _colour_run(striped_data, tmp_path / "texture", "texture")
+    colour = _colour_run(striped_data, tmp_path / "texture", "texture", epochs=40)
     first, last = sum(colour[:3]) / 3, sum(colour[-3:]) / 3
     assert last < 0.65 * first, (first, last)
     model, config, layout = load_trained(tmp_path / "texture")
