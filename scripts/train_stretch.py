@@ -1,0 +1,131 @@
+"""Carry the shipped SCALE models one budgeted stretch further, and ship what beats them.
+
+    .venv/bin/python scripts/train_stretch.py --work /work --minutes 45 [--outfits blazerlong,shortlong,skirt]
+        [--config stretch.json] [--jobs 3] [--ship]
+
+Training on a 2-core CPU goes on in stretches (a machine may be gone between sessions). For each
+outfit this script
+1. makes the synthetic data set when ``WORK/data/OUTFIT`` is missing (the command of
+   ``docs/scale_models.md``);
+2. trains ``WORK/stretch/OUTFIT`` warm-started from the shipped model (``train --init-from``)
+   for ``--minutes`` of step time, with its held-out curve (``eval_log.csv``); the outfits run
+   side by side (``--jobs``, one torch thread each);
+3. evaluates it as the docs do (``eval --split test --seeds 3``);
+4. with ``--ship``, replaces the shipped model where the new one beats it: lower colour L1 and
+   normal difference, and a Chamfer distance no more than 2 % above the old one (the spread of
+   the evaluation between seeds). ``training.json`` beside the weights adds up the stretches.
+
+Every step resumes: an existing stretch run is continued (``--resume``) or, when finished, kept.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "scripts"))
+
+from train_shipped import OUTFITS, PRESET, make_data  # noqa: E402
+
+CLI = str(REPO / ".venv" / "bin" / "scale-render")
+MODELS = REPO / "scale_render" / "assets" / "models"
+STRETCH = {"model": {"color": "texture"}, "lr_schedule": "cosine", "warmup": 0.1, "normal_color_from": 0,
+           "epochs": 100000, "threads": 1, "eval_minutes": 5.0, "eval_frames": 40}
+"""The stretch's settings over the ``cpu`` preset (see docs/learning_curves.md for why)."""
+
+
+def train_command(outfit: str, data: Path, run: Path, minutes: float, config: Path) -> list[str]:
+    command = [CLI, "train", "--preset", PRESET, "--config", str(config), "--data", str(data), "--out", str(run),
+               "--eval-data", str(data), "--max-minutes", str(minutes)]
+    if (run / "checkpoint.safetensors").exists():
+        return command + ["--resume"]
+    return command + ["--init-from", outfit]
+
+
+def training_minutes(run: Path) -> tuple[float, int]:
+    from smplpix.runs import CSVLog
+
+    rows = CSVLog(run / "log.csv").rows()
+    return sum(float(r["step_seconds"]) for r in rows) / 60, len(rows)
+
+
+def beats(new: dict, old: dict) -> bool:
+    return (new["color_l1"] < old["color_l1"] and new["normal_diff_1e1"] < old["normal_diff_1e1"]
+            and new["chamfer_l2_1e4"] <= 1.02 * old["chamfer_l2_1e4"])
+
+
+def ship(outfit: str, run: Path, command: list[str]) -> None:
+    """Copy the run into the package (float16 weights) and add its stretch to ``training.json``."""
+    from safetensors.torch import load_file, save_file
+
+    from smplpix.runs import atomic_write, atomic_write_text
+
+    target = MODELS / outfit
+    history_path = target / "training.json"
+    history = json.loads(history_path.read_text()) if history_path.exists() else {
+        "stretches": [{"what": "scripts/train_shipped.py --epochs 4 (the first shipped model)", "minutes": None}]}
+    minutes, steps = training_minutes(run)
+    history["stretches"].append({"what": " ".join(command).replace(str(REPO) + "/", ""), "minutes": round(minutes, 1),
+                                 "steps": steps})
+    tensors = {k: v.half() if v.is_floating_point() else v for k, v in load_file(str(run / "model.safetensors")).items()}
+    atomic_write(target / "model.safetensors", lambda tmp: save_file(tensors, str(tmp), metadata={"format": "scale-render"}))
+    for name in ("model.json", "config.json", "eval_test.json"):
+        shutil.copy2(run / name, target / name)
+    atomic_write_text(history_path, json.dumps(history, indent=2))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--work", default="/work", type=Path, help="data and run folders (not committed)")
+    parser.add_argument("--outfits", default=",".join(OUTFITS))
+    parser.add_argument("--minutes", type=float, default=45.0, help="step time of this stretch, per outfit")
+    parser.add_argument("--config", type=Path, help="JSON settings over the stretch defaults")
+    parser.add_argument("--jobs", type=int, default=3, help="outfits trained side by side")
+    parser.add_argument("--ship", action="store_true", help="replace the shipped models that the stretch beats")
+    args = parser.parse_args()
+    outfits = args.outfits.split(",")
+    settings = {**STRETCH, **(json.loads(args.config.read_text()) if args.config else {})}
+    config = args.work / "stretch" / "settings.json"
+    config.parent.mkdir(parents=True, exist_ok=True)
+    config.write_text(json.dumps(settings, indent=2))
+    commands, running = {}, []
+    for outfit in outfits:
+        data = args.work / "data" / outfit
+        if not (data / "meta.json").exists():
+            make_data(outfit, args.work)
+        run = args.work / "stretch" / outfit
+        if (run / "model.safetensors").exists():
+            continue
+        commands[outfit] = train_command(outfit, data, run, args.minutes, config)
+        print(" ".join(commands[outfit]), flush=True)
+        log = open(args.work / "stretch" / f"{outfit}.log", "a")
+        running.append(subprocess.Popen(commands[outfit], cwd=REPO, stdout=log, stderr=subprocess.STDOUT))
+        if len(running) >= args.jobs:
+            running.pop(0).wait()
+    for process in running:
+        process.wait()
+    for outfit in outfits:
+        run = args.work / "stretch" / outfit
+        result_path = run / "eval_test.json"
+        if not result_path.exists():
+            subprocess.run([CLI, "eval", "--run", str(run), "--data", str(args.work / "data" / outfit), "--split", "test",
+                            "--seeds", "3", "--json", str(result_path)], cwd=REPO, check=True)
+        new, old = json.loads(result_path.read_text()), json.loads((MODELS / outfit / "eval_test.json").read_text())
+        minutes, steps = training_minutes(run)
+        verdict = beats(new, old)
+        print(f"{outfit}: {minutes:.1f} min, {steps} steps; Chamfer {old['chamfer_l2_1e4']:.3f} → {new['chamfer_l2_1e4']:.3f}, "
+              f"normal {old['normal_diff_1e1']:.3f} → {new['normal_diff_1e1']:.3f}, colour {old['color_l1']:.4f} → "
+              f"{new['color_l1']:.4f}: {'beats' if verdict else 'does not beat'} the shipped model", flush=True)
+        if args.ship and verdict:
+            ship(outfit, run, commands.get(outfit, train_command(outfit, args.work / "data" / outfit, run,
+                                                                  args.minutes, config)))
+            print(f"shipped {MODELS / outfit}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
