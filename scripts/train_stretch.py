@@ -32,7 +32,7 @@ sys.path.insert(0, str(REPO / "scripts"))
 
 from train_shipped import OUTFITS, PRESET, make_data  # noqa: E402
 
-CLI = str(REPO / ".venv" / "bin" / "scale-render")
+CLI = [sys.executable, "-m", "scale_render"]  # this checkout's package (cwd=REPO), whatever the venv points at
 MODELS = REPO / "scale_render" / "assets" / "models"
 STRETCH = {"model": {"color": "texture"}, "lr_schedule": "cosine", "warmup": 0.1, "normal_color_from": 0,
            "epochs": 100000, "threads": 1, "eval_minutes": 5.0, "eval_frames": 40}
@@ -40,7 +40,7 @@ STRETCH = {"model": {"color": "texture"}, "lr_schedule": "cosine", "warmup": 0.1
 
 
 def train_command(outfit: str, data: Path, run: Path, minutes: float, config: Path) -> list[str]:
-    command = [CLI, "train", "--preset", PRESET, "--config", str(config), "--data", str(data), "--out", str(run),
+    command = [*CLI, "train", "--preset", PRESET, "--config", str(config), "--data", str(data), "--out", str(run),
                "--eval-data", str(data), "--max-minutes", str(minutes)]
     if (run / "checkpoint.safetensors").exists():
         return command + ["--resume"]
@@ -113,7 +113,7 @@ def main() -> None:
         run = args.work / "stretch" / outfit
         result_path = run / "eval_test.json"
         if not result_path.exists():
-            subprocess.run([CLI, "eval", "--run", str(run), "--data", str(args.work / "data" / outfit), "--split", "test",
+            subprocess.run([*CLI, "eval", "--run", str(run), "--data", str(args.work / "data" / outfit), "--split", "test",
                             "--seeds", "3", "--json", str(result_path)], cwd=REPO, check=True)
         new, old = json.loads(result_path.read_text()), json.loads((MODELS / outfit / "eval_test.json").read_text())
         minutes, steps = training_minutes(run)
