@@ -176,7 +176,7 @@ def cmd_train_renderer(args) -> int:
     from scale_render.neural import PairConfig, train_renderer_run
 
     overrides = _config_overrides(args, ("epochs", "batch_size", "micro_batches", "lr", "seed", "threads", "device",
-                                         "max_minutes", "lr_schedule"))
+                                         "max_minutes", "lr_schedule", "crop"))
     if args.init_from:
         from scale_render.render import renderer_run_for
 
@@ -500,6 +500,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", help="JSON file of config values (see below)")
     p.add_argument("--smplpix-size", action="store_true", help="the official SMPLpix network size (for comparison)")
     p.add_argument("--init-from", metavar="RUN", help="warm start from a renderer run's weights ('shipped': the shipped renderer)")
+    p.add_argument("--crop", type=int, help="train on random crops of this side (512² pairs at the cost of 256² ones)")
     _add_training_options(p)
     p.set_defaults(func=cmd_train_renderer)
 

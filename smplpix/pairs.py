@@ -72,17 +72,20 @@ class ImagePairs:
         return cls(t["input_rgb"], t["input_depth"], t["input_mask"].bool(), t["target_rgb"], t["target_mask"].bool())
 
     def batch(self, index: torch.Tensor, use_mask: bool = True, prefill: bool = False,
-              generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+              generator: torch.Generator | None = None, crop: int = 0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Network inputs B×C×H×W, targets B×3×H×W in [0, 1] and target masks B×H×W.
 
         With a ``generator`` the batch is augmented the same way on both sides: a random
-        horizontal flip and a random brightness gain in [0.8, 1.2] per image.
+        horizontal flip and a random brightness gain in [0.8, 1.2] per image. ``crop`` > 0: a
+        crop×crop window of each pair (at random with a generator, else the centre), so large
+        pairs train at the cost of small ones.
         """
-        rgb = self.input_rgb[index].float() / 255
-        depth = self.input_depth[index].float()
-        mask = self.input_mask[index]
-        target = self.target_rgb[index].float() / 255
-        target_mask = self.target_mask[index]
+        fields = [self.input_rgb[index], self.input_depth[index], self.input_mask[index], self.target_rgb[index],
+                  self.target_mask[index]]
+        if crop and crop < min(self.size):
+            fields = crop_windows(fields, crop, generator)
+        rgb, depth, mask, target, target_mask = fields
+        rgb, depth, target = rgb.float() / 255, depth.float(), target.float() / 255
         if generator is not None:
             flip = torch.rand(len(index), generator=generator) < 0.5
             rgb[flip], depth[flip], mask[flip] = rgb[flip].flip(2), depth[flip].flip(2), mask[flip].flip(2)
@@ -90,3 +93,14 @@ class ImagePairs:
             gain = 0.8 + 0.4 * torch.rand(len(index), 1, 1, 1, generator=generator)
             rgb, target = (rgb * gain).clamp(0, 1), (target * gain).clamp(0, 1)
         return network_input(rgb, depth, mask, use_mask, prefill), target.permute(0, 3, 1, 2), target_mask
+
+
+def crop_windows(fields: list[torch.Tensor], crop: int, generator: torch.Generator | None) -> list[torch.Tensor]:
+    """The same crop×crop window of every field, per pair: tensors N×H×W(×C) → N×crop×crop(×C)."""
+    n, h, w = fields[0].shape[:3]
+    if generator is None:
+        tops, lefts = [(h - crop) // 2] * n, [(w - crop) // 2] * n
+    else:
+        tops = torch.randint(0, h - crop + 1, (n,), generator=generator).tolist()
+        lefts = torch.randint(0, w - crop + 1, (n,), generator=generator).tolist()
+    return [torch.stack([f[i, t:t + crop, l:l + crop] for i, (t, l) in enumerate(zip(tops, lefts))]) for f in fields]

@@ -42,6 +42,8 @@ class RendererTrainConfig:
         lr_schedule, warmup: ``constant`` or ``cosine`` after a linear warm-up over that
             fraction of the run (``runs.lr_factor``).
         init_from: warm start from this renderer run's weights (tensors of the same name and shape).
+        crop: train on random crop×crop windows of the pairs (0: whole pairs): 512² pairs at
+            the cost of 256² ones.
     """
 
     pairs: str = ""
@@ -61,10 +63,13 @@ class RendererTrainConfig:
     lr_schedule: str = "constant"
     warmup: float = 0.05
     init_from: str = ""
+    crop: int = 0
 
     def __post_init__(self) -> None:
         if self.lr_schedule not in LR_SCHEDULES:
             raise ConfigError(f"lr_schedule: expected one of {', '.join(LR_SCHEDULES)}, got '{self.lr_schedule}'")
+        if self.crop < 0 or self.crop % 16:
+            raise ConfigError(f"crop: expected 0 or a positive multiple of 16 (the network halves it 4 times), got {self.crop}")
 
 
 def renderer_config_from_dict(values: dict) -> RendererTrainConfig:
@@ -109,7 +114,7 @@ def train_renderer(config: RendererTrainConfig, resume: bool = False, progress: 
         # augmentation drawn from (seed, step, rank, micro-batch): identical after a resume
         generator = torch.Generator().manual_seed(
             ((config.seed * 7919 + global_step) * 31 + dist_info.rank) * 17 + micro_index) if config.augment else None
-        x, target, _ = pairs.batch(indices, config.network.use_mask, config.network.prefill, generator)
+        x, target, _ = pairs.batch(indices, config.network.use_mask, config.network.prefill, generator, config.crop)
         return loss_fn(trainable(x.to(config.device)), target.to(config.device))
 
     def postfix(totals):

@@ -93,3 +93,19 @@ def test_a_time_budget_ends_the_run_with_final_weights(tmp_path):
                                         "batch_size": 2, "max_minutes": 1e-9, "checkpoint_minutes": 0.0})
     summary = train_renderer(config, progress=False)
     assert summary["step"] == 1 and (tmp_path / "r" / "model.safetensors").exists()
+
+
+def test_crops_cut_the_same_window_from_input_and_target():
+    pairs = ImagePairs.concat([sphere_pair(64, seed=s) for s in range(3)])
+    full_x, full_target, full_mask = pairs.batch(torch.arange(3))
+    x, target, mask = pairs.batch(torch.arange(3), generator=None, crop=32)  # the centre
+    assert x.shape[-2:] == (32, 32) and target.shape[-2:] == (32, 32) and mask.shape[-2:] == (32, 32)
+    assert torch.equal(target, full_target[:, :, 16:48, 16:48]) and torch.equal(mask, full_mask[:, 16:48, 16:48])
+    assert torch.equal(x[:, :3], full_x[:, :3, 16:48, 16:48])
+    from smplpix.pairs import crop_windows
+
+    same = ImagePairs.concat([sphere_pair(64)] * 4).target_rgb  # one pair four times: windows differ per pair
+    windows = crop_windows([same], 16, torch.Generator().manual_seed(0))[0]
+    assert len({tuple(w.flatten().tolist()) for w in windows}) >= 2
+    with pytest.raises(Exception, match="crop"):
+        RendererTrainConfig(crop=40)
