@@ -318,8 +318,11 @@ def run_epochs(*, model: torch.nn.Module, optimizer: torch.optim.Optimizer, out:
     last_save = time.monotonic()
     summary: dict = {}
     steps_done = 0
-    bar = tqdm(total=epochs * per_epoch, initial=state.epoch * per_epoch + state.step_in_epoch, unit="step",
-               desc=desc, disable=not (progress and dist_info.is_main), dynamic_ncols=True)
+    by_time = max_minutes > 0  # a budgeted run: the bar counts its seconds (it may end before, with its epochs)
+    bar_options = dict(desc=desc, disable=not (progress and dist_info.is_main), dynamic_ncols=True)
+    bar = tqdm(total=round(60 * max_minutes), unit="s", bar_format="{l_bar}{bar}| {n:.0f}/{total_fmt} s of the budget "
+               "[{elapsed}<{remaining}{postfix}]", **bar_options) if by_time else \
+        tqdm(total=epochs * per_epoch, initial=state.epoch * per_epoch + state.step_in_epoch, unit="step", **bar_options)
     global_step = state.global_step
     trained_seconds = 0.0  # the time budget counts step time only (not start-up, checkpoints or pauses)
     base_lrs = [group.setdefault("initial_lr", group["lr"]) for group in optimizer.param_groups]
@@ -369,8 +372,8 @@ def run_epochs(*, model: torch.nn.Module, optimizer: torch.optim.Optimizer, out:
                        "step_seconds": round(time.perf_counter() - started, 4)}
             if dist_info.is_main:
                 log.write(summary)
-                bar.update(1)
-                bar.set_postfix(**postfix(totals), ep=epoch)
+                bar.update(min(summary["step_seconds"], bar.total - bar.n) if by_time else 1)
+                bar.set_postfix(**postfix(totals), ep=epoch, step=global_step)
             finished_epoch = step + 1 == per_epoch
             due = checkpoint_minutes > 0 and time.monotonic() - last_save > 60 * checkpoint_minutes
             stopping = stop_after_steps is not None and steps_done >= stop_after_steps
