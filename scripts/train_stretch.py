@@ -1,7 +1,8 @@
-"""Carry the shipped SCALE models one budgeted stretch further, and ship what beats them.
+"""Carry the shipped models (SCALE, then the renderer) one budgeted stretch further; ship what beats them.
 
     .venv/bin/python scripts/train_stretch.py --work /work --minutes 45 [--outfits blazerlong,shortlong,skirt]
-        [--config stretch.json] [--jobs 3] [--ship]
+        [--config stretch.json] [--jobs 3] [--renderer-minutes 20 --renderer-512-minutes 15] [--ship]
+        [--device cuda]
 
 Training on a 2-core CPU goes on in stretches (a machine may be gone between sessions). For each
 outfit this script
@@ -13,7 +14,13 @@ outfit this script
 3. evaluates it as the docs do (``eval --split test --seeds 3``);
 4. with ``--ship``, replaces the shipped model where the new one beats it: lower colour L1 and
    normal difference, and a Chamfer distance no more than 2 % above the old one (the spread of
-   the evaluation between seeds). ``training.json`` beside the weights adds up the stretches.
+   the evaluation between seeds). ``training.json`` beside the weights adds up the stretches;
+5. with ``--renderer-minutes``, trains the renderer on pairs from the better SCALE model of each outfit (the stretch's or the shipped one),
+   warm-started from the shipped renderer: 256² pairs, then (``--renderer-512-minutes``) 512²
+   pairs at native density in random 256² crops, so the network also paints 512² natively;
+   evaluates the shipped and the new renderer on the same held-out inputs at 256² and 512²
+   (``eval-renderer``) and, with ``--ship``, ships the new one where its masked PSNR at 256² is
+   higher.
 
 Every step resumes: an existing stretch run is continued (``--resume``) or, when finished, kept.
 """
@@ -79,6 +86,63 @@ def ship(outfit: str, run: Path, command: list[str]) -> None:
     atomic_write_text(history_path, json.dumps(history, indent=2))
 
 
+def better_scale_model(work: Path, outfit: str) -> Path:
+    """The stretch's SCALE run of an outfit where it beats the shipped model (evaluated), else the shipped one."""
+    run = work / "stretch" / outfit
+    if (run / "eval_test.json").exists() and beats(json.loads((run / "eval_test.json").read_text()),
+                                                   json.loads((MODELS / outfit / "eval_test.json").read_text())):
+        return run
+    return MODELS / outfit
+
+
+RENDERER_EVAL_FRAMES = "12"  # held-out frames per outfit (evenly spread), × 4 held-out views
+
+
+def renderer_stage(args, outfits: list[str]) -> None:
+    """Step 5: the renderer on the shipped SCALE models' pairs (see the module docstring)."""
+    from smplpix.runs import atomic_write_text
+
+    work = args.work / "stretch" / "renderer"
+    scale_runs = [str(better_scale_model(args.work, o)) for o in outfits]
+    datas = [str(args.work / "data" / o) for o in outfits]
+    common = ["--scale-run", *scale_runs, "--data", *datas, "--lr-schedule", "cosine", "--epochs", "100000",
+              "--batch-size", "8", "--device", args.device, "--threads", str(args.renderer_threads)]
+    stages = [("r256", ["--size", "256", "--views", "2", "--init-from", "shipped",
+                        "--max-minutes", str(args.renderer_minutes)])]
+    if args.renderer_512_minutes:
+        stages.append(("r512", ["--size", "512", "--views", "1", "--crop", "256", "--init-from", str(work / "r256"),
+                                "--max-minutes", str(args.renderer_512_minutes)]))
+    for name, extra in stages:
+        run = work / name
+        if (run / "model.safetensors").exists():
+            continue
+        command = [*CLI, "train-renderer", "--out", str(run), *common, *extra]
+        if (run / "checkpoint.safetensors").exists():
+            command = [*CLI, "train-renderer", "--out", str(run), "--resume"]
+        print(" ".join(command), flush=True)
+        subprocess.run(command, cwd=REPO, check=True)
+    results = {}
+    for name, run in [("shipped", MODELS / "renderer"), *((n, work / n) for n, _ in stages)]:
+        for size in ("256", "512"):
+            path = work / f"eval_{name}_{size}.json"
+            if not path.exists():
+                subprocess.run([*CLI, "eval-renderer", "--run", str(run), "--data", *datas, "--scale-run", *scale_runs,
+                                "--max-frames", RENDERER_EVAL_FRAMES, "--size", size, "--json", str(path)],
+                               cwd=REPO, check=True)
+            results[f"{name}_{size}"] = json.loads(path.read_text())
+    summary = {key: r["methods"]["network"] for key, r in results.items()}
+    atomic_write_text(work / "summary.json", json.dumps(summary, indent=2))
+    for key, m in summary.items():
+        print(f"renderer {key}: PSNR in mask {m['psnr_masked']:.2f} dB, SSIM in mask {m['ssim_masked']:.4f}", flush=True)
+    best = max((n for n, _ in stages), key=lambda n: summary[f"{n}_256"]["psnr_masked"])
+    if args.ship and summary[f"{best}_256"]["psnr_masked"] > summary["shipped_256"]["psnr_masked"]:
+        target = MODELS / "renderer"
+        for name in ("model.safetensors", "model.json", "config.json", "pairs.json"):
+            shutil.copy2(work / best / name, target / name)
+        shutil.copy2(work / f"eval_{best}_256.json", target / "eval_test.json")
+        print(f"shipped renderer {best}", flush=True)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--work", default="/work", type=Path, help="data and run folders (not committed)")
@@ -87,9 +151,17 @@ def main() -> None:
     parser.add_argument("--config", type=Path, help="JSON settings over the stretch defaults")
     parser.add_argument("--jobs", type=int, default=3, help="outfits trained side by side")
     parser.add_argument("--ship", action="store_true", help="replace the shipped models that the stretch beats")
+    parser.add_argument("--device", default="cpu", help="cpu or cuda")
+    parser.add_argument("--renderer-minutes", type=float, default=0.0, help="renderer stage at 256² (0: none)")
+    parser.add_argument("--renderer-512-minutes", type=float, default=0.0, help="then at 512² in crops (0: none)")
+    parser.add_argument("--renderer-threads", type=int, default=2)
+    parser.add_argument("--skip-scale", action="store_true", help="only the renderer stage")
     args = parser.parse_args()
     outfits = args.outfits.split(",")
-    settings = {**STRETCH, **(json.loads(args.config.read_text()) if args.config else {})}
+    if args.skip_scale:
+        renderer_stage(args, outfits)
+        return
+    settings = {**STRETCH, "device": args.device, **(json.loads(args.config.read_text()) if args.config else {})}
     config = args.work / "stretch" / "settings.json"
     config.parent.mkdir(parents=True, exist_ok=True)
     config.write_text(json.dumps(settings, indent=2))
@@ -125,6 +197,8 @@ def main() -> None:
             ship(outfit, run, commands.get(outfit, train_command(outfit, args.work / "data" / outfit, run,
                                                                   args.minutes, config)))
             print(f"shipped {MODELS / outfit}", flush=True)
+    if args.renderer_minutes:
+        renderer_stage(args, outfits)
 
 
 if __name__ == "__main__":
