@@ -57,7 +57,7 @@ def cmd_preview(args) -> int:
     motion = load_motion(args.motion, fps=None)
     body = _load_body(args)
     sheet = motion_contact_sheet(body, motion, num_frames=args.frames)
-    _save_image_atomic(sheet, Path(args.out))
+    save_image(sheet, Path(args.out))
     print(f"wrote {args.out}")
     return 0
 
@@ -84,7 +84,7 @@ def cmd_demo(args) -> int:
                            body=body)
     sheet = contact_sheet([image for _, image in neural["kept"]], [f"frame {i}" for i, _ in neural["kept"]],
                           columns=4, title=f"scale-render demo: {DEFAULT_MOTION.name}, neural renderer")
-    _save_image_atomic(sheet, out / "contact_sheet.png")
+    save_image(sheet, out / "contact_sheet.png")
     print(f"demo: wrote {out / 'neural_turntable.mp4'} ({neural['frames']} frames, {neural['fps']} fps), "
           f"{out / 'points.mp4'} ({points['fps']} fps) and {out / 'contact_sheet.png'} "
           f"in {time.perf_counter() - began:.0f} s")
@@ -106,7 +106,7 @@ def cmd_synth(args) -> int:
 def cmd_show_data(args) -> int:
     from scale_render.data.show import data_contact_sheet
 
-    _save_image_atomic(data_contact_sheet(args.data, args.frames), Path(args.out))
+    save_image(data_contact_sheet(args.data, args.frames), Path(args.out))
     print(f"wrote {args.out}")
     return 0
 
@@ -317,6 +317,12 @@ def _bench_render(args) -> int:
     return 0
 
 
+def save_image(image, path) -> None:
+    from smplpix.runs import save_image as write
+
+    write(image, path)
+
+
 def _config_help(cls, indent: str = "  ") -> str:
     """The fields of a config dataclass with their defaults, for --help."""
     import dataclasses
@@ -331,13 +337,6 @@ def _config_help(cls, indent: str = "  ") -> str:
         else:
             lines.append(f"{indent}{f.name} = {default!r}")
     return "\n".join(lines)
-
-
-def _save_image_atomic(image, path: Path) -> None:
-    """Write a PIL image through a temporary file so nothing half-written is left at ``path``."""
-    from smplpix.runs import atomic_write
-
-    atomic_write(path, lambda tmp: image.save(tmp, format=(path.suffix.lstrip(".") or "png").upper().replace("JPG", "JPEG")))
 
 
 def _add_plugin_commands(sub) -> None:

@@ -10,7 +10,6 @@ legs; a patch's area is the sum of the triangles of its decoded training grid).
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -21,6 +20,7 @@ from scale_render.errors import InputError
 from scale_render.model.decoder import grid_pairs, patch_grid
 from scale_render.model.scale import ScaleModel, ScaleOutput, body_inputs
 from scale_render.uv.posmap import denormalise_by_root
+from smplpix.runs import atomic_write
 
 
 def grid_patch_areas(grid_points: torch.Tensor) -> torch.Tensor:
@@ -206,8 +206,8 @@ def infer_motion(run: str | Path, motion_path: str | Path, out_dir: str | Path, 
                 import open3d as o3d
 
                 surface = poisson_mesh(world, normals, colors if colors is not None else np.full_like(world, 0.7))
-                tmp = out_dir / f".frame_{f:05d}_mesh.ply.tmp.ply"
-                o3d.io.write_triangle_mesh(str(tmp), surface)
-                os.replace(tmp, out_dir / f"frame_{f:05d}_mesh.ply")
+                # the temporary name ends in .ply too: open3d picks its writer by the extension
+                atomic_write(out_dir / f"frame_{f:05d}_mesh.ply",
+                             lambda tmp, s=surface: o3d.io.write_triangle_mesh(str(tmp), s))
             written += 1
     return {"frames": written, "points_per_frame": int(world.shape[0]), "out": str(out_dir)}

@@ -428,12 +428,10 @@ def temporal_flicker(network, makers: dict[str, "PairMaker"], pair_config: PairC
 
 def save_strip(rows: torch.Tensor, path: Path) -> None:
     """Rows B×3×H×W' (each a horizontal strip) stacked into one PNG, written atomically."""
-    from PIL import Image
+    from scale_render.render import to_uint8
+    from smplpix.runs import save_image
 
-    from smplpix.runs import atomic_write
-
-    image = torch.cat(list(rows), dim=1).permute(1, 2, 0).clamp(0, 1).mul(255).round().to(torch.uint8).numpy()
-    atomic_write(path, lambda tmp: Image.fromarray(image).save(tmp, format="PNG"))
+    save_image(to_uint8(torch.cat(list(rows), dim=1).permute(1, 2, 0)), path)
 
 
 def renderer_table(result: dict) -> str:

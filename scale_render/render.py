@@ -306,13 +306,12 @@ def render_motion(config: RenderConfig, progress: bool = True, body=None, keep: 
 
     With ``keep`` = N, the result also holds N evenly spread frames (``kept``: (index, H×W×3 uint8)).
     """
-    from PIL import Image
     from tqdm import tqdm
 
     from scale_render.body import load_body
     from scale_render.motion import load_motion
     from smplpix.raster_select import make_rasteriser
-    from smplpix.runs import atomic_write
+    from smplpix.runs import save_image
 
     body = body or load_body("anny")
     motion = load_motion(config.motion, fps=config.fps)
@@ -347,8 +346,7 @@ def render_motion(config: RenderConfig, progress: bool = True, body=None, keep: 
                 if writer:
                     writer.append(frame)
                 if frames_dir:
-                    atomic_write(frames_dir / f"frame_{start + i:05d}.png",
-                                 lambda tmp, f=frame: Image.fromarray(f).save(tmp, format="PNG"))
+                    save_image(frame, frames_dir / f"frame_{start + i:05d}.png")
                 timings["encode"] += time.perf_counter() - started
         if writer:
             writer.close()

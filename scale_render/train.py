@@ -24,8 +24,8 @@ from scale_render.model.config import ScaleModelConfig
 from scale_render.model.losses import LossWeights, scale_losses
 from scale_render.model.scale import BodyInputs, ScaleModel, body_inputs
 from smplpix.runs import (
-    LR_SCHEDULES, check_run_folder, init_weights, load_config_dict, load_weights, lr_factor, run_epochs, start_process,
-    start_run,
+    LR_SCHEDULES, check_run_folder, init_weights, load_config_dict, load_weights, lr_factor, run_epochs,
+    shutdown_distributed, start_process, start_run,
 )
 
 
@@ -274,8 +274,11 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, stop
     def step_losses(indices, epoch, micro_index, global_step):
         inputs, gt_p, gt_n, gt_c = data.batch(indices, config.device)
         grid = None
-        if config.jitter_grid:  # seeded by the step: a resumed run draws the same positions
-            generator = torch.Generator().manual_seed(config.seed * 1000003 + global_step * 31 + micro_index)
+        if config.jitter_grid:
+            # seeded by the step and the micro-batch's place in the global batch: a resumed run,
+            # and N processes or N micro-batches, draw the same positions
+            part = dist_info.rank * config.micro_batches + micro_index
+            generator = torch.Generator().manual_seed(config.seed * 1000003 + global_step * 31 + part)
             grid = jittered_grid(config.model.patch_points, generator).to(config.device)
         out_ = trainable(inputs, grid).flat()
         terms = scale_losses(out_.points, out_.normals, out_.colors, out_.residuals, gt_p, gt_n, gt_c,
@@ -285,12 +288,15 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, stop
     def postfix(totals):
         return {"cd": f"{totals['chamfer'] * 1e4:.2f}e-4", "n": f"{totals['normal']:.3f}", "c": f"{totals['color']:.3f}"}
 
-    return run_epochs(model=model, optimizer=optimizer, out=out, config=config, num_items=len(data),
-                      epochs=config.epochs, batch_size=config.batch_size, micro_batches=config.micro_batches,
-                      seed=config.seed, checkpoint_minutes=config.checkpoint_minutes, dist_info=dist_info,
-                      state=state, step_losses=step_losses, postfix=postfix, desc="train SCALE", progress=progress,
-                      stop_after_steps=stop_after_steps, max_minutes=config.max_minutes,
-                      lr_factor=lr_factor(config.lr_schedule, config.warmup), after_step=after_step)
+    try:
+        return run_epochs(model=model, optimizer=optimizer, out=out, config=config, num_items=len(data),
+                          epochs=config.epochs, batch_size=config.batch_size, micro_batches=config.micro_batches,
+                          seed=config.seed, checkpoint_minutes=config.checkpoint_minutes, dist_info=dist_info,
+                          state=state, step_losses=step_losses, postfix=postfix, desc="train SCALE", progress=progress,
+                          stop_after_steps=stop_after_steps, max_minutes=config.max_minutes,
+                          lr_factor=lr_factor(config.lr_schedule, config.warmup), after_step=after_step)
+    finally:
+        shutdown_distributed(dist_info)  # this trainer joined the group (start_process)
 
 
 def make_optimizer(model: ScaleModel, config: TrainConfig) -> torch.optim.Optimizer:

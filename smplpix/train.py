@@ -17,7 +17,7 @@ from smplpix.losses import ImageLoss, ImageLossWeights
 from smplpix.pairs import ImagePairs
 from smplpix.runs import (
     LR_SCHEDULES, RunError, check_run_folder, init_weights, load_config_dict, load_weights, lr_factor, run_epochs,
-    start_process, start_run,
+    shutdown_distributed, start_process, start_run,
 )
 from smplpix.unet import RendererConfig, RendererUNet
 
@@ -120,12 +120,15 @@ def train_renderer(config: RendererTrainConfig, resume: bool = False, progress: 
     def postfix(totals):
         return {"loss": f"{totals['total']:.4f}", "l1": f"{totals['l1']:.4f}"}
 
-    return run_epochs(model=model, optimizer=optimizer, out=out, config=config, num_items=len(pairs),
-                      epochs=config.epochs, batch_size=config.batch_size, micro_batches=config.micro_batches,
-                      seed=config.seed, checkpoint_minutes=config.checkpoint_minutes, dist_info=dist_info,
-                      state=state, step_losses=step_losses, postfix=postfix, desc="train renderer",
-                      progress=progress, stop_after_steps=stop_after_steps, max_minutes=config.max_minutes,
-                      lr_factor=lr_factor(config.lr_schedule, config.warmup))
+    try:
+        return run_epochs(model=model, optimizer=optimizer, out=out, config=config, num_items=len(pairs),
+                          epochs=config.epochs, batch_size=config.batch_size, micro_batches=config.micro_batches,
+                          seed=config.seed, checkpoint_minutes=config.checkpoint_minutes, dist_info=dist_info,
+                          state=state, step_losses=step_losses, postfix=postfix, desc="train renderer",
+                          progress=progress, stop_after_steps=stop_after_steps, max_minutes=config.max_minutes,
+                          lr_factor=lr_factor(config.lr_schedule, config.warmup))
+    finally:
+        shutdown_distributed(dist_info)  # this trainer joined the group (start_process)
 
 
 def load_renderer(run: str | Path, device: str = "cpu") -> tuple[RendererUNet, RendererTrainConfig]:

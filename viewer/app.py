@@ -231,9 +231,7 @@ def run_viewer(options: ViewerOptions) -> int:
                     s.pose_offsets[s.joint, axis] += sign * ROTATE_STEP
 
         def screenshot(self) -> None:
-            from PIL import Image
-
-            from smplpix.runs import atomic_write
+            from smplpix.runs import save_image
 
             if self.last_image is None:
                 return
@@ -241,7 +239,7 @@ def run_viewer(options: ViewerOptions) -> int:
             existing = len(list(folder.glob("scale_render_view_*.png"))) if folder.exists() else 0
             path = folder / f"scale_render_view_{existing:03d}.png"
             image = self.last_image
-            atomic_write(path, lambda tmp: Image.fromarray(image).save(tmp, format="PNG"))
+            save_image(image, path)
             print(f"view: screenshot {path}", flush=True)
 
         def on_mouse_drag_event(self, x, y, dx, dy) -> None:

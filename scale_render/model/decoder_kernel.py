@@ -92,17 +92,20 @@ def build_kernel(folder: Path, extra_flags: tuple[str, ...] = ()) -> ctypes.CDLL
                                     torch.__version__]).encode()).hexdigest()[:16]
     target = Path(folder) / f"decoder_kernel-{key}.so"
     if not target.exists():
-        tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")  # parallel processes may build at once
-        try:
-            target.parent.mkdir(parents=True, exist_ok=True)
+        from smplpix.runs import atomic_write
+
+        def compile_to(tmp: Path) -> None:
             result = subprocess.run(_compile_command(compiler, openmp_dir, tmp, extra_flags), capture_output=True,
                                     text=True)
             if result.returncode != 0:
-                tmp.unlink(missing_ok=True)
                 last = result.stderr.strip().splitlines()[-1] if result.stderr.strip() else result.returncode
-                _notice(f"{compiler} failed: {last}")
-                return None
-            os.replace(tmp, target)
+                raise _BuildFailed(f"{compiler} failed: {last}")
+
+        try:  # atomic: parallel processes may build at once, each into its own temporary file
+            atomic_write(target, compile_to)
+        except _BuildFailed as err:
+            _notice(str(err))
+            return None
         except OSError as err:
             _notice(f"cannot build it in {target.parent}: {err.strerror or err}")
             return None
@@ -180,6 +183,10 @@ def softplus_table() -> np.ndarray:
     nodes = (np.cos(np.linspace(0.0, np.pi, 200)) + 1.0) * (PIECE_WIDTH / 2)  # u in [0, width]
     rows = [np.polyfit(nodes, np.log1p(np.exp(-(i * PIECE_WIDTH + nodes))), DEGREE) for i in range(PIECES)]
     return np.ascontiguousarray(np.array(rows).T, dtype=np.float32)
+
+
+class _BuildFailed(Exception):
+    """The compiler refused the kernel (the message is its last line)."""
 
 
 def _notice(reason: str) -> None:

@@ -19,8 +19,6 @@ at identity for them.
 
 from __future__ import annotations
 
-import os
-import tempfile
 import zipfile
 from pathlib import Path
 from typing import Any, Mapping
@@ -264,15 +262,11 @@ def save_motion(path: str | Path, motion: Motion) -> None:
         raise InputError(path, "motion files are saved as .npz: use a path ending in .npz")
     if not path.parent.is_dir():
         raise InputError(path, f"directory {path.parent} does not exist")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
+    from smplpix.runs import atomic_write
+
+    def write(tmp: Path) -> None:
+        with open(tmp, "wb") as f:
             np.savez(f, poses=motion.poses.astype(np.float32), trans=motion.trans.astype(np.float32),
                      fps=np.float64(motion.fps), format_version=np.int64(PROJECT_FORMAT_VERSION))
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+
+    atomic_write(path, write)

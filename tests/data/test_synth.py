@@ -1,6 +1,5 @@
 """``synth``: the packed dataset it writes, determinism, resume after an interruption."""
 
-import json
 
 import numpy as np
 import pytest

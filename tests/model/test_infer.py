@@ -1,7 +1,6 @@
 """Inference: point budgets, adaptive upsampling, PLY files that other tools read back."""
 
 import numpy as np
-import pytest
 import torch
 import trimesh
 

@@ -3,7 +3,7 @@
 import pytest
 import torch
 
-from scale_render.train import load_split, load_trained, make_config, train
+from scale_render.train import load_trained, make_config, train
 from smplpix.runs import CSVLog
 from tests.model.fake_data import write_fake_dataset
 

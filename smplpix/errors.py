@@ -1,0 +1,17 @@
+"""The one base class of everything a user can cause.
+
+It lives in ``smplpix``, the lowest layer, so that both packages raise it: ``scale_render``'s
+:class:`~scale_render.errors.InputError` derives from it, and the CLI catches this class alone,
+printing its message as one line with exit code 2. Any other exception is a bug and keeps its
+traceback.
+"""
+
+from __future__ import annotations
+
+
+class UserError(Exception):
+    """Something the user gave or asked for that cannot be used; the message says what and why."""
+
+
+class RunError(UserError, ValueError):
+    """A run folder or config that cannot be used as asked (the message says why)."""

@@ -1,0 +1,100 @@
+"""Checkpoints as safetensors plus JSON metadata (never pickles), warm starts and resumes."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors.torch import load_file, save_file
+
+from smplpix.errors import RunError
+from smplpix.runs.files import atomic_write, atomic_write_text
+
+CHECKPOINT_VERSION = 1
+
+
+def optimizer_tensors(optimizer: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], dict]:
+    """Split an optimizer's state into flat tensors and JSON-able metadata."""
+    state = optimizer.state_dict()
+    tensors: dict[str, torch.Tensor] = {}
+    scalars: dict[str, dict[str, Any]] = {}
+    for index, entry in state["state"].items():
+        for key, value in entry.items():
+            if isinstance(value, torch.Tensor):
+                tensors[f"optimizer.{index}.{key}"] = value.detach().cpu().contiguous()
+            else:
+                scalars.setdefault(str(index), {})[key] = value
+    return tensors, {"param_groups": state["param_groups"], "scalars": scalars}
+
+
+def restore_optimizer(optimizer: torch.optim.Optimizer, tensors: dict[str, torch.Tensor], meta: dict) -> None:
+    state: dict[int, dict[str, Any]] = {}
+    for name, value in tensors.items():
+        if name.startswith("optimizer."):
+            _, index, key = name.split(".", 2)
+            state.setdefault(int(index), {})[key] = value
+    for index, values in meta.get("scalars", {}).items():
+        state.setdefault(int(index), {}).update(values)
+    optimizer.load_state_dict({"state": state, "param_groups": meta["param_groups"]})
+
+
+def save_checkpoint(path: Path, model: torch.nn.Module, optimizer: torch.optim.Optimizer | None = None,
+                    meta: dict | None = None) -> None:
+    """Model (+ optimizer) tensors to ``path`` (.safetensors) and metadata to ``path`` with .json."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tensors = {f"model.{k}": v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+    info = {"checkpoint_version": CHECKPOINT_VERSION, **(meta or {})}
+    if optimizer is not None:
+        optim_tensors, optim_meta = optimizer_tensors(optimizer)
+        tensors.update(optim_tensors)
+        info["optimizer"] = optim_meta
+    atomic_write_text(path.with_suffix(".json"), json.dumps(info, indent=2, sort_keys=True, default=str))
+    atomic_write(path, lambda tmp: save_file(tensors, str(tmp), metadata={"format": "scale-render"}))
+
+
+def load_checkpoint(path: Path, model: torch.nn.Module, optimizer: torch.optim.Optimizer | None = None,
+                    map_location: str = "cpu") -> dict:
+    """Load what :func:`save_checkpoint` wrote; returns the metadata."""
+    path = Path(path)
+    tensors = load_file(str(path), device=map_location)
+    info = json.loads(path.with_suffix(".json").read_text())
+    model.load_state_dict({k[len("model."):]: v for k, v in tensors.items() if k.startswith("model.")})
+    if optimizer is not None and "optimizer" in info:
+        restore_optimizer(optimizer, tensors, info["optimizer"])
+    return info
+
+
+def init_weights(model: torch.nn.Module, run: Path) -> str:
+    """Copy a run's weights into ``model`` wherever name and shape agree; says what it took."""
+    from safetensors import SafetensorError
+    from safetensors.torch import load_file
+
+    weights = run / "model.safetensors"
+    weights = weights if weights.exists() else run / "checkpoint.safetensors"
+    try:
+        tensors = {k[len("model."):]: v for k, v in load_file(str(weights)).items() if k.startswith("model.")}
+    except (FileNotFoundError, SafetensorError, OSError) as err:
+        raise RunError(f"{weights}: cannot read weights ({err})") from None
+    own = model.state_dict()
+    taken = {k: v.to(own[k].dtype) for k, v in tensors.items() if k in own and own[k].shape == v.shape}
+    model.load_state_dict(taken, strict=False)
+    fresh = sorted({k.split(".")[0] + "." + k.split(".")[1] if "." in k else k for k in own if k not in taken})
+    return f"{len(taken)} of {len(own)} tensors" + (f"; fresh: {', '.join(fresh)}" if fresh else "")
+
+
+def check_run_folder(out: Path, resume: bool) -> None:
+    """Refuse to resume a run without a checkpoint, or to start one over an existing run."""
+    checkpoint = Path(out) / "checkpoint.safetensors"
+    if resume and not checkpoint.exists():
+        raise RunError(f"{checkpoint}: no checkpoint to resume from")
+    if not resume and checkpoint.exists():
+        raise RunError(f"{out}: already holds a run: pass --resume to continue it, or choose another --out")
+
+
+def load_weights(run: Path, model: torch.nn.Module, device: str = "cpu") -> dict:
+    """Load a run's final weights (``model.safetensors``), else its last checkpoint; returns the metadata."""
+    weights = Path(run) / "model.safetensors"
+    return load_checkpoint(weights if weights.exists() else Path(run) / "checkpoint.safetensors", model, None, device)

@@ -1,0 +1,183 @@
+"""The epoch loop both trainers share: seeded order, budgets, schedules, checkpoints, logs."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from smplpix.runs.checkpoints import load_checkpoint, save_checkpoint
+from smplpix.runs.distributed import Distributed
+from smplpix.runs.files import save_config
+from smplpix.runs.log import CSVLog
+
+
+def epoch_order(num_items: int, seed: int, epoch: int) -> torch.Tensor:
+    """The items of an epoch in their seeded order (the same on every process, and after a resume)."""
+    return torch.randperm(num_items, generator=torch.Generator().manual_seed(seed * 100003 + epoch))
+
+
+def steps_per_epoch(num_items: int, batch_size: int) -> int:
+    """Full global batches per epoch (the remainder is dropped so every step has the same size)."""
+    return max(1, num_items // batch_size)
+
+
+@dataclasses.dataclass
+class LoopState:
+    """Where a run stands: the next (epoch, step in epoch) and the steps taken so far."""
+
+    epoch: int = 0
+    step_in_epoch: int = 0
+    global_step: int = 0
+
+
+LR_SCHEDULES = ("constant", "cosine")
+
+
+def lr_factor(schedule: str, warmup: float):
+    """``fraction done -> learning-rate factor``: a linear warm-up over ``warmup``, then constant
+    or a cosine to zero. The warm-up matters most for warm starts: Adam's first steps move every
+    weight by about the learning rate at once, which threw a trained model's Chamfer error from
+    4.8 to 55 ×1e-4 m² in one step (blazerlong, cpu preset)."""
+    import math
+
+    def factor(done: float) -> float:
+        if done < warmup:
+            return max(done / warmup, 1e-3)
+        if schedule == "constant":
+            return 1.0
+        return 0.5 * (1 + math.cos(math.pi * (done - warmup) / (1 - warmup)))
+
+    return factor
+
+
+def start_run(out: Path, config: Any, model: torch.nn.Module, optimizer: torch.optim.Optimizer, resume: bool,
+              dist_info: Distributed, device: str = "cpu") -> LoopState:
+    """Where a run starts: from its checkpoint (weights and optimizer restored) when resuming,
+    else from zero with ``config.json`` written beside it (by the main process)."""
+    if resume:
+        info = load_checkpoint(Path(out) / "checkpoint.safetensors", model, optimizer, device)
+        return LoopState(info["epoch"], info["step_in_epoch"], info["global_step"])
+    if dist_info.is_main:
+        save_config(Path(out), config)
+    return LoopState()
+
+
+def run_epochs(*, model: torch.nn.Module, optimizer: torch.optim.Optimizer, out: Path, config: Any, num_items: int,
+               epochs: int, batch_size: int, micro_batches: int, seed: int, checkpoint_minutes: float,
+               dist_info: Distributed, state: LoopState, step_losses, postfix, desc: str, progress: bool = True,
+               stop_after_steps: int | None = None, max_minutes: float = 0.0, lr_factor=None,
+               after_step=None) -> dict:
+    """The training loop both trainers share: seeded epochs, global batches split over processes
+    and micro-batches, a CSV log, a progress bar, atomic checkpoints (at each epoch end, every
+    ``checkpoint_minutes`` and when stopping early) and the final ``model.safetensors``.
+
+    Args:
+        step_losses: ``(indices, epoch, micro_index, global_step) -> (total, {name: term})`` for
+            one micro-batch of item indices; the loop backpropagates ``total / micro_batches``.
+        postfix: ``{name: mean term} -> dict`` shown on the progress bar.
+        state: where to start (from the checkpoint when resuming).
+        max_minutes: a training-time budget (0: none), summed over this call's steps. When it is
+            spent the run ends as if its epochs were done (final weights written), for
+            equal-time comparisons.
+        lr_factor: ``fraction of the run done -> factor`` of every parameter group's base
+            learning rate (None: constant). The fraction is of the time budget when there is
+            one, else of the steps of all epochs.
+        after_step: ``(summary row, trained seconds, last) -> None`` on the main process after
+            each step (``last``: the run ends after it), e.g. a held-out evaluation; it must
+            leave the model in training mode.
+    Returns:
+        the last step's summary row.
+    """
+    from tqdm import tqdm
+
+    out = Path(out)
+    checkpoint = out / "checkpoint.safetensors"
+    log = CSVLog(out / "log.csv")
+    per_epoch = steps_per_epoch(num_items, batch_size)
+    local = batch_size // dist_info.world_size
+    micro = local // micro_batches
+    last_save = time.monotonic()
+    summary: dict = {}
+    steps_done = 0
+    by_time = max_minutes > 0  # a budgeted run: the bar counts its seconds (it may end before, with its epochs)
+    bar_options = dict(desc=desc, disable=not (progress and dist_info.is_main), dynamic_ncols=True)
+    bar = tqdm(total=round(60 * max_minutes), unit="s", bar_format="{l_bar}{bar}| {n:.0f}/{total_fmt} s of the budget "
+               "[{elapsed}<{remaining}{postfix}]", **bar_options) if by_time else \
+        tqdm(total=epochs * per_epoch, initial=state.epoch * per_epoch + state.step_in_epoch, unit="step", **bar_options)
+    global_step = state.global_step
+    trained_seconds = 0.0  # the time budget counts step time only (not start-up, checkpoints or pauses)
+    base_lrs = [group.setdefault("initial_lr", group["lr"]) for group in optimizer.param_groups]
+    total_steps = max(1, epochs * per_epoch)
+
+    def set_lr() -> None:
+        if lr_factor is None:
+            return
+        done = trained_seconds / (60 * max_minutes) if max_minutes > 0 else global_step / total_steps
+        factor = lr_factor(min(1.0, done))
+        for group, base in zip(optimizer.param_groups, base_lrs):
+            group["lr"] = base * factor
+
+    def save(path: Path, with_optimizer: bool, epoch: int, step_in_epoch: int) -> None:
+        save_checkpoint(path, model, optimizer if with_optimizer else None,
+                        {"epoch": epoch, "step_in_epoch": step_in_epoch, "global_step": global_step,
+                         "config": dataclasses.asdict(config)})
+
+    def positions():
+        """(epoch, step in epoch) of every step still to take."""
+        for epoch in range(state.epoch, epochs):
+            for step in range(state.step_in_epoch if epoch == state.epoch else 0, per_epoch):
+                yield epoch, step
+
+    final_at: tuple[int, int] | None = (epochs, 0)  # where model.safetensors says the run ended; None: not ended
+    order_epoch = None
+    try:
+        for epoch, step in positions():
+            if epoch != order_epoch:
+                order, order_epoch = epoch_order(num_items, seed, epoch), epoch
+                model.train()
+            started = time.perf_counter()
+            batch = order[step * batch_size:(step + 1) * batch_size]
+            mine = batch[dist_info.rank * local:(dist_info.rank + 1) * local]
+            optimizer.zero_grad(set_to_none=True)
+            set_lr()
+            totals: dict[str, float] = {}
+            for m in range(micro_batches):
+                total, terms = step_losses(mine[m * micro:(m + 1) * micro], epoch, m, global_step)
+                (total / micro_batches).backward()
+                for k, v in {"total": total, **terms}.items():
+                    totals[k] = totals.get(k, 0.0) + float(v.detach()) / micro_batches
+            optimizer.step()
+            global_step += 1
+            steps_done += 1
+            summary = {"epoch": epoch, "step": global_step, **{k: round(v, 8) for k, v in totals.items()},
+                       "step_seconds": round(time.perf_counter() - started, 4)}
+            if dist_info.is_main:
+                log.write(summary)
+                bar.update(min(summary["step_seconds"], bar.total - bar.n) if by_time else 1)
+                bar.set_postfix(**postfix(totals), ep=epoch, step=global_step)
+            finished_epoch = step + 1 == per_epoch
+            due = checkpoint_minutes > 0 and time.monotonic() - last_save > 60 * checkpoint_minutes
+            stopping = stop_after_steps is not None and steps_done >= stop_after_steps
+            trained_seconds += summary["step_seconds"]
+            out_of_time = max_minutes > 0 and trained_seconds > 60 * max_minutes
+            last = out_of_time or (epoch + 1 == epochs and finished_epoch)
+            if dist_info.is_main and after_step is not None:
+                after_step(summary, trained_seconds, last)
+            if dist_info.is_main and (finished_epoch or due or stopping or out_of_time):
+                save(checkpoint, True, *((epoch + 1, 0) if finished_epoch else (epoch, step + 1)))
+                last_save = time.monotonic()
+            if stopping:
+                final_at = None
+                break
+            if out_of_time:
+                final_at = (epoch, step + 1)
+                break
+        if final_at is not None and dist_info.is_main:
+            save(out / "model.safetensors", False, *final_at)
+    finally:
+        bar.close()
+    return summary
