@@ -262,6 +262,8 @@ def cmd_infer(args) -> int:
 
 
 def cmd_bench(args) -> int:
+    if args.threads is not None and args.threads < 0:
+        raise InputError("--threads", f"expected 0 (all cores) or a positive count, got {args.threads}")
     if args.what == "render":
         return _bench_render(args)
     if args.what == "pipeline":
@@ -274,13 +276,13 @@ def cmd_bench(args) -> int:
     print(f"  {result['gflop_per_frame']} GFLOP/frame, matmul {result['matmul_gflops']} GFLOP/s measured now, "
           f"floor {result['floor_ms']} ms, ratio {result['ratio_to_floor']}")
     print(f"  official SCALE network in this run: {result['reference_ms_per_frame']} ms/frame → "
-          f"{result['speedup_vs_reference']:.2f}× faster; against the 181 ms of SPEC §14: "
+          f"{result['speedup_vs_reference']:.2f}× faster; against the 181 ms reported for the official code (docs/bench.md): "
           f"{181.0 / result['ms_per_frame']:.2f}×")
     print(f"training step, batch {result['train_batch']}: {result['train_step_ms']} ms (forward {result['train_forward_ms']}, "
           f"loss {result['train_loss_ms']} of which nearest neighbours {result['train_nn_ms']} = "
           f"{100 * result['nn_share']:.1f} % of the step, backward and update {result['train_backward_ms']})")
     print(f"  official network's forward + backward in this run: {result['reference_train_step_ms']} ms → "
-          f"{result['train_speedup_vs_reference']:.2f}× faster per sample; against the 4,100 ms of SPEC §14: "
+          f"{result['train_speedup_vs_reference']:.2f}× faster per sample; against the 4,100 ms reported for it (docs/bench.md): "
           f"{4100 / result['train_step_ms']:.2f}×")
     _write_json(args.json, result)
     return 0
@@ -552,13 +554,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from smplpix.runs import RunError, keep_freed_memory
+    from smplpix.errors import UserError
+    from smplpix.runs import keep_freed_memory
 
     args = build_parser().parse_args(argv)
     keep_freed_memory()  # every command allocates large activations: keep freed memory mapped
     try:
         return args.func(args)
-    except (InputError, RunError) as err:
+    except UserError as err:  # anything the user can cause: one line, exit 2
         print(f"scale-render: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

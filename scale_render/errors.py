@@ -1,16 +1,19 @@
-"""The project's one error type for a user's mistake.
+"""The error of a user's mistake with a file or a value, naming it.
 
 Anything a user can get wrong (a corrupt motion file, a missing key, a bad flag value) raises
-:class:`InputError`; the CLI prints its message as one line on stderr and exits with code 2.
-Every other exception is a bug and keeps its traceback.
+:class:`InputError`, a :class:`smplpix.errors.UserError` like every error a user can cause; the
+CLI prints its message as one line on stderr and exits with code 2. Every other exception is a
+bug and keeps its traceback.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
+from smplpix.errors import UserError
 
-class InputError(Exception):
+
+class InputError(UserError):
     """A problem with something the user gave us, phrased so the user can fix it.
 
     Args:

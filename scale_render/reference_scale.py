@@ -1,6 +1,6 @@
 """The official SCALE network's computation, rebuilt layer for layer, as the baseline of ``bench scale``.
 
-The targets of issue 4 compare us with the official code (qianlim/SCALE, CVPR 2021) on this
+The speed targets (docs/bench.md) compare us with the official code (qianlim/SCALE, CVPR 2021) on this
 CPU. That code cannot be fetched here and its speed depends on the machine of the day, so the
 benchmark times this reconstruction of the same layers in the same run as ours:
 

@@ -71,10 +71,10 @@ Paper size: native 32² atlas ({scale['points']} points = 615 patches × 16), de
 | float32 matmul rate measured in the same run (decoder shape) | {scale['matmul_gflops']} GFLOP/s |
 | FLOP floor → ratio (target ≤ 1.5) | {scale['floor_ms']} ms → {scale['ratio_to_floor']}× |
 | official SCALE network, rebuilt and timed in the same run | {scale['reference_ms_per_frame']} ms/frame → ours {scale['speedup_vs_reference']:.2f}× faster (target ≥ 2) |
-| the 181 ms of SPEC §14 (another day's CPU) | ours {181.0 / scale['ms_per_frame']:.2f}× faster (bf16 {181.0 / scale['bf16_ms_per_frame']:.2f}×) |
+| the 181 ms reported for the official code on a 2-core Zen 4 EPYC (another day's CPU) | ours {181.0 / scale['ms_per_frame']:.2f}× faster (bf16 {181.0 / scale['bf16_ms_per_frame']:.2f}×) |
 | training step, batch {scale['train_batch']} | {scale['train_step_ms']} ms: forward {scale['train_forward_ms']}, loss {scale['train_loss_ms']} (nearest neighbours {scale['train_nn_ms']} = {100 * scale['nn_share']:.1f} % of the step, target ≤ 30 %), backward + update {scale['train_backward_ms']} |
 | official network's forward + backward, batch 4, same run | {scale['reference_train_step_ms']} ms → our whole step {scale['train_speedup_vs_reference']:.2f}× faster per sample, our forward + backward {scale['reference_train_step_ms'] / (scale['train_step_ms'] - scale['train_nn_ms']):.2f}× (target ≥ 2) |
-| the 4,100 ms of SPEC §14 | our whole step {4100 / scale['train_step_ms']:.2f}× faster per sample |
+| the 4,100 ms reported for its training step on that CPU | our whole step {4100 / scale['train_step_ms']:.2f}× faster per sample |
 
 This CPU's speed drifts by up to a third within seconds (the matmul rate has read 180–310
 GFLOP/s), so `bench scale` measures in {scale['rounds']} interleaved rounds (three frames of ours, three times a frame's FLOPs

@@ -4,7 +4,7 @@ Interface shared by every backend: points N×3 (world), colours N×3 in [0, 1], 
 :class:`~smplpix.camera.Camera` and a splat size in pixels → :class:`RasterOutput`. The nearest
 point wins each pixel; ties go to the lowest index (the first point OpenGL would draw).
 
-This backend reproduces what Mesa's llvmpipe does with the same points (SPEC §11), so that the
+This backend reproduces what Mesa's llvmpipe does with the same points (``docs/raster.md``), so that the
 GL backend (:mod:`smplpix.raster_gl`) agrees pixel for pixel:
 
 * projection through the GL matrix of :func:`gl_projection` in float32, as the vertex pipeline

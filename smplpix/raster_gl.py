@@ -5,7 +5,7 @@ R32F linear camera depth, R32I point index) and a 24-bit depth buffer tested wit
 nearest point wins and on equal stored depth the first drawn (lowest index) wins. The projection
 is :func:`smplpix.raster.gl_projection`, which the CPU backend uses too (it maps OpenCV pixels
 to GL window coordinates without a y flip, so readback rows are already top-down); headless it
-runs on Mesa llvmpipe through EGL (SPEC §11).
+runs on Mesa llvmpipe through EGL (``docs/raster.md``).
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 from smplpix.camera import Camera
+from smplpix.errors import UserError
 from smplpix.raster import (DEFAULT_FAR, DEFAULT_NEAR, MAX_POINT_SIZE, RasterOutput, constant_splat_size,
                             depth_splat_scale, gl_projection)
 
@@ -64,7 +65,7 @@ void main() {
 """
 
 
-class GLUnavailable(RuntimeError):
+class GLUnavailable(UserError, RuntimeError):
     """No usable OpenGL ≥ 3.3 context could be made."""
 
 

@@ -1,7 +1,7 @@
 """Pick a point rasteriser: OpenGL when a context can be made, else the CPU z-buffer.
 
 Both expose ``rasterise(points, colors, camera, point_size=1.0, background=(0, 0, 0), *,
-radius_m=None) -> RasterOutput`` with the same images (SPEC §11), plus ``kind`` and ``release()``.
+radius_m=None) -> RasterOutput`` with the same images (``docs/raster.md``), plus ``kind`` and ``release()``.
 moderngl is imported only when a GL rasteriser is asked for.
 """
 
@@ -13,6 +13,7 @@ import sys
 import torch
 
 from smplpix.camera import Camera
+from smplpix.errors import UserError
 from smplpix.raster import DEFAULT_FAR, DEFAULT_NEAR, RasterOutput, rasterise_points
 
 KINDS = ("auto", "gl", "cpu")
@@ -43,7 +44,7 @@ class CPURasteriser:
         self.release()
 
 
-class RasteriserUnavailable(RuntimeError):
+class RasteriserUnavailable(UserError, RuntimeError):
     """``kind="gl"`` was asked for and no OpenGL context could be made."""
 
 

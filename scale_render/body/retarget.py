@@ -36,7 +36,7 @@ SMPL_TO_ANNY: dict[str, tuple[str, ...]] = {
     "left_hand": tuple(f"finger{i}-1.L" for i in range(2, 6)),
     "right_hand": tuple(f"finger{i}-1.R" for i in range(2, 6)),
 }
-"""SMPL joint → the Anny bones it drives (SPEC §2). Other Anny bones follow their parent."""
+"""SMPL joint → the Anny bones it drives. Other Anny bones follow their parent."""
 
 SMPL_JOINT_ON_ANNY: dict[str, str] = {
     **{joint: bones[0] for joint, bones in SMPL_TO_ANNY.items()},

@@ -1,6 +1,6 @@
 """Simulated cloth for loose garments: a compact vectorised XPBD solver, hanging tubes, the inside test.
 
-Why this solver (measurements in ``docs/cloth.md``, SPEC §9): NVIDIA newton's VBD runs a
+Why this solver (measurements in ``docs/cloth.md``): NVIDIA newton's VBD runs a
 capsule-only skirt at ~0.35 s/frame on the CPU after a ~55 s compile and leaves ~1 % of particles
 inside the legs. This XPBD runs the skirt against the real Anny mesh at ~0.09 s/frame with
 nothing to compile, and since its collisions are projections rather than penalties, cloth

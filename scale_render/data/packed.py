@@ -1,6 +1,6 @@
 """The packed training format: one ``.npz`` per frame, compatible with the official SCALE layout.
 
-Keys (SPEC §10): ``posmap{R}`` R×R×3 float32 (the posed body's positional map, root-normalised),
+Keys: ``posmap{R}`` R×R×3 float32 (the posed body's positional map, root-normalised),
 ``body_verts`` V×3 float32 (posed body, world), ``scan_pc`` N×3 float32, ``scan_n`` N×3 float32
 (unit normals), ``scan_name`` str; the project's own: ``scan_c`` N×3 float32 in [0, 1], ``pose``
 24×3 float32 (canonical axis-angle), ``trans`` 3 float32, ``outfit`` str, ``sequence`` str,

@@ -1,4 +1,4 @@
-"""The SCALE model's configuration, with every ablation of the paper (SPEC §8) as a flag."""
+"""The SCALE model's configuration, with every ablation of the paper (its Table 1 and appendix) as a flag."""
 
 from __future__ import annotations
 

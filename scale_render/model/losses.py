@@ -1,4 +1,4 @@
-"""SCALE's losses (SPEC §6): Chamfer, normal, colour, residual; nearest neighbours without gradient.
+"""SCALE's losses (the paper's training objective): Chamfer, normal, colour, residual; nearest neighbours without gradient.
 
 Nearest neighbours come from a KD-tree on CPU (scipy's cKDTree) or chunked ``torch.cdist`` on
 GPU; only indices are searched, the points are then gathered in torch so gradients flow through

@@ -20,7 +20,7 @@ so row 0 is the top of the UV square (v ≈ 1) and column 0 its left (u ≈ 0). 
 numbered k = 0..K−1 in row-major order (row, then column), i.e. the order of
 ``image.reshape(-1, C)[valid_mask.reshape(-1)]`` for a channels-last image. With this
 convention Anny's native layout, internal faces masked, gives K = 615 / 2,454 / 9,832 at
-32² / 64² / 128² (the numbers in SPEC §4).
+32² / 64² / 128² (``docs/uv_atlas.md``).
 
 Shared edges: a pixel centre on an edge shared by two triangles (or within a 1e-6 barycentric
 tolerance of it) goes to the triangle with the lower face id, so every pixel has at most one

@@ -1,4 +1,4 @@
-"""The OpenGL and CPU point rasterisers give the same images (SPEC §11), and the backend choice.
+"""The OpenGL and CPU point rasterisers give the same images (docs/raster.md), and the backend choice.
 
 These run the real GL path: without an EGL context (Debian: libegl1 libgl1) they fail, they do
 not skip.

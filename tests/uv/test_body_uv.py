@@ -1,4 +1,4 @@
-"""The UV map of the real Anny body: SPEC's pixel counts, and what the balanced atlas buys."""
+"""The UV map of the real Anny body: the reference pixel counts, and what the balanced atlas buys."""
 
 import numpy as np
 import pytest

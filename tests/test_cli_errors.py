@@ -1,0 +1,44 @@
+"""Every sub-command, given one bad value, answers with one line on stderr and exit code 2."""
+
+from pathlib import Path
+
+import pytest
+
+from scale_render.cli import main
+
+CLIP = str(Path(__file__).resolve().parents[1] / "scale_render" / "assets" / "motion" / "131_01.bvh")
+MISSING = "/nonexistent/nothing.bvh"
+
+
+def bad_calls(tmp: Path) -> dict[str, list[str]]:
+    not_json = tmp / "config.json"
+    not_json.write_text("{ not json")
+    empty = tmp / "empty"
+    empty.mkdir(exist_ok=True)
+    return {
+        "body-info": ["body-info", "--phenotype", "gender"],
+        "motion-info": ["motion-info", MISSING],
+        "preview": ["preview", "--motion", MISSING, "--out", str(tmp / "p.png")],
+        "synth": ["synth", "--outfit", "skirt", "--motion", MISSING, "--out", str(tmp / "synth")],
+        "show-data": ["show-data", str(empty), "--out", str(tmp / "s.png")],
+        "prepare": ["prepare", "--scans", str(empty), "--poses", MISSING, "--out", str(tmp / "prep")],
+        "train": ["train", "--data", str(empty), "--out", str(tmp / "run"), "--config", str(not_json)],
+        "train --init-from": ["train", "--data", str(empty), "--out", str(tmp / "run2"), "--init-from", "no_such_outfit"],
+        "eval": ["eval", "--run", str(empty), "--data", str(empty)],
+        "infer": ["infer", "--run", str(empty), "--motion", CLIP, "--out", str(tmp / "inf")],
+        "render": ["render", "--motion", MISSING, "--out", str(tmp / "r.mp4")],
+        "render --outfit": ["render", "--motion", CLIP, "--out", str(tmp / "r.mp4"), "--outfit", "no_such_outfit"],
+        "render-batch": ["render-batch", "--motions", str(tmp / "none"), "--out", str(tmp / "batch")],
+        "train-renderer": ["train-renderer", "--out", str(tmp / "renderer")],
+        "eval-renderer": ["eval-renderer", "--run", str(empty)],
+        "bench": ["bench", "scale", "--threads", "-3"],
+        "demo": ["demo", "--frames", "ten:twenty", "--out", str(tmp / "demo")],
+    }
+
+
+@pytest.mark.parametrize("name", list(bad_calls(Path("/tmp"))))
+def test_one_line_and_exit_2(name, tmp_path, capsys):
+    argv = bad_calls(tmp_path)[name]
+    assert main(argv) == 2, name
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("scale-render: error: "), err
