@@ -152,7 +152,15 @@ def cmd_train(args) -> int:
                                          "threads", "max_minutes", "init_from", "eval_data", "lr_schedule"))
     if args.color:
         overrides["model"] = {**overrides.get("model", {}), "color": args.color}
-    config = make_config(args.preset, overrides)
+    if args.resume:  # the run's config.json, not the preset: only what a resume may change is applied
+        from scale_render.train import config_from_dict
+        from smplpix.runs import resumed_settings
+
+        if args.preset:
+            print(f"train: --resume keeps the run's settings; --preset {args.preset} is not used", flush=True)
+        config = config_from_dict(resumed_settings(Path(args.out), {k: v for k, v in overrides.items() if k != "out"}))
+    else:
+        config = make_config(args.preset or "paper", overrides)
     summary = train(config, resume=args.resume)
     print(f"train: finished at step {summary.get('step')}; run in {config.out}")
     return 0
@@ -436,7 +444,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data", help="packed dataset folder (train/ is used)")
     p.add_argument("--out", required=True, help="run folder")
     p.add_argument("--config", help="JSON file of config values (see below)")
-    p.add_argument("--preset", default="paper", choices=list(PRESETS), help="starting values")
+    p.add_argument("--preset", choices=list(PRESETS), help="starting values (default: paper; not with --resume)")
     p.add_argument("--init-from", metavar="RUN_OR_OUTFIT",
                    help="warm start from a run folder or a shipped outfit's weights (same names and shapes)")
     p.add_argument("--eval-data", help="packed dataset whose test split is evaluated during training (eval_log.csv)")

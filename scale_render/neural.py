@@ -264,7 +264,7 @@ def make_pairs(config: PairConfig, split: str = "train", progress: bool = True) 
 def train_renderer_run(pair_config: PairConfig | None, out: str | Path, overrides: dict | None = None, resume: bool = False,
                        progress: bool = True, stop_after_steps: int | None = None) -> dict:
     """Make (or reuse) the run's training pairs, then train the renderer in ``out``."""
-    from smplpix.runs import atomic_write_text, load_config_dict
+    from smplpix.runs import atomic_write_text, resumed_settings
     from smplpix.train import ConfigError, renderer_config_from_dict, train_renderer
 
     out = Path(out)
@@ -280,7 +280,7 @@ def train_renderer_run(pair_config: PairConfig | None, out: str | Path, override
         make_pairs(pair_config, "train", progress).save(pairs_file)
     try:
         config = renderer_config_from_dict({**(overrides or {}), "pairs": str(pairs_file), "out": str(out)}) \
-            if not resume else renderer_config_from_dict(load_config_dict(out))
+            if not resume else renderer_config_from_dict(resumed_settings(out, overrides or {}))
     except (ConfigError, TypeError) as err:
         raise InputError("renderer config", str(err)) from None
     try:

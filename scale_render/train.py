@@ -24,8 +24,8 @@ from scale_render.model.config import ScaleModelConfig
 from scale_render.model.losses import LossWeights, scale_losses
 from scale_render.model.scale import BodyInputs, ScaleModel, body_inputs
 from smplpix.runs import (
-    LR_SCHEDULES, check_run_folder, init_weights, load_config_dict, load_weights, lr_factor, run_epochs,
-    shutdown_distributed, start_process, start_run,
+    LR_SCHEDULES, RESUMABLE_CHANGES, check_run_folder, init_weights, load_config_dict, load_weights, lr_factor,
+    resumed_settings, run_epochs, shutdown_distributed, start_process, start_run,
 )
 
 
@@ -95,8 +95,9 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.lr_schedule not in LR_SCHEDULES:
             raise InputError("train config", f"lr_schedule: expected one of {', '.join(LR_SCHEDULES)}, got '{self.lr_schedule}'")
-        if not 0 <= self.warmup < 1:
-            raise InputError("train config", f"warmup: expected a fraction in [0, 1), got {self.warmup}")
+        from smplpix.runs.config import check_loop_values
+
+        check_loop_values(self, "train config")
 
     def weights(self, epoch: int) -> LossWeights:
         late = epoch >= self.normal_color_from
@@ -140,14 +141,10 @@ def make_config(preset: str = "paper", overrides: dict | None = None) -> TrainCo
 
 
 def config_from_dict(values: dict) -> TrainConfig:
-    """Build a TrainConfig from plain values, naming any unknown key."""
-    known = {f.name for f in dataclasses.fields(TrainConfig)}
-    model_known = {f.name for f in dataclasses.fields(ScaleModelConfig)}
-    unknown = [k for k in values if k not in known] + [f"model.{k}" for k in values.get("model", {}) if k not in model_known]
-    if unknown:
-        raise InputError("train config", f"unknown setting(s): {', '.join(unknown)}")
-    model = ScaleModelConfig(**values.get("model", {}))
-    return TrainConfig(**{**{k: v for k, v in values.items() if k != "model"}, "model": model})
+    """Build a TrainConfig from plain values, naming any unknown key or wrongly typed value."""
+    from smplpix.runs.config import from_dict
+
+    return from_dict(TrainConfig, values, "train config")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -252,8 +249,8 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, stop
     dist_info = start_process(config.device, config.threads)
     out = Path(config.out)
     check_run_folder(out, resume)
-    if resume and not config.data:
-        config = config_from_dict(load_config_dict(out))
+    if resume:  # the run's own settings, with what a resume may change taken from ``config``
+        config = config_from_dict(resumed_settings(out, {k: getattr(config, k) for k in RESUMABLE_CHANGES}))
     if config.batch_size % (dist_info.world_size * config.micro_batches):
         raise InputError("--batch-size", f"{config.batch_size} is not divisible by processes × micro-batches "
                                          f"({dist_info.world_size} × {config.micro_batches})")

@@ -7,7 +7,6 @@ the loss terms and ``torchrun`` data parallelism (the global batch is split over
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -16,8 +15,8 @@ import torch
 from smplpix.losses import ImageLoss, ImageLossWeights
 from smplpix.pairs import ImagePairs
 from smplpix.runs import (
-    LR_SCHEDULES, RunError, check_run_folder, init_weights, load_config_dict, load_weights, lr_factor, run_epochs,
-    shutdown_distributed, start_process, start_run,
+    LR_SCHEDULES, RESUMABLE_CHANGES, RunError, check_run_folder, init_weights, load_config_dict, load_weights,
+    lr_factor, resumed_settings, run_epochs, shutdown_distributed, start_process, start_run,
 )
 from smplpix.unet import RendererConfig, RendererUNet
 
@@ -68,22 +67,25 @@ class RendererTrainConfig:
     def __post_init__(self) -> None:
         if self.lr_schedule not in LR_SCHEDULES:
             raise ConfigError(f"lr_schedule: expected one of {', '.join(LR_SCHEDULES)}, got '{self.lr_schedule}'")
+        from smplpix.runs.config import check_loop_values
+
+        try:
+            check_loop_values(self, "renderer config")
+        except RunError as err:
+            raise ConfigError(str(err)) from None
         if self.crop < 0 or self.crop % 16:
             raise ConfigError(f"crop: expected 0 or a positive multiple of 16 (the network halves it 4 times), got {self.crop}")
 
 
 def renderer_config_from_dict(values: dict) -> RendererTrainConfig:
-    """Build the config from plain values (nested dicts for ``network`` and ``loss``), naming unknown keys."""
-    nested = {"network": RendererConfig, "loss": ImageLossWeights}
-    known = {f.name for f in dataclasses.fields(RendererTrainConfig)}
-    unknown = [k for k in values if k not in known]
-    for key, cls in nested.items():
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown += [f"{key}.{k}" for k in values.get(key, {}) if k not in names]
-    if unknown:
-        raise ConfigError(f"unknown renderer setting(s): {', '.join(unknown)}")
-    parts = {key: cls(**values.get(key, {})) for key, cls in nested.items()}
-    return RendererTrainConfig(**{**{k: v for k, v in values.items() if k not in nested}, **parts})
+    """Build the config from plain values (nested dicts for ``network`` and ``loss``), naming
+    unknown keys and wrongly typed values."""
+    from smplpix.runs.config import from_dict
+
+    try:
+        return from_dict(RendererTrainConfig, values, "renderer config")
+    except RunError as err:
+        raise ConfigError(str(err)) from None
 
 
 def train_renderer(config: RendererTrainConfig, resume: bool = False, progress: bool = True,
@@ -92,8 +94,9 @@ def train_renderer(config: RendererTrainConfig, resume: bool = False, progress: 
     dist_info = start_process(config.device, config.threads)
     out = Path(config.out)
     check_run_folder(out, resume)
-    if resume:
-        config = renderer_config_from_dict(load_config_dict(out))
+    if resume:  # the run's own settings, with what a resume may change taken from ``config``
+        config = renderer_config_from_dict(resumed_settings(out, {k: getattr(config, k) for k in RESUMABLE_CHANGES
+                                                                  if hasattr(config, k)}))
     if config.batch_size % (dist_info.world_size * config.micro_batches):
         raise ConfigError(f"batch_size {config.batch_size} is not divisible by processes × micro-batches "
                           f"({dist_info.world_size} × {config.micro_batches})")

@@ -57,13 +57,26 @@ def save_checkpoint(path: Path, model: torch.nn.Module, optimizer: torch.optim.O
 
 def load_checkpoint(path: Path, model: torch.nn.Module, optimizer: torch.optim.Optimizer | None = None,
                     map_location: str = "cpu") -> dict:
-    """Load what :func:`save_checkpoint` wrote; returns the metadata."""
+    """Load what :func:`save_checkpoint` wrote; returns the metadata. A file that is missing,
+    truncated, not safetensors, or whose tensors do not fit ``model`` raises :class:`RunError`."""
+    from safetensors import SafetensorError
+
     path = Path(path)
-    tensors = load_file(str(path), device=map_location)
-    info = json.loads(path.with_suffix(".json").read_text())
-    model.load_state_dict({k[len("model."):]: v for k, v in tensors.items() if k.startswith("model.")})
+    try:
+        tensors = load_file(str(path), device=map_location)
+        info = json.loads(path.with_suffix(".json").read_text())
+    except (SafetensorError, OSError, ValueError) as err:  # ValueError: JSONDecodeError and bad headers
+        raise RunError(f"{path}: cannot read this checkpoint ({str(err).splitlines()[0][:200]})") from None
+    try:
+        model.load_state_dict({k[len("model."):]: v for k, v in tensors.items() if k.startswith("model.")})
+    except RuntimeError as err:
+        first = next((line.strip() for line in str(err).splitlines()[1:] if line.strip()), str(err))[:200]
+        raise RunError(f"{path}: these weights do not fit the model its config describes ({first})") from None
     if optimizer is not None and "optimizer" in info:
-        restore_optimizer(optimizer, tensors, info["optimizer"])
+        try:
+            restore_optimizer(optimizer, tensors, info["optimizer"])
+        except (KeyError, ValueError, RuntimeError) as err:
+            raise RunError(f"{path}: its optimizer state does not fit this model ({err})") from None
     return info
 
 

@@ -50,5 +50,40 @@ def save_config(run: Path, config: Any) -> None:
 
 
 def load_config_dict(run: Path) -> dict:
-    """The ``config.json`` of a run as a dict (``FileNotFoundError`` when missing)."""
-    return json.loads((Path(run) / "config.json").read_text())
+    """The ``config.json`` of a run as a dict (``FileNotFoundError`` when missing; a file that is
+    not a JSON object raises :class:`~smplpix.errors.RunError`)."""
+    from smplpix.errors import RunError
+
+    path = Path(run) / "config.json"
+    try:
+        values = json.loads(path.read_text())
+    except json.JSONDecodeError as err:
+        raise RunError(f"{path}: not valid JSON ({err})") from None
+    if not isinstance(values, dict):
+        raise RunError(f"{path}: expected a JSON object of settings, got {type(values).__name__}")
+    return values
+
+
+RESUMABLE_CHANGES = ("epochs", "max_minutes", "threads", "checkpoint_minutes", "device", "eval_minutes")
+"""Settings a resumed run may change (a longer run, another budget, other threads); every other
+setting is the run's own, from its ``config.json``."""
+
+
+def resumed_settings(run: Path, given: dict) -> dict:
+    """The saved settings of ``run`` with the ``given`` ones applied where a resume may change
+    them (:data:`RESUMABLE_CHANGES`, each change printed); a given value that contradicts another
+    saved setting raises :class:`~smplpix.errors.RunError` naming the field."""
+    from smplpix.errors import RunError
+
+    if not (Path(run) / "config.json").exists():
+        raise RunError(f"{run}: no run to resume here (no config.json)")
+    saved = load_config_dict(run)
+    for key, value in given.items():
+        if key in RESUMABLE_CHANGES:
+            if saved.get(key) != value:
+                print(f"resume: {key} {saved.get(key)!r} → {value!r}", flush=True)
+                saved[key] = value
+        elif key in saved and saved[key] != value and not isinstance(value, dict):
+            raise RunError(f"{Path(run) / 'config.json'}: {key} is {saved[key]!r}, the command asks for {value!r}; "
+                           f"a resumed run keeps its settings (it may change: {', '.join(RESUMABLE_CHANGES)})")
+    return saved

@@ -100,3 +100,38 @@ def test_cosine_schedule_warms_up_then_decays_to_zero():
     assert f(0.05) == pytest.approx(0.5) and f(0.1) == pytest.approx(1.0)
     assert f(0.55) == pytest.approx(0.5) and f(1.0) == pytest.approx(0.0, abs=1e-9)
     assert lr_factor("constant", 0.1)(0.05) == pytest.approx(0.5) and lr_factor("constant", 0.1)(0.9) == 1.0
+
+
+def test_resume_takes_the_runs_own_settings_and_refuses_contradictions(fake_data, tmp_path, capsys):
+    from scale_render.cli import main
+
+    run = tmp_path / "r"
+    config = make_config("tiny", {"data": str(fake_data), "out": str(run), "epochs": 3, "batch_size": 2})
+    train(config, progress=False, stop_after_steps=2)
+    assert main(["train", "--resume", "--out", str(run), "--lr", "0.1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "lr is 0.0003" in err[0] and "0.1" in err[0]
+    assert main(["train", "--resume", "--out", str(run), "--threads", "1"]) == 0  # no preset, no --data: its own
+    rows = CSVLog(run / "log.csv").rows()
+    assert int(rows[-1]["step"]) == 3 * (len(list((fake_data / "train").glob("*.npz"))) // 2)
+    import json
+
+    assert json.loads((run / "model.json").read_text())["config"]["epochs"] == 3
+
+
+def test_a_truncated_checkpoint_is_one_line(fake_data, tmp_path, capsys):
+    from scale_render.cli import main
+
+    run = tmp_path / "r"
+    train(make_config("tiny", {"data": str(fake_data), "out": str(run), "epochs": 2, "batch_size": 2}), progress=False,
+          stop_after_steps=1)
+    checkpoint = run / "checkpoint.safetensors"
+    checkpoint.write_bytes(checkpoint.read_bytes()[:100])
+    assert main(["train", "--resume", "--out", str(run)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    errors = [line for line in err if line.startswith("scale-render: error:")]  # (after the loading bar)
+    assert len(errors) == 1 and "checkpoint.safetensors: cannot read this checkpoint" in errors[0], err
+    assert "Traceback" not in "\n".join(err)
+    (run / "config.json").write_text("{ not json")
+    assert main(["eval", "--run", str(run), "--data", str(fake_data)]) == 2
+    assert "not valid JSON" in capsys.readouterr().err

@@ -1,0 +1,83 @@
+"""One strict ``from_dict`` for every config dataclass of the project (nested ones included).
+
+Configs are plain dataclasses (saved as ``config.json`` beside each run, shown by ``--help``);
+this turns JSON-like values back into them, naming any unknown key and any value of the wrong
+type (``epochs: expected an integer, got 'ten'``) in a :class:`~smplpix.errors.RunError`, so a
+corrupt or hand-edited ``config.json`` is one clear line rather than a traceback. argparse stays
+the command line's parser: it starts in milliseconds and the configs' fields are few.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import typing
+from typing import Any, TypeVar
+
+from smplpix.errors import RunError
+
+T = TypeVar("T")
+_NAMES = {int: "an integer", float: "a number", bool: "true or false", str: "a string"}
+
+
+def _check(value: Any, kind: Any, name: str, where: str) -> Any:
+    origin = typing.get_origin(kind)
+    if origin is typing.Union or str(origin) == "<class 'types.UnionType'>":
+        options = typing.get_args(kind)
+        if value is None and type(None) in options:
+            return None
+        kind = next(k for k in options if k is not type(None))
+        origin = typing.get_origin(kind)
+    if origin in (list, tuple):
+        if not isinstance(value, (list, tuple)):
+            raise RunError(f"{where}: {name}: expected a list, got {value!r}")
+        inner = typing.get_args(kind)[0] if typing.get_args(kind) else Any
+        return type(value)(_check(v, inner, f"{name}[{i}]", where) for i, v in enumerate(value)) if inner is not Any \
+            else value
+    if kind is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise RunError(f"{where}: {name}: expected a finite number, got {value!r}")
+        return float(value)
+    if kind in (int, bool, str) and (not isinstance(value, kind) or (kind is int and isinstance(value, bool))):
+        raise RunError(f"{where}: {name}: expected {_NAMES[kind]}, got {value!r}")
+    return value
+
+
+def from_dict(cls: type[T], values: Any, where: str = "config", prefix: str = "") -> T:
+    """A ``cls`` dataclass from plain values: nested dataclasses from nested dicts, unknown keys
+    and wrongly typed values refused in one :class:`RunError` naming ``where`` and the field."""
+    if not isinstance(values, dict):
+        raise RunError(f"{where}: {prefix.rstrip('.') or 'config'}: expected an object of settings, got {values!r}")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = [f"{prefix}{k}" for k in values if k not in fields]
+    if unknown:
+        raise RunError(f"{where}: unknown setting(s): {', '.join(unknown)}")
+    hints = typing.get_type_hints(cls)
+    parsed = {}
+    for key, value in values.items():
+        kind = hints[key]
+        if dataclasses.is_dataclass(kind):
+            parsed[key] = from_dict(kind, value, where, f"{prefix}{key}.")
+        else:
+            parsed[key] = _check(value, kind, f"{prefix}{key}", where)
+    return cls(**parsed)
+
+
+_LOOP_LIMITS = {"epochs": (1, None), "batch_size": (1, None), "micro_batches": (1, None), "threads": (0, 4096),
+                "max_minutes": (0, None), "checkpoint_minutes": (0, None)}
+
+
+def check_loop_values(config: Any, where: str) -> None:
+    """The training-loop settings both trainers share, in range (a zero batch size, a negative
+    budget, a non-positive learning rate or a warm-up outside [0, 1) is refused naming the field)."""
+    for name, (low, high) in _LOOP_LIMITS.items():
+        value = getattr(config, name, None)
+        if value is not None and (value < low or (high is not None and value > high)):
+            bound = f"at least {low}" if high is None else f"{low} to {high}"
+            raise RunError(f"{where}: {name}: expected {bound}, got {value}")
+    lr = getattr(config, "lr", None)
+    if lr is not None and not (isinstance(lr, (int, float)) and math.isfinite(lr) and lr > 0):
+        raise RunError(f"{where}: lr: expected a positive learning rate, got {lr}")
+    warmup = getattr(config, "warmup", None)
+    if warmup is not None and not 0 <= warmup < 1:
+        raise RunError(f"{where}: warmup: expected a fraction in [0, 1), got {warmup}")
