@@ -118,8 +118,10 @@ def jittered_grid(points_per_patch: int, generator: torch.Generator) -> torch.Te
 PRESETS: dict[str, dict] = {
     "paper": {},
     # What this 2-core CPU trains in hours: a narrower decoder and UNet, fewer ground-truth points.
+    # The colour as a UV texture: held-out colour L1 0.054 against the paper's head's 0.141 at
+    # equal time (docs/learning_curves.md).
     "cpu": {"epochs": 4, "batch_size": 8, "normal_color_from": 1, "gt_points": 8192,
-            "model": {"mlp_width": 128, "unet_width": 16}},
+            "model": {"mlp_width": 128, "unet_width": 16, "color": "texture"}},
     # Seconds: for tests and smoke runs.
     "tiny": {"epochs": 2, "batch_size": 4, "normal_color_from": 1, "gt_points": 2048, "checkpoint_minutes": 0.0,
              "model": {"uv_res": 16, "patch_points": 4, "mlp_width": 32, "unet_width": 8, "color_texels": 2}},
