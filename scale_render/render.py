@@ -25,6 +25,7 @@ import torch
 
 from scale_render.assets import ASSETS
 from scale_render.errors import InputError
+from smplpix.errors import UserError
 
 MODES = ("neural", "points", "normals", "patches", "mesh", "body")
 MODELS = ASSETS / "models"
@@ -362,6 +363,17 @@ def render_motion(config: RenderConfig, progress: bool = True, body=None, keep: 
 
 
 
+def finished_video(path: Path) -> bool:
+    """Whether ``path`` holds a video a render finished: an MP4 (its ``ftyp`` box first). The
+    writer renames only complete files into place; an empty or foreign file there is redone."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(12)
+    except OSError:
+        return False
+    return len(head) >= 8 and head[4:8] == b"ftyp"
+
+
 def render_batch(motions_dir: str | Path, out_dir: str | Path, base: RenderConfig, progress: bool = True) -> dict:
     """Render every motion file of a folder to ``out_dir/<name>.mp4``, skipping finished ones.
 
@@ -383,14 +395,15 @@ def render_batch(motions_dir: str | Path, out_dir: str | Path, base: RenderConfi
     done, skipped, failed = [], [], []
     for path in mine:
         target = out_dir / f"{path.stem}.mp4"
-        if target.exists():
+        if finished_video(target):
             skipped.append(path.name)
             continue
         config = dataclasses.replace(base, motion=str(path), out=str(target), frames_dir=None)
         try:
             render_motion(config, progress=progress, body=body)
-        except InputError as err:  # one bad file does not stop the batch
-            print(f"render-batch: skipped {path.name}: {err}", flush=True)
+        except Exception as err:  # one bad file, whatever is wrong with it, does not stop the batch
+            reason = str(err) if isinstance(err, UserError) else f"{type(err).__name__}: {err}"
+            print(f"render-batch: failed {path.name}: {reason}", flush=True)
             failed.append(path.name)
             continue
         done.append(path.name)

@@ -72,3 +72,17 @@ def test_a_dataset_finds_the_scale_model_of_its_outfit(tmp_path):
     (tmp_path / "meta.json").write_text(json.dumps({"outfit": "tuxedo"}))
     with pytest.raises(InputError, match="tuxedo"):
         matching_scale_run(config, str(tmp_path))
+
+
+def test_native_sizes_keep_the_splat_density_of_256():
+    import math
+
+    from scale_render.neural import input_point_size, native_density
+
+    assert native_density(256) == 1.0 and native_density(128) == 1.0 and native_density(512) == 4.0
+    for size in (256, 384, 512, 1024):
+        density = native_density(size)
+        # points per pixel² and the splat width in pixels are those of 256² at any size
+        assert math.isclose(input_point_size(size, density), 1.0)
+        assert math.isclose(density / (size / 256) ** 2, 1.0)
+    assert input_point_size(512) == 2.0  # the model's own points at 512²: twice as wide

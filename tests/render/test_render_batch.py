@@ -54,3 +54,25 @@ def test_two_torchrun_ranks_share_the_files(tmp_path):
     assert result.returncode == 0, result.stderr[-2000:]
     assert sorted(v.stem for v in (tmp_path / "videos").glob("*.mp4")) == ["piece_0", "piece_1", "piece_2"]
     assert "rank 0 of 2): rendered 2" in result.stdout and "rank 1 of 2): rendered 1" in result.stdout
+
+
+def test_a_bad_file_does_not_stop_the_batch_and_empty_outputs_are_redone(tmp_path, capsys, monkeypatch):
+    import scale_render.render as render
+
+    clips = short_clips(tmp_path / "motions", 3)
+    (tmp_path / "videos").mkdir()
+    (tmp_path / "videos" / "piece_2.mp4").write_bytes(b"")  # a 0-byte leftover is not a finished video
+    real = render.render_motion
+
+    def flaky(config, **kwargs):  # an unexpected failure on the first file only
+        if Path(config.motion).name == clips[0].name:
+            raise OSError(5, "Input/output error")
+        return real(config, **kwargs)
+
+    monkeypatch.setattr(render, "render_motion", flaky)
+    assert main(["render-batch", "--motions", str(tmp_path / "motions"), "--out", str(tmp_path / "videos"),
+                 *OPTIONS]) == 1
+    out = capsys.readouterr().out
+    assert "failed piece_0.npz: OSError" in out and "rendered 2" in out
+    assert render.finished_video(tmp_path / "videos" / "piece_2.mp4")
+    assert not (tmp_path / "videos" / "piece_0.mp4").exists()
