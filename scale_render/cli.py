@@ -561,12 +561,26 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _terminate_like_interrupt() -> None:
+    """SIGTERM (``timeout``, ``kill``, schedulers) unwinds like Ctrl-C, so the same clean-up runs:
+    no partial video, checkpoint or temporary file is left behind."""
+    import signal
+    import threading
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, interrupt)
+
+
 def main(argv: list[str] | None = None) -> int:
     from smplpix.errors import UserError
     from smplpix.runs import keep_freed_memory
 
     args = build_parser().parse_args(argv)
     keep_freed_memory()  # every command allocates large activations: keep freed memory mapped
+    _terminate_like_interrupt()
     try:
         return args.func(args)
     except UserError as err:  # anything the user can cause: one line, exit 2

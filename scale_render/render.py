@@ -79,14 +79,23 @@ class RenderConfig:
         for mode in self.modes:
             if mode not in MODES:
                 raise InputError("--mode", f"expected one of {', '.join(MODES)}, got '{mode}'")
-        if self.size < 64 or self.size % 16:
-            raise InputError("--size", f"expected a multiple of 16 of at least 64, got {self.size}")
+        if not MIN_SIZE <= self.size <= MAX_SIZE or self.size % 16:
+            raise InputError("--size", f"expected a multiple of 16 from {MIN_SIZE} to {MAX_SIZE}, got {self.size}")
+        if self.neural_size and (not MIN_SIZE <= self.neural_size <= self.size or self.neural_size % 16):
+            raise InputError("--neural-size", f"expected 0 or a multiple of 16 from {MIN_SIZE} to --size, "
+                                              f"got {self.neural_size}")
         if self.out is None and self.frames_dir is None:
             raise InputError("--out", "give an output video (or --frames-dir for PNG frames)")
         if self.out is not None and Path(self.out).suffix.lower() != ".mp4":
             raise InputError("--out", f"expected a .mp4 file name, got '{self.out}'")
-        if self.fps <= 0 or self.turntable < 0:
-            raise InputError("--fps/--turntable", "expected positive numbers")
+        for flag, value, low, high in (("--fps", self.fps, 1e-3, 240.0), ("--turntable", self.turntable, 0.0, 1e6),
+                                       ("--elevation", self.elevation, -89.0, 89.0)):
+            if not (math.isfinite(value) and low <= value <= high):  # NaN fails every comparison
+                raise InputError(flag, f"expected a number from {low:g} to {high:g}, got {value}")
+
+
+MIN_SIZE, MAX_SIZE = 64, 4096
+"""Image sides ``render`` accepts (4096²: a 48 MB frame; beyond that a typo, not a wish)."""
 
 
 def scale_run_for(outfit: str | None, scale_run: str | None) -> Path:

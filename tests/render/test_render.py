@@ -128,3 +128,25 @@ def test_mesh_mode_without_open3d_says_what_to_install(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "scale-render[mesh]" in err[0]
     assert list(tmp_path.iterdir()) == []
+
+
+def test_sigterm_during_a_render_leaves_nothing(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from tests.clips import clip_path
+
+    out = tmp_path / "v.mp4"
+    process = subprocess.Popen([sys.executable, "-m", "scale_render", "render", "--motion", str(clip_path("131_01.bvh")),
+                                "--out", str(out), "--mode", "points", "--size", "64", "--raster", "cpu"],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not list(tmp_path.glob(".*partial*")) and process.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert process.poll() is None, "the render ended before it could be interrupted"
+    process.send_signal(signal.SIGTERM)
+    _, err = process.communicate(timeout=60)
+    assert process.returncode == 130 and "interrupted" in err and "Traceback" not in err
+    assert not out.exists() and not list(tmp_path.iterdir())
