@@ -57,8 +57,33 @@ def open_npz(path: str | Path) -> "np.lib.npyio.NpzFile":
     return data
 
 
+MAX_ARRAY_BYTES = 1 << 30
+"""The largest array a motion or parameter file may declare (1 GiB: hours of 30 fps poses)."""
+
+
+def declared_bytes(data: Any, key: str) -> int | None:
+    """The size an ``.npz`` member's header declares, read before anything is allocated
+    (None when it cannot be told: not an NpzFile, or no such member)."""
+    archive = getattr(data, "zip", None)
+    if archive is None or f"{key}.npy" not in archive.namelist():
+        return None
+    with archive.open(f"{key}.npy") as member:
+        version = np.lib.format.read_magic(member)
+        reader = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+        shape, _, dtype = reader(member)
+    return int(np.prod(shape, dtype=np.float64)) * dtype.itemsize
+
+
 def get_array(data: Mapping[str, Any], key: str, path: str) -> np.ndarray:
-    """``data[key]`` as an ndarray; InputError when it cannot be read (object arrays, corrupt members)."""
+    """``data[key]`` as an ndarray; InputError when it cannot be read (object arrays, corrupt
+    members) or declares more than :data:`MAX_ARRAY_BYTES`."""
+    try:
+        size = declared_bytes(data, key)
+    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:
+        raise InputError(path, f"key {key!r}: unreadable array header ({exc})") from None
+    if size is not None and size > MAX_ARRAY_BYTES:
+        raise InputError(path, f"key {key!r}: declares {size / 2**30:.1f} GiB, more than any motion needs "
+                               f"({MAX_ARRAY_BYTES >> 30} GiB at most)")
     try:
         value = data[key]
     except KeyError:

@@ -169,3 +169,24 @@ def test_describe_motion_lists_mapped_and_unmapped():
     assert "  LeftShoulder -> left_collar" in lines and "  LeftArm -> left_shoulder" in lines
     unmapped = next(line for line in lines if line.startswith("unmapped joints"))
     assert "Neck1" in unmapped and "LHipJoint" in unmapped
+
+
+def test_an_npz_declaring_an_enormous_array_is_refused_before_allocating(tmp_path):
+    import io
+    import zipfile
+
+    import numpy as np
+
+    from scale_render.errors import InputError
+    from scale_render.motion import load_motion
+
+    path = tmp_path / "huge.npz"
+    with zipfile.ZipFile(path, "w") as archive:
+        header = io.BytesIO()
+        np.lib.format.write_array_header_1_0(header, {"descr": "<f4", "fortran_order": False, "shape": (10**9, 72)})
+        archive.writestr("poses.npy", header.getvalue() + b"\0" * 64)
+        small = io.BytesIO()
+        np.save(small, np.zeros((3,), np.float32))
+        archive.writestr("trans.npy", small.getvalue())
+    with pytest.raises(InputError, match="declares 268.2 GiB"):
+        load_motion(path)
