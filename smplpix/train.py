@@ -137,7 +137,10 @@ def train_renderer(config: RendererTrainConfig, resume: bool = False, progress: 
 def load_renderer(run: str | Path, device: str = "cpu") -> tuple[RendererUNet, RendererTrainConfig]:
     """The network of a renderer run (final weights, else the last checkpoint), in eval mode."""
     run = Path(run)
-    config = renderer_config_from_dict(load_config_dict(run))
+    try:
+        config = renderer_config_from_dict(load_config_dict(run))
+    except FileNotFoundError:
+        raise RunError(f"{run}: not a renderer run (no config.json)") from None
     model = RendererUNet(config.network)
     load_weights(run, model, device)
     return model.to(device).eval(), config

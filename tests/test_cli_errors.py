@@ -42,3 +42,26 @@ def test_one_line_and_exit_2(name, tmp_path, capsys):
     assert main(argv) == 2, name
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("scale-render: error: "), err
+
+
+def test_corrupt_shipped_style_models_are_one_line(tmp_path, capsys):
+    """A copy of a shipped model with truncated weights, or a config of the wrong types."""
+    import shutil
+
+    from scale_render.assets import ASSETS
+
+    clip = CLIP
+    broken = tmp_path / "blazerlong"
+    shutil.copytree(ASSETS / "models" / "blazerlong", broken)
+    weights = broken / "model.safetensors"
+    weights.write_bytes(weights.read_bytes()[:1000])
+    renderer = tmp_path / "renderer"
+    shutil.copytree(ASSETS / "models" / "renderer", renderer)
+    (renderer / "config.json").write_text('{"network": {"width": "sixteen"}}')
+    for argv in (["render", "--motion", clip, "--out", str(tmp_path / "a.mp4"), "--scale-run", str(broken),
+                  "--mode", "points"],
+                 ["render", "--motion", clip, "--out", str(tmp_path / "b.mp4"), "--renderer-run", str(renderer)],
+                 ["eval-renderer", "--run", str(renderer)]):
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("scale-render: error: "), err
