@@ -27,6 +27,25 @@ class InputError(UserError):
         super().__init__(f"{self.source}: {problem}" if self.source else problem)
 
 
+def check_output(path: str | Path, flag: str, folder: bool = False) -> None:
+    """Refuse, before any work, an output the user named that cannot be written: a file path
+    that is a directory (or a folder path that is a file), or a place without write permission."""
+    import os
+
+    path = Path(path)
+    if folder and path.exists() and not path.is_dir():
+        raise InputError(flag, f"{path} is a file, expected a folder")
+    if not folder and path.is_dir():
+        raise InputError(flag, f"{path} is a directory, expected a file name")
+    parent = path if folder and path.is_dir() else path.parent
+    while not parent.exists() and parent != parent.parent:  # the first existing folder decides
+        parent = parent.parent
+    if not parent.is_dir():
+        raise InputError(flag, f"{parent} is a file, so {path} cannot be made")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise InputError(flag, f"{parent} is not writable")
+
+
 def read_user_bytes(path: str | Path, expected: str) -> bytes:
     """The bytes of a file the user named, or an :class:`InputError` that says what went wrong.
 

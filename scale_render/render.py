@@ -24,7 +24,7 @@ import numpy as np
 import torch
 
 from scale_render.assets import ASSETS
-from scale_render.errors import InputError
+from scale_render.errors import InputError, check_output
 from smplpix.errors import UserError
 
 MODES = ("neural", "points", "normals", "patches", "mesh", "body")
@@ -323,6 +323,10 @@ def render_motion(config: RenderConfig, progress: bool = True, body=None, keep: 
     from smplpix.raster_select import make_rasteriser
     from smplpix.runs import save_image
 
+    if config.out:
+        check_output(config.out, "--out")
+    if config.frames_dir:
+        check_output(config.frames_dir, "--frames-dir", folder=True)
     body = body or load_body("anny")
     motion = load_motion(config.motion, fps=config.fps)
     start, stop = config.frames or (0, motion.num_frames)

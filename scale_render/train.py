@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from scale_render.errors import InputError
+from scale_render.errors import InputError, check_output
 from scale_render.model.config import ScaleModelConfig
 from scale_render.model.losses import LossWeights, scale_losses
 from scale_render.model.scale import BodyInputs, ScaleModel, body_inputs
@@ -250,6 +250,7 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, stop
 
     dist_info = start_process(config.device, config.threads)
     out = Path(config.out)
+    check_output(out, "--out", folder=True)
     check_run_folder(out, resume)
     if resume:  # the run's own settings, with what a resume may change taken from ``config``
         config = config_from_dict(resumed_settings(out, {k: getattr(config, k) for k in RESUMABLE_CHANGES}))
