@@ -47,11 +47,14 @@ STRETCH = {"model": {"color": "texture"}, "lr_schedule": "cosine", "warmup": 0.1
 
 
 def train_command(outfit: str, data: Path, run: Path, minutes: float, config: Path) -> list[str]:
-    command = [*CLI, "train", "--preset", PRESET, "--config", str(config), "--data", str(data), "--out", str(run),
-               "--eval-data", str(data), "--max-minutes", str(minutes)]
-    if (run / "checkpoint.safetensors").exists():
-        return command + ["--resume"]
-    return command + ["--init-from", outfit]
+    """The stretch's command (warm-started from the shipped model)."""
+    return [*CLI, "train", "--preset", PRESET, "--config", str(config), "--data", str(data), "--out", str(run),
+            "--eval-data", str(data), "--max-minutes", str(minutes), "--init-from", outfit]
+
+
+def resume_command(run: Path) -> list[str]:
+    """Continue an interrupted stretch (on its own config.json)."""
+    return [*CLI, "train", "--resume", "--out", str(run)]
 
 
 def training_minutes(run: Path) -> tuple[float, int]:
@@ -165,7 +168,7 @@ def main() -> None:
     config = args.work / "stretch" / "settings.json"
     config.parent.mkdir(parents=True, exist_ok=True)
     config.write_text(json.dumps(settings, indent=2))
-    commands, running = {}, []
+    running = []
     for outfit in outfits:
         data = args.work / "data" / outfit
         if not (data / "meta.json").exists():
@@ -173,10 +176,11 @@ def main() -> None:
         run = args.work / "stretch" / outfit
         if (run / "model.safetensors").exists():
             continue
-        commands[outfit] = train_command(outfit, data, run, args.minutes, config)
-        print(" ".join(commands[outfit]), flush=True)
+        command = resume_command(run) if (run / "checkpoint.safetensors").exists() else \
+            train_command(outfit, data, run, args.minutes, config)
+        print(" ".join(command), flush=True)
         log = open(args.work / "stretch" / f"{outfit}.log", "a")
-        running.append(subprocess.Popen(commands[outfit], cwd=REPO, stdout=log, stderr=subprocess.STDOUT))
+        running.append(subprocess.Popen(command, cwd=REPO, stdout=log, stderr=subprocess.STDOUT))
         if len(running) >= args.jobs:
             running.pop(0).wait()
     for process in running:
@@ -194,8 +198,7 @@ def main() -> None:
               f"normal {old['normal_diff_1e1']:.3f} → {new['normal_diff_1e1']:.3f}, colour {old['color_l1']:.4f} → "
               f"{new['color_l1']:.4f}: {'beats' if verdict else 'does not beat'} the shipped model", flush=True)
         if args.ship and verdict:
-            ship(outfit, run, commands.get(outfit, train_command(outfit, args.work / "data" / outfit, run,
-                                                                  args.minutes, config)))
+            ship(outfit, run, train_command(outfit, args.work / "data" / outfit, run, args.minutes, config))
             print(f"shipped {MODELS / outfit}", flush=True)
     if args.renderer_minutes:
         renderer_stage(args, outfits)
