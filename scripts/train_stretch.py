@@ -78,10 +78,11 @@ def ship(outfit: str, run: Path, command: list[str]) -> None:
     target = MODELS / outfit
     history_path = target / "training.json"
     history = json.loads(history_path.read_text()) if history_path.exists() else {
-        "stretches": [{"what": "scripts/train_shipped.py --epochs 4 (the first shipped model)", "minutes": None}]}
+        "stretches": [{"what": "scripts/train_shipped.py --epochs 4 (the first shipped model)", "epochs": 4}]}
     minutes, steps = training_minutes(run)
-    history["stretches"].append({"what": " ".join(command).replace(str(REPO) + "/", ""), "minutes": round(minutes, 1),
-                                 "steps": steps})
+    settings = json.loads(Path(command[command.index("--config") + 1]).read_text())
+    history["stretches"].append({"what": " ".join(command[1:]).replace(str(REPO) + "/", ""), "settings": settings,
+                                 "minutes": round(minutes, 1), "steps": steps})
     tensors = {k: v.half() if v.is_floating_point() else v for k, v in load_file(str(run / "model.safetensors")).items()}
     atomic_write(target / "model.safetensors", lambda tmp: save_file(tensors, str(tmp), metadata={"format": "scale-render"}))
     for name in ("model.json", "config.json", "eval_test.json"):
