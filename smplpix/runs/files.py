@@ -10,6 +10,10 @@ from pathlib import Path
 from typing import Any
 
 
+_UMASK = os.umask(0o022)
+os.umask(_UMASK)
+
+
 def atomic_write(path: str | Path, write) -> None:
     """Call ``write(tmp)`` on a fresh temporary path beside ``path``, flush it to disk, then rename
     it into place: ``path`` never holds a half-written file, and a crash leaves no stray temporary.
@@ -24,6 +28,7 @@ def atomic_write(path: str | Path, write) -> None:
         write(tmp)
         with open(tmp, "rb+") as f:
             os.fsync(f.fileno())
+        os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; the file gets the mode any new file would
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)

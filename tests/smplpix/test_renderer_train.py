@@ -109,3 +109,18 @@ def test_crops_cut_the_same_window_from_input_and_target():
     assert len({tuple(w.flatten().tolist()) for w in windows}) >= 2
     with pytest.raises(Exception, match="crop"):
         RendererTrainConfig(crop=40)
+
+
+def test_atomic_writes_leave_no_temporary_and_the_usual_mode(tmp_path):
+    import os
+    import stat
+
+    from smplpix.runs import atomic_write, atomic_write_text
+
+    atomic_write_text(tmp_path / "a.json", "{}")
+    umask = os.umask(0)
+    os.umask(umask)
+    assert stat.S_IMODE((tmp_path / "a.json").stat().st_mode) == 0o666 & ~umask
+    with pytest.raises(RuntimeError):
+        atomic_write(tmp_path / "b.bin", lambda tmp: (tmp.write_bytes(b"half"), (_ for _ in ()).throw(RuntimeError())))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.json"]
