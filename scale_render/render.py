@@ -81,8 +81,8 @@ class RenderConfig:
                 raise InputError("--mode", f"expected one of {', '.join(MODES)}, got '{mode}'")
         if not MIN_SIZE <= self.size <= MAX_SIZE or self.size % 16:
             raise InputError("--size", f"expected a multiple of 16 from {MIN_SIZE} to {MAX_SIZE}, got {self.size}")
-        if self.neural_size and (not MIN_SIZE <= self.neural_size <= self.size or self.neural_size % 16):
-            raise InputError("--neural-size", f"expected 0 or a multiple of 16 from {MIN_SIZE} to --size, "
+        if self.neural_size and (not MIN_SIZE <= self.neural_size <= MAX_SIZE or self.neural_size % 16):
+            raise InputError("--neural-size", f"expected 0 or a multiple of 16 from {MIN_SIZE} to {MAX_SIZE}, "
                                               f"got {self.neural_size}")
         if self.out is None and self.frames_dir is None:
             raise InputError("--out", "give an output video (or --frames-dir for PNG frames)")
