@@ -562,8 +562,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _terminate_like_interrupt() -> None:
-    """SIGTERM (``timeout``, ``kill``, schedulers) unwinds like Ctrl-C, so the same clean-up runs:
-    no partial video, checkpoint or temporary file is left behind."""
+    """SIGTERM (``timeout``, ``kill``, schedulers) and SIGHUP (a closed terminal) unwind like
+    Ctrl-C, so the same clean-up runs: no partial video, checkpoint or temporary file is left behind."""
     import signal
     import threading
 
@@ -571,7 +571,9 @@ def _terminate_like_interrupt() -> None:
         raise KeyboardInterrupt
 
     if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, interrupt)
+        for name in ("SIGTERM", "SIGHUP"):
+            if hasattr(signal, name):
+                signal.signal(getattr(signal, name), interrupt)
 
 
 def main(argv: list[str] | None = None) -> int:
