@@ -577,12 +577,16 @@ def _terminate_like_interrupt() -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from smplpix.errors import UserError
-    from smplpix.runs import keep_freed_memory
-
-    args = build_parser().parse_args(argv)
-    keep_freed_memory()  # every command allocates large activations: keep freed memory mapped
     _terminate_like_interrupt()
+    try:  # from the first moment: a Ctrl-C while the parser's imports load is one line too
+        from smplpix.errors import UserError
+        from smplpix.runs import keep_freed_memory
+
+        args = build_parser().parse_args(argv)
+        keep_freed_memory()  # every command allocates large activations: keep freed memory mapped
+    except KeyboardInterrupt:
+        print("scale-render: interrupted", file=sys.stderr)
+        return 130
     try:
         return args.func(args)
     except UserError as err:  # anything the user can cause: one line, exit 2
