@@ -211,13 +211,12 @@ class PairMaker:
 def resolve_scale_run(path: str) -> Path:
     """A SCALE run folder as recorded in pairs.json: as given, else a shipped model of that name
     (the shipped renderer records ``scale_render/assets/models/<outfit>``, relative to the repository)."""
-    from scale_render.assets import ASSETS
+    from scale_render.assets import shipped_scale_model
 
     given = Path(path)
     if given.exists():
         return given
-    shipped = ASSETS / "models" / given.name
-    return shipped if shipped.exists() else given
+    return shipped_scale_model(given.name) or given
 
 
 def matching_scale_run(config: PairConfig, data: str) -> str:

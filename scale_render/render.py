@@ -23,12 +23,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from scale_render.assets import ASSETS
+from scale_render.assets import MODELS, shipped_outfits, shipped_scale_model
 from scale_render.errors import InputError, check_output
 from smplpix.errors import UserError
 
 MODES = ("neural", "points", "normals", "patches", "mesh", "body")
-MODELS = ASSETS / "models"
 DEFAULT_OUTFIT = "blazerlong"
 SHIPPED_RENDERER = MODELS / "renderer"
 BODY_SPLAT_RADIUS = 0.007
@@ -102,11 +101,10 @@ def scale_run_for(outfit: str | None, scale_run: str | None) -> Path:
     """The SCALE run folder to use: ``scale_run``, else the shipped model of ``outfit``."""
     if scale_run:
         return Path(scale_run)
-    shipped = sorted(p.name for p in MODELS.iterdir() if (p / "model.safetensors").exists()
-                     and p.name != "renderer") if MODELS.exists() else []
-    if outfit not in shipped:
-        raise InputError("--outfit", f"no shipped model for '{outfit}': shipped: {', '.join(shipped) or 'none'}")
-    return MODELS / outfit
+    shipped = shipped_scale_model(outfit or "")
+    if shipped is None:
+        raise InputError("--outfit", f"no shipped model for '{outfit}': shipped: {', '.join(shipped_outfits()) or 'none'}")
+    return shipped
 
 
 def renderer_run_for(renderer_run: str | None) -> Path:

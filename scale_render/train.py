@@ -311,15 +311,15 @@ def make_optimizer(model: ScaleModel, config: TrainConfig) -> torch.optim.Optimi
 
 def resolve_model_path(name: str) -> Path:
     """A run folder, or the folder of the shipped model of that outfit name."""
-    from scale_render.assets import ASSETS
+    from scale_render.assets import shipped_scale_model
 
     path = Path(name)
     if path.is_dir():
         return path
-    shipped = ASSETS / "models" / name
-    if name != "renderer" and (shipped / "model.safetensors").exists():
-        return shipped
-    raise InputError("--init-from", f"'{name}' is neither a run folder nor a shipped outfit")
+    shipped = shipped_scale_model(name)
+    if shipped is None:
+        raise InputError("--init-from", f"'{name}' is neither a run folder nor a shipped outfit")
+    return shipped
 
 
 def held_out_curve(model: ScaleModel, config: TrainConfig, body, layout, out: Path):
