@@ -86,6 +86,11 @@ class PairConfig:
         if self.color_source not in ("rgb", "normals"):
             raise InputError("--color-source", f"expected rgb or normals, got '{self.color_source}'")
 
+    @property
+    def points_density(self) -> float:
+        """SCALE's points per patch as a multiple of the model's M (``density``, else native)."""
+        return self.density or native_density(self.size)
+
 
 def load_pair_config(run: str | Path, missing: str = "not a renderer run (no pairs.json)") -> PairConfig:
     """The :class:`PairConfig` a renderer run was made with (its ``pairs.json``)."""
@@ -165,7 +170,7 @@ class PairMaker:
 
         c = self.config
         model_m = self.scale_config.model.patch_points
-        per_patch = c.per_patch or max(1, round(model_m * (c.density or native_density(c.size))))
+        per_patch = c.per_patch or max(1, round(model_m * c.points_density))
         point_size = input_point_size(c.size, per_patch / model_m)
         dressed = dress(self.model, self.layout, self.body, sample.pose[None], sample.trans[None],
                         per_patch=per_patch, frame_mode=self.scale_config.model.frame_mode)
@@ -177,11 +182,9 @@ class PairMaker:
         gt_colors = torch.as_tensor(sample.colors, dtype=torch.float32)
         radius = c.target_radius * median_spacing(sample.points)
         vertices = dressed.vertices[0]
-        if cameras is not None:
-            pass
-        elif azimuths is not None:
+        if cameras is None and azimuths is not None:
             cameras = [frame_camera(vertices, c.size, a) for a in azimuths]
-        else:
+        elif cameras is None:
             cameras = [frame_camera(vertices, c.size, training_azimuth(generator),
                                     elevation=float(-5 + 30 * torch.rand((), generator=generator)),
                                     margin=float(0.95 + 0.25 * torch.rand((), generator=generator)))
@@ -309,11 +312,10 @@ def evaluate_renderer(run: str | Path, datas: list[str] | None = None, scale_run
     from tqdm import tqdm
 
     from scale_render.data.packed import list_samples, read_sample
-    from smplpix.fill import pull_push
     from smplpix.metrics import psnr, ssim
     from smplpix.raster_select import make_rasteriser
     from smplpix.train import load_renderer
-    from smplpix.unet import paint, silhouette
+    from smplpix.unet import paint
 
     run = Path(run)
     pair_config = load_pair_config(run)
@@ -332,7 +334,7 @@ def evaluate_renderer(run: str | Path, datas: list[str] | None = None, scale_run
         if max_frames:
             paths = paths[::max(1, len(paths) // max_frames)][:max_frames]
         sources.append((scale_run, paths))
-    large = LARGE_SPLAT * input_point_size(pair_config.size, pair_config.density or native_density(pair_config.size))
+    large = LARGE_SPLAT * input_point_size(pair_config.size, pair_config.points_density)
     methods = METHODS + (("network_bf16",) if bf16 else ())
     sums = {m: {"psnr": 0.0, "ssim": 0.0, "psnr_masked": 0.0, "ssim_masked": 0.0} for m in methods}
     count = 0
@@ -357,9 +359,7 @@ def evaluate_renderer(run: str | Path, datas: list[str] | None = None, scale_run
                                        masks["oracle_input"]),
                        "raw_splat": stack["input"],
                        "large_splat": stack[f"splat_{large:g}"],
-                       # pull-push fills the whole frame: keep it to the same silhouette as the network
-                       "pull_push": pull_push(stack["input"], masks["input"]).clamp(0, 1) * silhouette(
-                           masks["input"], max(1, round(0.02 * pair_config.size)))}
+                       "pull_push": pull_push_baseline(stack["input"], masks["input"])}
             if bf16:
                 with torch.autocast("cpu", dtype=torch.bfloat16):
                     outputs["network_bf16"] = paint(network, rgb_in, depth, masks["input"])
@@ -381,6 +381,15 @@ def evaluate_renderer(run: str | Path, datas: list[str] | None = None, scale_run
             "split": split, "size": pair_config.size, "run": str(run)}
 
 
+def pull_push_baseline(rgb: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Pull-push hole filling of a splat, B×3×H×W and B×H×W → B×3×H×W. It fills the whole frame,
+    so it is kept to the silhouette the network's output is kept to (2 % of the side)."""
+    from smplpix.fill import pull_push
+    from smplpix.unet import silhouette
+
+    return pull_push(rgb, mask).clamp(0, 1) * silhouette(mask, max(1, round(0.02 * rgb.shape[-1])))
+
+
 def temporal_flicker(network, makers: dict[str, "PairMaker"], pair_config: PairConfig, sources, split: str,
                      frames: int) -> dict:
     """Temporal stability on held-out sequences seen by a fixed camera: for each method, the mean
@@ -390,8 +399,7 @@ def temporal_flicker(network, makers: dict[str, "PairMaker"], pair_config: PairC
     Uses the first ``frames`` consecutive frames of the first held-out sequence of every dataset.
     """
     from scale_render.data.packed import list_samples, read_sample
-    from smplpix.fill import pull_push
-    from smplpix.unet import paint, silhouette
+    from smplpix.unet import paint
 
     diffs: dict[str, list[float]] = {}
     for scale_run, data in zip(pair_config.scale_runs, pair_config.datas):
@@ -410,8 +418,7 @@ def temporal_flicker(network, makers: dict[str, "PairMaker"], pair_config: PairC
             images = {"ground_truth": view["target"].rgb.permute(2, 0, 1)[None],
                       "network": paint(network, rgb, view["input"].depth[None], mask),
                       "raw_splat": rgb.permute(0, 3, 1, 2),
-                      "pull_push": pull_push(rgb.permute(0, 3, 1, 2), mask).clamp(0, 1)
-                      * silhouette(mask, max(1, round(0.02 * pair_config.size)))}
+                      "pull_push": pull_push_baseline(rgb.permute(0, 3, 1, 2), mask)}
             for name, image in images.items():
                 if name in previous:
                     diffs.setdefault(name, []).append(float((image - previous[name]).abs().mean()))
