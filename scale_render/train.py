@@ -12,7 +12,6 @@ is derived from (seed, epoch), so the remaining steps are exactly those a clean 
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -172,22 +171,18 @@ class FrameTensors:
     def __len__(self) -> int:
         return len(self.names)
 
-    def subset(self, index: torch.Tensor) -> "FrameTensors":
-        """The frames ``index`` (a long tensor) only."""
-        fields = {f.name: getattr(self, f.name)[index] for f in dataclasses.fields(self) if f.name != "names"}
-        return FrameTensors(**fields, names=[self.names[i] for i in index.tolist()])
-
     def batch(self, index: torch.Tensor, device: str = "cpu") -> tuple[BodyInputs, torch.Tensor, torch.Tensor, torch.Tensor]:
         inputs = BodyInputs(self.posmap[index].to(device), self.body_points[index].to(device), self.frames[index].to(device))
         return inputs, self.gt_points[index].to(device), self.gt_normals[index].to(device), self.gt_colors[index].to(device)
 
 
 def load_split(data: str | Path, split: str, body, layout, frame_mode: str = "paper", gt_points: int = 40000,
-               seed: int = 0, progress: bool = False) -> FrameTensors:
+               seed: int = 0, progress: bool = False, max_frames: int | None = None) -> FrameTensors:
     """Read a split of a packed dataset and make SCALE's inputs from each frame's posed body.
 
     The body inputs are recomputed from ``body_verts`` with the model's UV layout (so a model
     may use another atlas or resolution than the one stored), and ground truth is root-normalised.
+    ``max_frames``: read only that many frames, evenly spaced over the split.
     """
     from tqdm import tqdm
 
@@ -197,6 +192,8 @@ def load_split(data: str | Path, split: str, body, layout, frame_mode: str = "pa
     paths = list_samples(data, split)
     if not paths:
         raise InputError(Path(data) / split, "no frames")
+    if max_frames and max_frames < len(paths):
+        paths = [paths[i] for i in np.linspace(0, len(paths) - 1, max_frames).round().astype(int)]
     rng = np.random.default_rng(seed)
     fields: dict[str, list] = {k: [] for k in ("posmap", "body_points", "frames", "gt_points", "gt_normals", "gt_colors")}
     names = []
@@ -328,9 +325,8 @@ def held_out_curve(model: ScaleModel, config: TrainConfig, body, layout, out: Pa
     from scale_render.evaluate import evaluate_model
     from smplpix.runs import CSVLog
 
-    frames = load_split(config.eval_data, "test", body, layout, config.model.frame_mode, gt_points=10**9, seed=0)
-    keep = torch.linspace(0, len(frames) - 1, min(config.eval_frames, len(frames))).round().long().unique()
-    frames = frames.subset(keep)
+    frames = load_split(config.eval_data, "test", body, layout, config.model.frame_mode, gt_points=10**9, seed=0,
+                        max_frames=config.eval_frames)
     log = CSVLog(out / "eval_log.csv")
     last_at = [-1.0]
 
