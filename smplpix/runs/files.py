@@ -88,7 +88,8 @@ def resumed_settings(run: Path, given: dict) -> dict:
             if saved.get(key) != value:
                 print(f"resume: {key} {saved.get(key)!r} → {value!r}", flush=True)
                 saved[key] = value
-        elif key in saved and saved[key] != value and not isinstance(value, dict):
+        elif key in saved and saved[key] != (  # nested settings (``model``) are given in part
+                {**saved[key], **value} if isinstance(value, dict) and isinstance(saved[key], dict) else value):
             raise RunError(f"{Path(run) / 'config.json'}: {key} is {saved[key]!r}, the command asks for {value!r}; "
                            f"a resumed run keeps its settings (it may change: {', '.join(RESUMABLE_CHANGES)})")
     return saved

@@ -135,3 +135,13 @@ def test_a_truncated_checkpoint_is_one_line(fake_data, tmp_path, capsys):
     (run / "config.json").write_text("{ not json")
     assert main(["eval", "--run", str(run), "--data", str(fake_data)]) == 2
     assert "not valid JSON" in capsys.readouterr().err
+
+
+def test_resume_refuses_a_nested_setting_that_contradicts_the_run(fake_data, tmp_path, capsys):
+    from scale_render.cli import main
+
+    run = tmp_path / "r"
+    train(make_config("tiny", {"data": str(fake_data), "out": str(run), "epochs": 2, "batch_size": 2}), progress=False,
+          stop_after_steps=1)
+    assert main(["train", "--resume", "--out", str(run), "--color", "texture"]) == 2
+    assert "model is" in capsys.readouterr().err
