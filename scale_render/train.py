@@ -23,7 +23,7 @@ from scale_render.model.config import ScaleModelConfig
 from scale_render.model.losses import LossWeights, scale_losses
 from scale_render.model.scale import BodyInputs, ScaleModel, body_inputs
 from smplpix.runs import (
-    LR_SCHEDULES, RESUMABLE_CHANGES, check_run_folder, init_weights, load_config_dict, load_weights, lr_factor,
+    RESUMABLE_CHANGES, check_run_folder, init_weights, load_config_dict, load_weights, lr_factor,
     resumed_settings, run_epochs, shutdown_distributed, start_process, start_run,
 )
 
@@ -92,8 +92,6 @@ class TrainConfig:
     eval_frames: int = 40
 
     def __post_init__(self) -> None:
-        if self.lr_schedule not in LR_SCHEDULES:
-            raise InputError("train config", f"lr_schedule: expected one of {', '.join(LR_SCHEDULES)}, got '{self.lr_schedule}'")
         from smplpix.runs.config import check_loop_values
 
         check_loop_values(self, "train config")

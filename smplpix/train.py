@@ -15,7 +15,7 @@ import torch
 from smplpix.losses import ImageLoss, ImageLossWeights
 from smplpix.pairs import ImagePairs
 from smplpix.runs import (
-    LR_SCHEDULES, RESUMABLE_CHANGES, RunError, check_run_folder, init_weights, load_config_dict, load_weights,
+    RESUMABLE_CHANGES, RunError, check_run_folder, init_weights, load_config_dict, load_weights,
     lr_factor, resumed_settings, run_epochs, shutdown_distributed, start_process, start_run,
 )
 from smplpix.unet import RendererConfig, RendererUNet
@@ -65,8 +65,6 @@ class RendererTrainConfig:
     crop: int = 0
 
     def __post_init__(self) -> None:
-        if self.lr_schedule not in LR_SCHEDULES:
-            raise ConfigError(f"lr_schedule: expected one of {', '.join(LR_SCHEDULES)}, got '{self.lr_schedule}'")
         from smplpix.runs.config import check_loop_values
 
         try:

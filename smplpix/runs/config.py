@@ -69,7 +69,8 @@ _LOOP_LIMITS = {"epochs": (1, None), "batch_size": (1, None), "micro_batches": (
 
 def check_loop_values(config: Any, where: str) -> None:
     """The training-loop settings both trainers share, in range (a zero batch size, a negative
-    budget, a non-positive learning rate or a warm-up outside [0, 1) is refused naming the field)."""
+    budget, a non-positive learning rate, an unknown schedule or a warm-up outside [0, 1) is
+    refused naming the field)."""
     for name, (low, high) in _LOOP_LIMITS.items():
         value = getattr(config, name, None)
         if value is not None and (value < low or (high is not None and value > high)):
@@ -78,6 +79,12 @@ def check_loop_values(config: Any, where: str) -> None:
     lr = getattr(config, "lr", None)
     if lr is not None and not (isinstance(lr, (int, float)) and math.isfinite(lr) and lr > 0):
         raise RunError(f"{where}: lr: expected a positive learning rate, got {lr}")
+    schedule = getattr(config, "lr_schedule", None)
+    if schedule is not None:
+        from smplpix.runs.loop import LR_SCHEDULES
+
+        if schedule not in LR_SCHEDULES:
+            raise RunError(f"{where}: lr_schedule: expected one of {', '.join(LR_SCHEDULES)}, got '{schedule}'")
     warmup = getattr(config, "warmup", None)
     if warmup is not None and not 0 <= warmup < 1:
         raise RunError(f"{where}: warmup: expected a fraction in [0, 1), got {warmup}")
