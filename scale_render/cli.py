@@ -207,7 +207,8 @@ def cmd_eval_renderer(args) -> int:
     from scale_render.neural import evaluate_renderer, renderer_table
 
     result = evaluate_renderer(args.run, args.data, args.scale_run, args.split, max_frames=args.max_frames,
-                               strip=args.strip, bf16=args.bf16, size=args.size)
+                               strip=args.strip, bf16=args.bf16, size=args.size,
+                               target_supersample=args.target_supersample)
     print(f"{result['frames']} {args.split} frames × {result['views']} held-out views at {result['size']}²")
     print(renderer_table(result))
     _write_json(args.json, result)
@@ -523,6 +524,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--bf16", action="store_true", help="also evaluate the network under bfloat16")
     p.add_argument("--size", type=int, help="image side (default: the training size); SCALE's points scale "
                                             "with the image area, so the network paints natively")
+    p.add_argument("--target-supersample", type=int, default=2, choices=[1, 2, 3, 4],
+                   help="splat the ground truth this many times larger and average it down (1: one point per pixel)")
     p.add_argument("--json", help="also write the numbers here")
     p.set_defaults(func=cmd_eval_renderer)
 

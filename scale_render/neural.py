@@ -25,7 +25,7 @@ import torch
 from scale_render.errors import InputError
 from smplpix.camera import Camera, frame_bounds
 from smplpix.pairs import ImagePairs
-from smplpix.raster import RasterOutput
+from smplpix.raster import RasterOutput, supersampled_splat
 
 EVAL_AZIMUTHS = (45.0, 135.0, 225.0, 315.0)
 """Camera azimuths (degrees) of the evaluation; training keeps 15° away from them."""
@@ -61,6 +61,8 @@ class PairConfig:
             ``size``, which is 1 up to 256²).
         input_dropout: largest share of SCALE points dropped from a training input (uniform in [0, it]).
         target_radius: ground-truth splat radius as a multiple of its median point spacing.
+        target_supersample: the ground truth is splatted this many times larger and averaged
+            down (:func:`smplpix.raster.supersampled_splat`; 1: one point's colour per pixel).
         color_source: ``rgb`` or ``normals`` (camera-space normals as colours).
         seed: cameras and dropout. raster: auto, gl or cpu.
     """
@@ -73,6 +75,7 @@ class PairConfig:
     density: float = 0.0
     input_dropout: float = 0.3
     target_radius: float = 1.0
+    target_supersample: int = 2
     color_source: str = "rgb"
     seed: int = 0
     raster: str = "auto"
@@ -83,6 +86,8 @@ class PairConfig:
                                                    f"run(s) and {len(self.datas)} dataset(s)")
         if self.size % 16:
             raise InputError("--size", f"expected a multiple of 16 (the network halves it 4 times), got {self.size}")
+        if not 1 <= self.target_supersample <= 4:
+            raise InputError("--target-supersample", f"expected 1 to 4, got {self.target_supersample}")
         if self.color_source not in ("rgb", "normals"):
             raise InputError("--color-source", f"expected rgb or normals, got '{self.color_source}'")
 
@@ -158,7 +163,8 @@ class PairMaker:
 
     def frame(self, sample, azimuths: tuple[float, ...] | None, generator: torch.Generator | None,
               extra_point_sizes: tuple[float, ...] = (), oracle: bool = False,
-              cameras: list[Camera] | None = None) -> list[dict[str, RasterOutput]]:
+              cameras: list[Camera] | None = None, target_supersample: int | None = None
+              ) -> list[dict[str, RasterOutput]]:
         """The projections of one packed frame: per camera ``input``, ``target`` and ``splat_<size>``.
 
         With ``azimuths`` None, ``views`` training cameras are drawn from ``generator``, which also
@@ -198,8 +204,8 @@ class PairMaker:
             pred_colours = self.colours(colors, normals, camera)
             images = {
                 "input": self.rasteriser.rasterise(points[keep], pred_colours[keep], camera, point_size),
-                "target": self.rasteriser.rasterise(gt_points, self.colours(gt_colors, gt_normals, camera), camera,
-                                                    radius_m=radius),
+                "target": supersampled_splat(self.rasteriser, gt_points, self.colours(gt_colors, gt_normals, camera),
+                                             camera, radius, target_supersample or c.target_supersample),
             }
             for size in extra_point_sizes:
                 images[f"splat_{size:g}"] = self.rasteriser.rasterise(points, pred_colours, camera, size)
@@ -299,7 +305,7 @@ LARGE_SPLAT = 3.0
 def evaluate_renderer(run: str | Path, datas: list[str] | None = None, scale_runs: list[str] | None = None,
                       split: str = "test", max_frames: int | None = None, progress: bool = True,
                       strip: str | Path | None = None, bf16: bool = False, temporal_frames: int = 12,
-                      size: int | None = None) -> dict:
+                      size: int | None = None, target_supersample: int = 2) -> dict:
     """PSNR and SSIM (whole image and inside the body mask) of the network and the three baselines.
 
     Frames of ``split`` (held-out sequences) of every dataset of the run (or of ``datas``, with
@@ -308,6 +314,8 @@ def evaluate_renderer(run: str | Path, datas: list[str] | None = None, scale_run
     With ``strip`` it also writes a picture strip (input splat, pull-push, network, ground truth);
     with ``bf16`` it adds ``network_bf16``, the network under bfloat16 autocast. ``oracle`` is the
     network fed ground-truth points at SCALE's density; ``temporal`` is :func:`temporal_flicker`.
+    The ground truth is splatted ``target_supersample`` times larger and averaged down
+    (:func:`smplpix.raster.supersampled_splat`): the colour each pixel sees, not one point's.
     """
     from tqdm import tqdm
 
@@ -348,7 +356,8 @@ def evaluate_renderer(run: str | Path, datas: list[str] | None = None, scale_run
                                               if makers else None)
             maker = makers[scale_run]
             sample = read_sample(path)
-            views = maker.frame(sample, EVAL_AZIMUTHS, None, extra_point_sizes=(large,), oracle=True)
+            views = maker.frame(sample, EVAL_AZIMUTHS, None, extra_point_sizes=(large,), oracle=True,
+                                target_supersample=target_supersample)
             stack = {k: torch.stack([v[k].rgb for v in views]).permute(0, 3, 1, 2) for k in views[0]}
             masks = {k: torch.stack([v[k].mask for v in views]) for k in views[0]}
             depth = torch.stack([v["input"].depth for v in views])
@@ -373,12 +382,12 @@ def evaluate_renderer(run: str | Path, datas: list[str] | None = None, scale_run
             if strip and any(i == start for start in np.cumsum([0] + [len(p) for _, p in sources[:-1]])):
                 strip_images.append(torch.cat([stack["input"][:2], outputs["pull_push"][:2], outputs["network"][:2],
                                                target[:2]], dim=3))
-        flicker = temporal_flicker(network, makers, pair_config, sources, split, temporal_frames)
+        flicker = temporal_flicker(network, makers, pair_config, sources, split, temporal_frames, target_supersample)
     if strip and strip_images:
         save_strip(torch.cat(strip_images, dim=0), Path(strip))
     return {"methods": {m: {k: round(v / count, 4) for k, v in values.items()} for m, values in sums.items()},
             "temporal": flicker, "frames": len(frames), "views": len(EVAL_AZIMUTHS), "images": count,
-            "split": split, "size": pair_config.size, "run": str(run)}
+            "split": split, "size": pair_config.size, "target_supersample": target_supersample, "run": str(run)}
 
 
 def pull_push_baseline(rgb: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -391,7 +400,7 @@ def pull_push_baseline(rgb: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
 
 
 def temporal_flicker(network, makers: dict[str, "PairMaker"], pair_config: PairConfig, sources, split: str,
-                     frames: int) -> dict:
+                     frames: int, target_supersample: int = 1) -> dict:
     """Temporal stability on held-out sequences seen by a fixed camera: for each method, the mean
     absolute difference between consecutive frames (RGB in [0, 1], over the image) minus that of
     the ground truth's. 0: it changes as much as the scene does; above: it flickers.
@@ -413,7 +422,7 @@ def temporal_flicker(network, makers: dict[str, "PairMaker"], pair_config: PairC
         camera = frame_camera(torch.as_tensor(clip[0].body_verts), pair_config.size, EVAL_AZIMUTHS[0])
         previous: dict[str, torch.Tensor] = {}
         for sample in clip:
-            view = maker.frame(sample, None, None, cameras=[camera])[0]
+            view = maker.frame(sample, None, None, cameras=[camera], target_supersample=target_supersample)[0]
             rgb, mask = view["input"].rgb[None], view["input"].mask[None]
             images = {"ground_truth": view["target"].rgb.permute(2, 0, 1)[None],
                       "network": paint(network, rgb, view["input"].depth[None], mask),

@@ -9,6 +9,8 @@ the strongest classical baseline.
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch.nn import functional as F
 
@@ -38,3 +40,25 @@ def pull_push(rgb: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         up = F.interpolate(filled, scale_factor=2, mode="bilinear", align_corners=False)[..., :colour.shape[-2], :colour.shape[-1]]
         filled = w * colour + (1 - w) * up
     return filled
+
+
+def target_holes(mask: torch.Tensor, close: int | None = None) -> torch.Tensor:
+    """Pixels a point splat missed inside the surface it shows: the morphological closing of
+    the covered pixels (a ``close``×``close`` square) minus the covered pixels.
+
+    A splat of a finite point sample leaves holes that hold no colour, only the background;
+    a renderer must paint the surface there, so a loss should not ask it for background.
+
+    Args:
+        mask: B×H×W bool, covered pixels. close: odd window side (default 5 px at 256², 7 at
+            512²: a sample's holes grow with the image).
+    Returns:
+        B×H×W bool, uncovered pixels enclosed by covered ones (gaps narrower than ``close``).
+    """
+    if close is None:
+        close = 3 + 2 * max(1, math.ceil(max(mask.shape[-2:]) / 256))
+    covered = mask.float()[:, None]
+    pad = close // 2
+    dilated = F.max_pool2d(covered, close, stride=1, padding=pad)
+    closed = -F.max_pool2d(-dilated, close, stride=1, padding=pad)
+    return (closed[:, 0] > 0.5) & ~mask

@@ -24,6 +24,7 @@ import math
 from dataclasses import dataclass
 
 import torch
+from torch.nn import functional as F
 
 from smplpix.camera import Camera
 
@@ -233,3 +234,29 @@ def rasterise_points(points: torch.Tensor, colors: torch.Tensor, camera: Camera,
 def splat_size_for_spacing(spacing_m: float, camera: Camera, depth_m: float) -> float:
     """Splat size in pixels that covers a surface sampled every ``spacing_m`` metres at ``depth_m``."""
     return max(1.0, math.ceil(spacing_m * float(camera.K[0, 0]) / depth_m))
+
+
+def supersampled_splat(rasteriser, points: torch.Tensor, colours: torch.Tensor, camera: Camera, radius_m: float,
+                       factor: int = 1) -> RasterOutput:
+    """Points N×3 with colours N×3 splatted by ``rasteriser`` (GL or CPU) as discs of
+    ``radius_m``, rendered ``factor`` times larger and averaged down over each pixel's covered
+    sub-pixels: an H×W :class:`RasterOutput` with ``index`` −1 (no single winning point).
+
+    One splat sample per pixel shows one point's colour, a noisy draw of a print finer than a
+    pixel; the average of ``factor``² sub-pixels is the colour the pixel sees. A pixel counts
+    as covered when at least half of its sub-pixels are (its depth: the nearest sub-pixel's).
+    """
+    if factor <= 1:
+        return rasteriser.rasterise(points, colours, camera, radius_m=radius_m)
+    fine = rasteriser.rasterise(points, colours, camera.resized(camera.width * factor, camera.height * factor),
+                                radius_m=radius_m)
+    covered = fine.mask.float()[None, None]
+    coverage = F.avg_pool2d(covered, factor)[0, 0]
+    colour_sum = F.avg_pool2d((fine.rgb.permute(2, 0, 1) * covered[0])[None], factor)[0].permute(1, 2, 0)
+    mask = coverage >= 0.5
+    rgb = torch.where(mask[..., None], colour_sum / coverage.clamp(min=1e-6)[..., None], torch.zeros_like(colour_sum))
+    far = torch.where(fine.mask, fine.depth, torch.full_like(fine.depth, float("inf")))
+    depth = -F.max_pool2d(-far[None, None], factor)[0, 0]
+    depth = torch.where(mask, depth, torch.zeros_like(depth))
+    index = torch.full(mask.shape, -1, dtype=torch.long)  # no single winning point per pixel
+    return RasterOutput(rgb=rgb, depth=depth, mask=mask, index=index)

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import torch
 
+from smplpix.fill import target_holes
 from smplpix.losses import ImageLoss, ImageLossWeights
 from smplpix.pairs import ImagePairs
 from smplpix.runs import (
@@ -43,6 +44,9 @@ class RendererTrainConfig:
         init_from: warm start from this renderer run's weights (tensors of the same name and shape).
         crop: train on random crop×crop windows of the pairs (0: whole pairs): 512² pairs at
             the cost of 256² ones.
+        ignore_target_holes: the loss takes the network's own colour (no gradient) at the
+            target's holes (:func:`smplpix.fill.target_holes`), so it is not taught to paint the
+            background where the ground-truth sample happened to leave a gap.
     """
 
     pairs: str = ""
@@ -63,6 +67,7 @@ class RendererTrainConfig:
     warmup: float = 0.05
     init_from: str = ""
     crop: int = 0
+    ignore_target_holes: bool = True
 
     def __post_init__(self) -> None:
         from smplpix.runs.config import check_loop_values
@@ -115,8 +120,14 @@ def train_renderer(config: RendererTrainConfig, resume: bool = False, progress: 
         # augmentation drawn from (seed, step, rank, micro-batch): identical after a resume
         generator = torch.Generator().manual_seed(
             ((config.seed * 7919 + global_step) * 31 + dist_info.rank) * 17 + micro_index) if config.augment else None
-        x, target, _ = pairs.batch(indices, config.network.use_mask, config.network.prefill, generator, config.crop)
-        return loss_fn(trainable(x.to(config.device)), target.to(config.device))
+        x, target, target_mask = pairs.batch(indices, config.network.use_mask, config.network.prefill, generator,
+                                             config.crop)
+        prediction = trainable(x.to(config.device))
+        target = target.to(config.device)
+        if config.ignore_target_holes:
+            holes = target_holes(target_mask.to(config.device))[:, None]
+            target = torch.where(holes, prediction.detach(), target)
+        return loss_fn(prediction, target)
 
     def postfix(totals):
         return {"loss": f"{totals['total']:.4f}", "l1": f"{totals['l1']:.4f}"}

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from smplpix.camera import frame_bounds
-from smplpix.fill import pull_push
+from smplpix.fill import pull_push, target_holes
 from smplpix.metrics import psnr, ssim
 from smplpix.pairs import ImagePairs
 from smplpix.raster import rasterise_points
@@ -124,3 +124,52 @@ def test_atomic_writes_leave_no_temporary_and_the_usual_mode(tmp_path):
     with pytest.raises(RuntimeError):
         atomic_write(tmp_path / "b.bin", lambda tmp: (tmp.write_bytes(b"half"), (_ for _ in ()).throw(RuntimeError())))
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.json"]
+
+
+def test_target_holes_are_the_gaps_inside_a_splat_not_the_background():
+    mask = torch.zeros(1, 64, 64, dtype=torch.bool)
+    mask[:, 16:48, 16:48] = True
+    mask[:, 30, 30] = mask[:, 20, 40:42] = False  # two gaps a sparse sample leaves
+    holes = target_holes(mask)
+    assert holes[0, 30, 30] and holes[0, 20, 40] and holes[0, 20, 41]
+    assert int(holes.sum()) == 3  # the background around the square is not a hole
+
+
+def test_a_supersampled_splat_averages_a_print_finer_than_a_pixel():
+    from smplpix.raster import supersampled_splat
+    from smplpix.raster_select import CPURasteriser
+
+    g = torch.Generator().manual_seed(0)
+    xy = torch.rand(60000, 2, generator=g) - 0.5  # a plane facing the camera (z up, seen along y), 1 m wide
+    points = torch.stack([xy[:, 0], torch.zeros(60000), xy[:, 1]], 1)
+    stripes = ((xy[:, 0] * 400).floor() % 2)[:, None].expand(-1, 3)  # 2.5 mm stripes, a pixel is ~16 mm
+    camera = frame_bounds(torch.tensor([-0.5, -0.01, -0.5]), torch.tensor([0.5, 0.01, 0.5]), 64, 64)
+    raster = CPURasteriser()
+    one = supersampled_splat(raster, points, stripes, camera, 0.003, 1)
+    four = supersampled_splat(raster, points, stripes, camera, 0.003, 4)
+    inside = one.mask & four.mask
+    assert inside.float().mean() > 0.25  # the plane fills the middle of the frame
+    assert four.rgb[inside].std() < 0.5 * one.rgb[inside].std()  # one point's colour per pixel is a coin toss
+    assert abs(four.rgb[inside].mean() - 0.5) < 0.05
+
+
+def test_the_loss_ignores_the_holes_of_the_target(tmp_path):
+    clean = sphere_pair()
+    holey = sphere_pair()
+    gaps = (torch.rand(clean.target_mask.shape, generator=torch.Generator().manual_seed(3)) < 0.15) & clean.target_mask
+    holey.target_rgb[gaps] = 0
+    holey.target_mask[gaps] = False
+    ImagePairs.concat([holey] * 150).save(tmp_path / "pairs.safetensors")
+    x, target, _ = clean.batch(torch.tensor([0]), prefill=True)
+    painted = {}
+    for ignore in (True, False):
+        config = RendererTrainConfig(pairs=str(tmp_path / "pairs.safetensors"), out=str(tmp_path / f"run{ignore}"),
+                                     network=RendererConfig(width=8, levels=3, max_width=16), epochs=1, batch_size=1,
+                                     lr=3e-3, augment=False, checkpoint_minutes=0.0, ignore_target_holes=ignore)
+        train_renderer(config, progress=False)
+        model, _ = load_renderer(tmp_path / f"run{ignore}")
+        with torch.no_grad():
+            painted[ignore] = model(x)[0].permute(1, 2, 0)[gaps[0]]
+    truth = target[0].permute(1, 2, 0)[gaps[0]]
+    error = {k: float((v - truth).abs().mean()) for k, v in painted.items()}
+    assert error[True] < 0.7 * error[False], error  # taught the background there, it paints it darker
