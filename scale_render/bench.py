@@ -281,12 +281,11 @@ def bench_pipeline(frames: int = 24, threads: int | None = None, raster: str = "
     from pathlib import Path
 
     from scale_render.assets import DEFAULT_MOTION
-    from scale_render.body import load_body
-    from scale_render.render import RenderConfig, render_motion
+    from scale_render.render import RenderConfig, load_render_scale_run, render_motion
 
     if threads:
         torch.set_num_threads(threads)
-    body = load_body("anny")
+    scale_run = None
     result: dict = {"frames": frames, "threads": torch.get_num_threads(), "runs": {}}
     with tempfile.TemporaryDirectory() as tmp:
         for mode in ("points", "neural"):
@@ -294,9 +293,10 @@ def bench_pipeline(frames: int = 24, threads: int | None = None, raster: str = "
                 # a short warm-up clip first: model loading and GL/oneDNN set-up are not per-frame costs
                 config = RenderConfig(motion=str(DEFAULT_MOTION), out=str(Path(tmp) / f"{mode}_{size}.mp4"),
                                       modes=[mode], size=size, frames=(0, 2), raster=raster)
-                render_motion(config, progress=False, body=body)
+                scale_run = scale_run or load_render_scale_run(config.outfit, config.scale_run)
+                render_motion(config, progress=False, scale_run=scale_run)
                 config.frames = (100, 100 + frames)
-                run = render_motion(config, progress=False, body=body)
+                run = render_motion(config, progress=False, scale_run=scale_run)
                 run.pop("kept")
                 run.pop("config")
                 result["runs"][f"{mode}_{size}"] = run

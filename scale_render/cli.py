@@ -66,22 +66,21 @@ def cmd_demo(args) -> int:
     import time
 
     from scale_render.assets import DEFAULT_MOTION
-    from scale_render.body import load_body
-    from scale_render.render import DEFAULT_OUTFIT, RenderConfig, render_motion
+    from scale_render.render import DEFAULT_OUTFIT, RenderConfig, load_render_scale_run, render_motion
     from scale_render.viz import contact_sheet
 
     began = time.perf_counter()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    body = load_body("anny")
     frames = _frame_range(args.frames)
     common = dict(motion=str(DEFAULT_MOTION), outfit=DEFAULT_OUTFIT, frames=frames, raster=args.raster)
+    scale_run = load_render_scale_run(DEFAULT_OUTFIT, None)
     print(f"demo: the shipped '{DEFAULT_OUTFIT}' SCALE model and neural renderer on {DEFAULT_MOTION.name} "
           "(CMU 131_01, start walk stop)")
     neural = render_motion(RenderConfig(out=str(out / "neural_turntable.mp4"), modes=["neural"], size=args.size,
-                                        **common), body=body, keep=8)
+                                        **common), scale_run=scale_run, keep=8)
     points = render_motion(RenderConfig(out=str(out / "points.mp4"), modes=["points"], size=args.size, **common),
-                           body=body)
+                           scale_run=scale_run)
     sheet = contact_sheet([image for _, image in neural["kept"]], [f"frame {i}" for i, _ in neural["kept"]],
                           columns=4, title=f"scale-render demo: {DEFAULT_MOTION.name}, neural renderer")
     save_image(sheet, out / "contact_sheet.png")
@@ -146,14 +145,15 @@ def _write_json(path: str | None, result: dict) -> None:
 
 
 def cmd_train(args) -> int:
-    from scale_render.train import make_config, train
+    from scale_render.config import make_config
+    from scale_render.train import train
 
     overrides = _config_overrides(args, ("data", "out", "device", "epochs", "batch_size", "micro_batches", "lr", "seed",
                                          "threads", "max_minutes", "init_from", "eval_data", "lr_schedule"))
     if args.color:
         overrides["model"] = {**overrides.get("model", {}), "color": args.color}
     if args.resume:  # the run's config.json, not the preset: only what a resume may change is applied
-        from scale_render.train import config_from_dict
+        from scale_render.config import config_from_dict
         from smplpix.runs import resumed_settings
 
         if args.preset:
@@ -436,7 +436,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=synth_default.seed, help="seed of everything random (and of the 70/30 split)")
     p.set_defaults(func=cmd_synth)
 
-    from scale_render.train import PRESETS, TrainConfig
+    from scale_render.config import PRESETS, TrainConfig
 
     p = sub.add_parser("train", help="train SCALE on a packed dataset (torchrun for several processes)",
                        formatter_class=argparse.RawDescriptionHelpFormatter,

@@ -39,13 +39,16 @@ def evaluate_run(run: str | Path, data: str | Path, split: str = "test", seeds: 
 
     With ``bf16`` the network runs under bfloat16 autocast (the fast inference path).
     """
-    from scale_render.body import load_body
-    from scale_render.train import load_split, load_trained
+    from scale_render.body.spec import check_same_body, dataset_body
+    from scale_render.data.packed import read_meta
+    from scale_render.scale_run import load_scale_run
+    from scale_render.train import load_split
 
-    body = load_body("anny")
-    model, config, layout = load_trained(run, body, device)
-    frames = load_split(data, split, body, layout, config.model.frame_mode, gt_points=10**9, seed=0, progress=progress)
-    result = evaluate_model(model, frames, seeds, batch_size, progress, device, bf16)
+    scale_run = load_scale_run(run, device=device)
+    check_same_body(dataset_body(read_meta(data), data), scale_run.body, data)
+    frames = load_split(data, split, scale_run.body, scale_run.layout, scale_run.config.model.frame_mode,
+                        gt_points=10**9, seed=0, progress=progress)
+    result = evaluate_model(scale_run.model, frames, seeds, batch_size, progress, device, bf16)
     return {**result, "run": str(run), "split": split}
 
 

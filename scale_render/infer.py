@@ -139,26 +139,13 @@ class DressedBodies:
     vertices: torch.Tensor
 
 
-def dress(model: ScaleModel, layout, body, poses: torch.Tensor | np.ndarray, trans: torch.Tensor | np.ndarray,
-          per_patch: int | None = None, points: int | None = None, adaptive: bool = False, seed: int = 0,
-          frame_mode: str = "paper") -> DressedBodies:
-    """Pose the body and decode SCALE's points, back in the world frame.
-
-    Args:
-        poses: B×24×3 axis-angle (canonical, as :class:`~scale_render.motion.Motion` holds them).
-        trans: B×3 pelvis positions. per_patch, points, adaptive, seed: the point budget
-            (see :func:`decode_frame`).
-    """
-    return dress_posed(model, layout, body.faces, body.pose_numpy(poses, trans), per_patch, points, adaptive, seed,
-                       frame_mode)
-
-
 def dress_posed(model: ScaleModel, layout, faces: torch.Tensor, posed, per_patch: int | None = None,
                 points: int | None = None, adaptive: bool = False, seed: int = 0,
                 frame_mode: str = "paper", bf16: bool = False) -> DressedBodies:
-    """:func:`dress` for bodies already posed (a :class:`~scale_render.body.base.PosedBody`), for
-    callers that also need the posed body itself. ``bf16``: the network (only: the body's
-    geometry stays float32) under bfloat16 autocast."""
+    """Decode SCALE's points for bodies already posed (a :class:`~scale_render.body.base.PosedBody`),
+    back in the world frame (:meth:`scale_render.scale_run.ScaleRun.dress` poses and calls it).
+    ``per_patch``, ``points``, ``adaptive``, ``seed``: the point budget (:func:`decode_frame`).
+    ``bf16``: the network (only: the body's geometry stays float32) under bfloat16 autocast."""
     inputs = body_inputs(posed.vertices, faces, layout, posed.root_rotation, posed.root_position, frame_mode)
     device = inputs.posmap.device.type
     with torch.no_grad(), torch.autocast(device, dtype=torch.bfloat16, enabled=bf16):
@@ -175,24 +162,21 @@ def infer_motion(run: str | Path, motion_path: str | Path, out_dir: str | Path, 
     """Run a motion through a trained model and write one PLY per frame (world coordinates)."""
     from tqdm import tqdm
 
-    from scale_render.body import load_body
     from scale_render.data.prepare import export_scan_ply
     from scale_render.motion import load_motion
-    from scale_render.train import load_trained
+    from scale_render.scale_run import load_scale_run
 
-    body = load_body("anny")
-    model, config, layout = load_trained(run, body)
+    scale_run = load_scale_run(run)
     motion = load_motion(motion_path, fps=fps)
     start, stop = frames if frames else (0, motion.num_frames)
     if not (0 <= start < stop <= motion.num_frames):
         raise InputError("--frames", f"expected START:END within 0:{motion.num_frames}, got {start}:{stop}")
     out_dir = Path(out_dir)
-    palette = patch_palette(model.num_patches)
+    palette = patch_palette(scale_run.num_patches)
     written = 0
     with torch.no_grad():
         for f in tqdm(range(start, stop), desc="infer", unit="frame", disable=not progress):
-            dressed = dress(model, layout, body, motion.poses[f:f + 1], motion.trans[f:f + 1], per_patch, points,
-                            adaptive, seed=f, frame_mode=config.model.frame_mode)
+            dressed = scale_run.dress(motion.poses[f:f + 1], motion.trans[f:f + 1], per_patch, points, adaptive, seed=f)
             index = dressed.patch_index
             world = dressed.points[0].numpy()
             normals = None if dressed.normals is None else dressed.normals[0].numpy()

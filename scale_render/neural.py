@@ -143,22 +143,20 @@ class PairMaker:
     """
 
     def __init__(self, config: PairConfig, scale_run: str, rasteriser, body=None):
-        from scale_render.body import load_body
-        from scale_render.train import load_trained
+        from scale_render.scale_run import load_scale_run
 
         self.config = config
-        self.scale_run = scale_run
-        self.body = body or load_body("anny")
-        self.model, self.scale_config, self.layout = load_trained(scale_run, self.body)
+        self.scale_run = load_scale_run(scale_run, body)
+        self.body = self.scale_run.body
         self.rasteriser = rasteriser
 
     def colours(self, colors: torch.Tensor | None, normals: torch.Tensor | None, camera: Camera) -> torch.Tensor:
         if self.config.color_source == "normals":
             if normals is None:
-                raise InputError(self.scale_run, "color_source 'normals' needs a model with the normal head")
+                raise InputError(self.scale_run.path, "color_source 'normals' needs a model with the normal head")
             return normal_colors(normals, camera)
         if colors is None:
-            raise InputError(self.scale_run, "this SCALE model predicts no colours: use color_source 'normals'")
+            raise InputError(self.scale_run.path, "this SCALE model predicts no colours: use color_source 'normals'")
         return colors
 
     def frame(self, sample, azimuths: tuple[float, ...] | None, generator: torch.Generator | None,
@@ -172,14 +170,11 @@ class PairMaker:
         ``cameras`` (given) replace both. With ``oracle``, also ``oracle_input``: the ground-truth points, subsampled to SCALE's
         number of points, splatted like the input (what a perfect SCALE would give the network).
         """
-        from scale_render.infer import dress
-
         c = self.config
-        model_m = self.scale_config.model.patch_points
+        model_m = self.scale_run.patch_points
         per_patch = c.per_patch or max(1, round(model_m * c.points_density))
         point_size = input_point_size(c.size, per_patch / model_m)
-        dressed = dress(self.model, self.layout, self.body, sample.pose[None], sample.trans[None],
-                        per_patch=per_patch, frame_mode=self.scale_config.model.frame_mode)
+        dressed = self.scale_run.dress(sample.pose[None], sample.trans[None], per_patch=per_patch)
         points = dressed.points[0]
         normals = None if dressed.normals is None else dressed.normals[0]
         colors = None if dressed.colors is None else dressed.colors[0]
@@ -215,17 +210,6 @@ class PairMaker:
                     gt_points[subset], self.colours(gt_colors, gt_normals, camera)[subset], camera, point_size)
             result.append(images)
         return result
-
-
-def resolve_scale_run(path: str) -> Path:
-    """A SCALE run folder as recorded in pairs.json: as given, else a shipped model of that name
-    (the shipped renderer records ``scale_render/assets/models/<outfit>``, relative to the repository)."""
-    from scale_render.assets import shipped_scale_model
-
-    given = Path(path)
-    if given.exists():
-        return given
-    return shipped_scale_model(given.name) or given
 
 
 def matching_scale_run(config: PairConfig, data: str) -> str:
@@ -320,6 +304,7 @@ def evaluate_renderer(run: str | Path, datas: list[str] | None = None, scale_run
     from tqdm import tqdm
 
     from scale_render.data.packed import list_samples, read_sample
+    from scale_render.scale_run import resolve_scale_run
     from smplpix.metrics import psnr, ssim
     from smplpix.raster_select import make_rasteriser
     from smplpix.train import load_renderer

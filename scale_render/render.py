@@ -100,7 +100,9 @@ MIN_SIZE, MAX_SIZE = 64, 4096
 def scale_run_for(outfit: str | None, scale_run: str | None) -> Path:
     """The SCALE run folder to use: ``scale_run``, else the shipped model of ``outfit``."""
     if scale_run:
-        return Path(scale_run)
+        from scale_render.scale_run import resolve_scale_run
+
+        return resolve_scale_run(scale_run, "--scale-run")
     shipped = shipped_scale_model(outfit or "")
     if shipped is None:
         raise InputError("--outfit", f"no shipped model for '{outfit}': shipped: {', '.join(shipped_outfits()) or 'none'}")
@@ -149,17 +151,15 @@ def body_camera(aim: np.ndarray, size: int, azimuth: float, elevation: float, fo
 class FramePainter:
     """Turns one posed, dressed frame into the image of each mode (H×W×3 float in [0, 1])."""
 
-    def __init__(self, config: RenderConfig, body, rasteriser, timings: dict[str, float]):
+    def __init__(self, config: RenderConfig, scale_run, rasteriser, timings: dict[str, float]):
         from scale_render.infer import patch_palette
-        from scale_render.train import load_trained
 
         self.config = config
-        self.body = body
+        self.scale_run = scale_run
+        self.body = scale_run.body
         self.rasteriser = rasteriser
         self.timings = timings
-        self.model, self.scale_config, self.layout = load_trained(scale_run_for(config.outfit, config.scale_run), body,
-                                                                  config.device)
-        self.palette = patch_palette(self.model.num_patches)
+        self.palette = patch_palette(scale_run.num_patches)
         if "mesh" in config.modes:
             from scale_render.infer import require_open3d
 
@@ -174,7 +174,7 @@ class FramePainter:
 
         self.neural_size = config.neural_size
         self.density = 1.0 if config.neural_size else native_density(config.size)
-        self.per_patch = max(1, round(self.model.config.patch_points * self.density))
+        self.per_patch = max(1, round(scale_run.patch_points * self.density))
         self.body_samples = None
         self.last_joints: torch.Tensor | None = None  # 24×3 of the last painted frame (the viewer picks them)
         self.point_radius: float | None = None  # from the first frame's point spacing, then fixed (no flicker)
@@ -186,7 +186,6 @@ class FramePainter:
 
     def paint(self, pose: np.ndarray, trans: np.ndarray, camera, modes: list[str] | None = None) -> dict[str, torch.Tensor]:
         """The image of each of ``modes`` (default: the config's; any of them) of one frame."""
-        from scale_render.infer import dress_posed
         from scale_render.neural import input_point_size
         from smplpix.unet import paint
 
@@ -198,8 +197,7 @@ class FramePainter:
         started = self._time("body", started)
         dressed = None
         if any(m != "body" for m in modes):
-            dressed = dress_posed(self.model, self.layout, self.body.faces, posed, per_patch=self.per_patch,
-                                  frame_mode=self.scale_config.model.frame_mode, bf16=self.config.bf16)
+            dressed = self.scale_run.dress_posed(posed, per_patch=self.per_patch, bf16=self.config.bf16)
             started = self._time("scale", started)
             points = dressed.points[0]
             if self.point_radius is None:
@@ -309,14 +307,22 @@ class VideoWriter:
             self.tmp.unlink(missing_ok=True)
 
 
-def render_motion(config: RenderConfig, progress: bool = True, body=None, keep: int = 0) -> dict:
+def load_render_scale_run(outfit: str | None, scale_run: str | None, device: str = "cpu"):
+    """The SCALE model to render (``scale_run``, else the shipped ``outfit``), with its body."""
+    from scale_render.scale_run import load_scale_run
+
+    return load_scale_run(scale_run_for(outfit, scale_run), device=device)
+
+
+def render_motion(config: RenderConfig, progress: bool = True, scale_run=None, keep: int = 0) -> dict:
     """Render ``config.motion``; returns frames, seconds, fps and the time of each stage per frame.
 
-    With ``keep`` = N, the result also holds N evenly spread frames (``kept``: (index, H×W×3 uint8)).
+    ``scale_run``: the loaded :class:`~scale_render.scale_run.ScaleRun` to share between calls
+    (default: :func:`load_render_scale_run`). With ``keep`` = N, the result also holds N evenly
+    spread frames (``kept``: (index, H×W×3 uint8)).
     """
     from tqdm import tqdm
 
-    from scale_render.body import load_body
     from scale_render.motion import load_motion
     from smplpix.raster_select import make_rasteriser
     from smplpix.runs import save_image
@@ -325,7 +331,8 @@ def render_motion(config: RenderConfig, progress: bool = True, body=None, keep: 
         check_output(config.out, "--out")
     if config.frames_dir:
         check_output(config.frames_dir, "--frames-dir", folder=True)
-    body = body or load_body("anny")
+    scale_run = scale_run or load_render_scale_run(config.outfit, config.scale_run, config.device)
+    body = scale_run.body
     motion = load_motion(config.motion, fps=config.fps)
     start, stop = config.frames or (0, motion.num_frames)
     if not (0 <= start < stop <= motion.num_frames):
@@ -341,7 +348,7 @@ def render_motion(config: RenderConfig, progress: bool = True, body=None, keep: 
     began = time.perf_counter()
     try:
         with make_rasteriser(config.raster) as rasteriser:
-            painter = FramePainter(config, body, rasteriser, timings)
+            painter = FramePainter(config, scale_run, rasteriser, timings)
             bar = tqdm(range(stop - start), desc=f"render {Path(config.motion).name}", unit="frame",
                        disable=not progress, dynamic_ncols=True)
             for i in bar:
@@ -391,7 +398,6 @@ def render_batch(motions_dir: str | Path, out_dir: str | Path, base: RenderConfi
     Under ``torchrun`` (RANK / WORLD_SIZE in the environment) rank r takes the files whose
     position in the sorted list is r modulo the world size; no process group is needed.
     """
-    from scale_render.body import load_body
     from scale_render.motion.io import MOTION_SUFFIXES
 
     motions_dir, out_dir = Path(motions_dir), Path(out_dir)
@@ -402,7 +408,7 @@ def render_batch(motions_dir: str | Path, out_dir: str | Path, base: RenderConfi
         raise InputError(motions_dir, f"no motion files ({', '.join(MOTION_SUFFIXES)})")
     rank, world = int(os.environ.get("RANK", "0")), int(os.environ.get("WORLD_SIZE", "1"))
     mine = files[rank::world]
-    body = load_body("anny")
+    scale_run = load_render_scale_run(base.outfit, base.scale_run, base.device)  # once for the batch
     done, skipped, failed = [], [], []
     for path in mine:
         target = out_dir / f"{path.stem}.mp4"
@@ -411,7 +417,7 @@ def render_batch(motions_dir: str | Path, out_dir: str | Path, base: RenderConfi
             continue
         config = dataclasses.replace(base, motion=str(path), out=str(target), frames_dir=None)
         try:
-            render_motion(config, progress=progress, body=body)
+            render_motion(config, progress=progress, scale_run=scale_run)
         except Exception as err:  # one bad file, whatever is wrong with it, does not stop the batch
             reason = str(err) if isinstance(err, UserError) else f"{type(err).__name__}: {err}"
             print(f"render-batch: failed {path.name}: {reason}", flush=True)

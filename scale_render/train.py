@@ -12,97 +12,21 @@ is derived from (seed, epoch), so the remaining steps are exactly those a clean 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import json
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from scale_render.config import COLOR_LRS, TrainConfig, config_from_dict
 from scale_render.errors import InputError, check_output
-from scale_render.model.config import ScaleModelConfig
-from scale_render.model.losses import LossWeights, scale_losses
+from scale_render.model.losses import scale_losses
 from scale_render.model.scale import BodyInputs, ScaleModel, body_inputs
 from smplpix.runs import (
-    RESUMABLE_CHANGES, check_run_folder, init_weights, load_config_dict, load_weights, lr_factor,
+    RESUMABLE_CHANGES, check_run_folder, init_weights, lr_factor,
     resumed_settings, run_epochs, shutdown_distributed, start_process, start_run,
 )
-
-
-@dataclass
-class TrainConfig:
-    """A SCALE training run (saved as ``config.json`` in the run folder).
-
-    Attributes:
-        data: packed dataset folder. out: run folder.
-        model: the architecture (:class:`ScaleModelConfig`).
-        epochs: passes over the training frames. batch_size: frames per optimizer step (global).
-        micro_batches: per-process gradient-accumulation chunks of a step.
-        lr: Adam learning rate (paper 3e-4).
-        chamfer_weight, residual_weight: λ_d, λ_r (paper 2e4, 2e3).
-        normal_weight, color_weight: λ_n, λ_c once enabled (paper 0.1).
-        normal_color_from: epoch from which λ_n, λ_c apply (paper: about 200–250 of 800).
-        gt_points: ground-truth points kept per frame (a fixed random subset; paper 40,000).
-        seed: data order and initialisation. device: cpu or cuda.
-        checkpoint_minutes: also checkpoint mid-epoch this often.
-        threads: torch CPU threads (0 = all cores).
-        color_lr: Adam learning rate of a separate colour model; 0: its own default
-            (``COLOR_LRS``). A texel is reached by few points per step, so a texture needs far
-            larger steps than a network.
-        jitter_grid: draw each step's M positions p at random, one in each cell of the √M×√M
-            grid (False: the fixed cell centres, as the official code). Evaluation and adaptive
-            upsampling decode at any p, so training sees them all.
-        lr_schedule: after a linear warm-up over ``warmup``, ``constant`` or ``cosine`` (to
-            zero), over the time budget when ``max_minutes`` is set, else over all epochs.
-        warmup: fraction of the run spent warming up.
-        max_minutes: training-time budget of this call (0: none); the run then ends with its
-            final weights and a last row in its logs.
-        init_from: warm start: a run folder or a shipped outfit name whose weights initialise
-            every tensor of the same name and shape (the rest keep their fresh initialisation).
-        eval_data: packed dataset whose test split is evaluated during training (the learning
-            curve, ``eval_log.csv``); "" for none.
-        eval_minutes: evaluate every this many minutes of training time (and at the end).
-        eval_frames: held-out frames per evaluation (evenly spaced over the split).
-    """
-
-    data: str = ""
-    out: str = ""
-    model: ScaleModelConfig = field(default_factory=ScaleModelConfig)
-    epochs: int = 800
-    batch_size: int = 16
-    micro_batches: int = 1
-    lr: float = 3e-4
-    chamfer_weight: float = 2e4
-    residual_weight: float = 2e3
-    normal_weight: float = 0.1
-    color_weight: float = 0.1
-    normal_color_from: int = 250
-    gt_points: int = 40000
-    seed: int = 0
-    device: str = "cpu"
-    checkpoint_minutes: float = 5.0
-    threads: int = 0
-    color_lr: float = 0.0
-    jitter_grid: bool = True
-    lr_schedule: str = "constant"
-    warmup: float = 0.05
-    max_minutes: float = 0.0
-    init_from: str = ""
-    eval_data: str = ""
-    eval_minutes: float = 5.0
-    eval_frames: int = 40
-
-    def __post_init__(self) -> None:
-        from smplpix.runs.config import check_loop_values
-
-        check_loop_values(self, "train config")
-
-    def weights(self, epoch: int) -> LossWeights:
-        late = epoch >= self.normal_color_from
-        return LossWeights(self.chamfer_weight, self.residual_weight,
-                           self.normal_weight if late else 0.0, self.color_weight if late else 0.0)
-
-
-COLOR_LRS = {"texture": 0.1, "fourier": 3e-3}  # measured on a striped tiny set (tests/model/test_color.py)
 
 
 def jittered_grid(points_per_patch: int, generator: torch.Generator) -> torch.Tensor:
@@ -110,40 +34,6 @@ def jittered_grid(points_per_patch: int, generator: torch.Generator) -> torch.Te
     side = int(round(points_per_patch ** 0.5))
     cells = torch.stack(torch.meshgrid(torch.arange(side), torch.arange(side), indexing="ij"), dim=-1).reshape(-1, 2)
     return (cells + torch.rand(cells.shape, generator=generator)) / side
-
-
-PRESETS: dict[str, dict] = {
-    "paper": {},
-    # What this 2-core CPU trains in hours: a narrower decoder and UNet, fewer ground-truth points.
-    # The colour as a UV texture: held-out colour L1 0.054 against the paper's head's 0.141 at
-    # equal time (docs/learning_curves.md).
-    "cpu": {"epochs": 4, "batch_size": 8, "normal_color_from": 1, "gt_points": 8192,
-            "model": {"mlp_width": 128, "unet_width": 16, "color": "texture"}},
-    # Seconds: for tests and smoke runs.
-    "tiny": {"epochs": 2, "batch_size": 4, "normal_color_from": 1, "gt_points": 2048, "checkpoint_minutes": 0.0,
-             "model": {"uv_res": 16, "patch_points": 4, "mlp_width": 32, "unet_width": 8, "color_texels": 2}},
-}
-
-
-def make_config(preset: str = "paper", overrides: dict | None = None) -> TrainConfig:
-    """A config from a preset plus overrides (nested dicts for ``model``)."""
-    if preset not in PRESETS:
-        raise InputError("--preset", f"expected one of {', '.join(PRESETS)}, got '{preset}'")
-    merged: dict = {}
-    for source in (PRESETS[preset], overrides or {}):
-        for key, value in source.items():
-            if key == "model":
-                merged.setdefault("model", {}).update(value)
-            else:
-                merged[key] = value
-    return config_from_dict(merged)
-
-
-def config_from_dict(values: dict) -> TrainConfig:
-    """Build a TrainConfig from plain values, naming any unknown key or wrongly typed value."""
-    from smplpix.runs.config import from_dict
-
-    return from_dict(TrainConfig, values, "train config")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -227,21 +117,16 @@ def load_split(data: str | Path, split: str, body, layout, frame_mode: str = "pa
 # The loop
 # ---------------------------------------------------------------------------------------------
 
-def build_model(config: TrainConfig, body) -> tuple[ScaleModel, "object"]:
-    from scale_render.uv.info import body_uv_layout
-
-    layout = body_uv_layout(body, config.model.uv_res, config.model.atlas)
-    torch.manual_seed(config.seed)
-    return ScaleModel(config.model, layout), layout
-
-
 def train(config: TrainConfig, resume: bool = False, progress: bool = True, stop_after_steps: int | None = None) -> dict:
     """Train (or continue) the run ``config.out``. Returns a summary of the last step.
 
     Args:
         stop_after_steps: stop after this many steps in this call (tests use it to interrupt).
     """
-    from scale_render.body import load_body
+    from scale_render.body.spec import BODY_FILE, check_same_body, dataset_body, run_body
+    from scale_render.data.packed import read_meta
+    from scale_render.scale_run import build_model, resolve_scale_run
+    from smplpix.runs import atomic_write_text
 
     dist_info = start_process(config.device, config.threads)
     out = Path(config.out)
@@ -252,10 +137,15 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, stop
     if config.batch_size % (dist_info.world_size * config.micro_batches):
         raise InputError("--batch-size", f"{config.batch_size} is not divisible by processes × micro-batches "
                                          f"({dist_info.world_size} × {config.micro_batches})")
-    body = load_body("anny")
+    body_spec = dataset_body(read_meta(config.data), config.data)  # the body the data was made with
+    body = body_spec.load(config.data)
+    if resume:
+        check_same_body(run_body(out), body, config.data)
+    if config.eval_data:
+        check_same_body(dataset_body(read_meta(config.eval_data), config.eval_data), body, config.eval_data)
     model, layout = build_model(config, body)
     if config.init_from and not resume:
-        report = init_weights(model, resolve_model_path(config.init_from))
+        report = init_weights(model, resolve_scale_run(config.init_from, "--init-from"))
         if dist_info.is_main and progress:
             print(f"train: init from {config.init_from}: {report}")
     model.to(config.device)
@@ -263,6 +153,8 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, stop
     data = load_split(config.data, "train", body, layout, config.model.frame_mode, config.gt_points, config.seed,
                       progress=progress and dist_info.is_main)
     state = start_run(out, config, model, optimizer, resume, dist_info, config.device)
+    if dist_info.is_main and not resume:  # loading the run rebuilds this body (scale_run.load_scale_run)
+        atomic_write_text(out / BODY_FILE, json.dumps(body_spec.to_dict(), indent=2))
     trainable = torch.nn.parallel.DistributedDataParallel(model) if dist_info.enabled else model
     after_step = held_out_curve(model, config, body, layout, out) if config.eval_data and dist_info.is_main else None
 
@@ -304,19 +196,6 @@ def make_optimizer(model: ScaleModel, config: TrainConfig) -> torch.optim.Optimi
     return torch.optim.Adam(groups, lr=config.lr)
 
 
-def resolve_model_path(name: str) -> Path:
-    """A run folder, or the folder of the shipped model of that outfit name."""
-    from scale_render.assets import shipped_scale_model
-
-    path = Path(name)
-    if path.is_dir():
-        return path
-    shipped = shipped_scale_model(name)
-    if shipped is None:
-        raise InputError("--init-from", f"'{name}' is neither a run folder nor a shipped outfit")
-    return shipped
-
-
 def held_out_curve(model: ScaleModel, config: TrainConfig, body, layout, out: Path):
     """The ``after_step`` hook that evaluates ``eval_frames`` held-out frames every
     ``eval_minutes`` of training time (and after the last step) into ``eval_log.csv``."""
@@ -339,18 +218,3 @@ def held_out_curve(model: ScaleModel, config: TrainConfig, body, layout, out: Pa
                    **{k: round(result[k], 5) for k in ("chamfer_l2_1e4", "normal_diff_1e1", "color_l1") if k in result}})
 
     return after_step
-
-
-def load_trained(run: str | Path, body=None, device: str = "cpu") -> tuple[ScaleModel, TrainConfig, object]:
-    """The model of a run (its final weights, else the last checkpoint), in eval mode."""
-    from scale_render.body import load_body
-
-    run = Path(run)
-    try:
-        config = config_from_dict(load_config_dict(run))
-    except FileNotFoundError:
-        raise InputError(run, "not a SCALE run folder (no config.json)") from None
-    body = body or load_body("anny")
-    model, layout = build_model(config, body)
-    load_weights(run, model, device)
-    return model.to(device).eval(), config, layout

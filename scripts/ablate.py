@@ -32,7 +32,8 @@ LABELS = {
 
 def run_variant(name: str, data: str, out: Path, preset: str, epochs: int | None, extra: dict | None = None) -> dict:
     from scale_render.evaluate import evaluate_run
-    from scale_render.train import make_config, train
+    from scale_render.config import make_config
+    from scale_render.train import train
 
     run = out / name
     overrides = {**(extra or {}), "data": data, "out": str(run), "model": dict(VARIANTS[name])}

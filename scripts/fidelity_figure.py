@@ -26,7 +26,6 @@ AZIMUTH = 45.0  # one of the evaluation's held-out views
 def main() -> None:
     from PIL import Image
 
-    from scale_render.body import load_body
     from scale_render.data.packed import list_samples, read_sample
     from scale_render.neural import PairMaker, frame_camera, load_pair_config, median_spacing
     from scale_render.render import SHIPPED_RENDERER, label, to_uint8
@@ -43,7 +42,7 @@ def main() -> None:
     parser.add_argument("--frame", type=float, default=0.5, help="which held-out frame, as a fraction of the split")
     args = parser.parse_args()
 
-    body = load_body("anny")
+    body = None  # the first SCALE model's, shared
     network, _ = load_renderer(args.renderer_run)
     base = load_pair_config(args.renderer_run)
     rows = []
@@ -56,15 +55,13 @@ def main() -> None:
                 config = dataclasses.replace(base, scale_runs=[str(args.scale_root / outfit)],
                                              datas=[str(args.data_root / outfit)], size=size, density=0.0, per_patch=0)
                 maker = PairMaker(config, config.scale_runs[0], rasteriser, body)
+                body = maker.body
                 camera = frame_camera(torch.as_tensor(sample.body_verts), size, AZIMUTH)
                 view = maker.frame(sample, None, None, cameras=[camera])[0]
                 rgb = view["input"].rgb[None]
                 out = paint(network, rgb, view["input"].depth[None], view["input"].mask[None])[0].permute(1, 2, 0)
                 if size == 512:
-                    from scale_render.infer import dress
-
-                    dressed = dress(maker.model, maker.layout, body, sample.pose[None], sample.trans[None],
-                                    frame_mode=maker.scale_config.model.frame_mode)
+                    dressed = maker.scale_run.dress(sample.pose[None], sample.trans[None])
                     points = dressed.points[0]
                     spacing = 2.0 * median_spacing(points.numpy())
                     splat = rasteriser.rasterise(points, dressed.colors[0], camera, radius_m=spacing).rgb

@@ -101,13 +101,18 @@ def run_viewer(options: ViewerOptions) -> int:
     import moderngl
     import moderngl_window as mglw
 
-    from scale_render.body import load_body
     from scale_render.motion import load_motion
-    from scale_render.render import RenderConfig, body_camera, grounded_clip, to_uint8
+    from scale_render.render import RenderConfig, body_camera, grounded_clip, load_render_scale_run, to_uint8
 
     motion = load_motion(options.motion, fps=options.fps)
-    body = load_body("anny")
-    trans, aims = grounded_clip(body, motion.poses, motion.trans, options.fps)
+    # one painter for every mode: the models load once (before the window: a bad run is one
+    # line, not a window that dies), each frame is posed once
+    config = RenderConfig(motion=options.motion, out=None, frames_dir=".", outfit=options.outfit,
+                          scale_run=options.scale_run, renderer_run=options.renderer_run,
+                          modes=list(MODE_KEYS), size=options.size, fps=options.fps,
+                          neural_size=NEURAL_MAX_SIZE)
+    scale_run = load_render_scale_run(options.outfit, options.scale_run)
+    trans, aims = grounded_clip(scale_run.body, motion.poses, motion.trans, options.fps)
 
     class Viewer(mglw.WindowConfig):
         gl_version = (3, 3)
@@ -125,12 +130,7 @@ def run_viewer(options: ViewerOptions) -> int:
             self.state = ViewState(mode=options.mode)
             self.rasteriser = GLPointRasteriser(self.ctx)
             self.timings: dict[str, float] = {}
-            # one painter for every mode: the models load once, each frame is posed once
-            config = RenderConfig(motion=options.motion, out=None, frames_dir=".", outfit=options.outfit,
-                                  scale_run=options.scale_run, renderer_run=options.renderer_run,
-                                  modes=list(MODE_KEYS), size=options.size, fps=options.fps,
-                                  neural_size=NEURAL_MAX_SIZE)
-            self.painter = FramePainter(config, body, self.rasteriser, self.timings)
+            self.painter = FramePainter(config, scale_run, self.rasteriser, self.timings)
             self.texture = self.ctx.texture((options.size, options.size), 3)
             self.texture.filter = (moderngl.LINEAR, moderngl.LINEAR)
             self.program = self.ctx.program(vertex_shader=QUAD_VERTEX, fragment_shader=QUAD_FRAGMENT)

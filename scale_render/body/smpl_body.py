@@ -102,6 +102,7 @@ class SMPLBody(BodyModel):
 
     def __init__(self, model_path: str | Path, betas: np.ndarray | None = None):
         arrays = read_smpl_file(model_path)
+        self.model_path = str(model_path)
         shapedirs = torch.as_tensor(arrays["shapedirs"], dtype=torch.float32)
         betas_t = torch.zeros(shapedirs.shape[-1]) if betas is None else torch.as_tensor(betas, dtype=torch.float32)
         template = torch.as_tensor(arrays["v_template"], dtype=torch.float32)

@@ -562,7 +562,10 @@ def prepare_scans(scans_dir: str | Path, poses_file: str | Path, out_dir: str | 
     summary = {"out": str(out), "sequences": split, "frames": counts, "written": written, "skipped": skipped,
                "moved": moved, "warnings": warnings, "seconds": round(time.perf_counter() - started, 2)}
     if state.get("body") is not None:
+        from scale_render.body.spec import BodySpec
+
         meta["body_model"] = state["body"].name
+        meta["body"] = BodySpec.of(state["body"]).to_dict()  # training rebuilds this body
         info = getattr(state["body"], "info", None)
         if callable(info):
             meta["body_info"] = info()

@@ -109,6 +109,7 @@ def generate(config: SynthConfig, progress: bool = True, stop_after: int | None 
     from tqdm import tqdm
 
     from scale_render.body import load_body
+    from scale_render.body.spec import BodySpec
     from scale_render.data.outfit import sample_pieces
     from scale_render.data.outfits import make_outfit
     from scale_render.uv.info import body_uv_layout, normalised_posmap
@@ -119,7 +120,7 @@ def generate(config: SynthConfig, progress: bool = True, stop_after: int | None 
     body = load_body("anny")
     layout = body_uv_layout(body, config.uv_res)
     outfit = make_outfit(config.outfit, body)
-    meta = {"body_model": "anny", "uv_res": config.uv_res, "outfit": config.outfit, "split_seed": config.seed,
+    meta = {"body_model": "anny", "body": BodySpec.of(body).to_dict(), "uv_res": config.uv_res, "outfit": config.outfit, "split_seed": config.seed,
             "generator_version": GENERATOR_VERSION, "config": asdict(config), "num_pixels": layout.num_pixels,
             "sequences": {s.name: {"split": split[s.name], "frames": int(s.poses.shape[0]), "source": s.source}
                           for s in sequences}}

@@ -7,6 +7,8 @@ from pathlib import Path
 
 import torch
 
+from scale_render.body.spec import BodySpec
+
 from scale_render.data.packed import Sample, split_sequences, write_meta, write_sample
 from scale_render.geometry import face_normals, sample_surface
 from scale_render.uv.info import body_uv_layout, normalised_posmap
@@ -42,5 +44,6 @@ def write_fake_dataset(root: Path, body, num_sequences: int = 4, frames: int = 3
                                                                    posed.root_rotation[f:f + 1], posed.root_position[f:f + 1]))[0].numpy(),
                 body_verts=vertices.numpy(), points=surface.numpy(), normals=normals.numpy(), colors=colors.numpy(),
                 pose=poses[f].numpy(), trans=trans[f].numpy(), outfit="inflated", sequence=name, frame=f))
-    write_meta(root, {"outfit": "inflated", "uv_res": uv_res, "body_model": "anny"})
+    write_meta(root, {"outfit": "inflated", "uv_res": uv_res, "body_model": body.name,
+                      "body": BodySpec.of(body).to_dict()})
     return root

@@ -4,7 +4,9 @@ import pytest
 import torch
 
 from scale_render.model.color import ColorTexture, FourierColor, fourier_features, surface_uv
-from scale_render.train import jittered_grid, load_trained, make_config, train
+from scale_render.config import make_config
+from scale_render.scale_run import load_scale_run
+from scale_render.train import jittered_grid, train
 from smplpix.runs import CSVLog
 from tests.model.fake_data import write_fake_dataset
 
@@ -63,7 +65,8 @@ def test_a_texture_learns_a_printed_garment_and_keeps_it_at_any_density(striped_
     colour = _colour_run(striped_data, tmp_path / "texture", "texture", epochs=40)
     first, last = sum(colour[:3]) / 3, sum(colour[-3:]) / 3
     assert last < 0.65 * first, (first, last)
-    model, config, layout = load_trained(tmp_path / "texture")
+    run = load_scale_run(tmp_path / "texture", model_body())
+    model, config, layout = run.model, run.config, run.layout
     assert config.model.color == "texture" and model.decoder.color is None
     # the same points decoded among more: the same colours (pose-independent, any density)
     from scale_render.train import load_split

@@ -8,7 +8,8 @@ from pathlib import Path
 
 import torch
 
-from scale_render.train import make_config, train
+from scale_render.config import make_config
+from scale_render.train import train
 from tests.model.fake_data import write_fake_dataset
 
 
@@ -28,17 +29,17 @@ def test_two_processes_equal_one_process_with_the_same_global_batch(anny_body, t
     # Compare what the models compute, in training mode (batch statistics): biases that feed a
     # BatchNorm get no true gradient, so Adam turns round-off into lr-sized drift there, and the
     # running statistics are rank 0's in a DDP job; neither changes the predictions.
-    from scale_render.train import load_split, load_trained
+    from scale_render.scale_run import build_model, load_scale_run
+    from scale_render.train import load_split
 
-    model_one, _, layout = load_trained(tmp_path / "one")
-    model_two, _, _ = load_trained(tmp_path / "two")
+    one = load_scale_run(tmp_path / "one", anny_body)
+    model_one, layout = one.model, one.layout
+    model_two = load_scale_run(tmp_path / "two", anny_body).model
     frames = load_split(data, "train", anny_body, layout, gt_points=100)
     inputs = frames.batch(torch.arange(min(4, len(frames))))[0]
     with torch.no_grad():
         a, b = model_one.train()(inputs), model_two.train()(inputs)
     untrained = make_config("tiny", {**common, "out": str(tmp_path / "fresh")})
-    from scale_render.train import build_model
-
     fresh = build_model(untrained, anny_body)[0].train()
     with torch.no_grad():
         c = fresh(inputs)

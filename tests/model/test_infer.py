@@ -6,7 +6,8 @@ import trimesh
 
 from scale_render.data.prepare import export_scan_ply
 from scale_render.infer import adaptive_counts, grid_patch_areas, infer_motion, patch_palette
-from scale_render.train import make_config, train
+from scale_render.config import make_config
+from scale_render.train import train
 from tests.model.fake_data import write_fake_dataset
 
 

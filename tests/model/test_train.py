@@ -3,7 +3,9 @@
 import pytest
 import torch
 
-from scale_render.train import load_trained, make_config, train
+from scale_render.config import make_config
+from scale_render.scale_run import build_model, load_scale_run
+from scale_render.train import train
 from smplpix.runs import CSVLog
 from tests.model.fake_data import write_fake_dataset
 
@@ -22,8 +24,8 @@ def test_training_lowers_the_chamfer_distance(fake_data, tmp_path):
     last = sum(float(r["chamfer"]) for r in rows[-4:]) / 4
     assert last < 0.5 * first, (first, last)
     assert (tmp_path / "run" / "model.safetensors").exists() and (tmp_path / "run" / "config.json").exists()
-    model, loaded_config, _ = load_trained(tmp_path / "run")
-    assert loaded_config.model.uv_res == 16 and not model.training
+    run = load_scale_run(tmp_path / "run")
+    assert run.config.model.uv_res == 16 and not run.model.training and run.body.name == "anny"
 
 
 def test_resume_continues_exactly_where_it_stopped(anny_body, fake_data, tmp_path):
@@ -65,11 +67,11 @@ def test_evaluation_reports_the_paper_metrics(fake_data, tmp_path):
 
 def test_warm_start_takes_every_matching_tensor_and_says_what_is_new(fake_data, tmp_path):
     from scale_render.body import load_body
-    from scale_render.train import build_model, init_weights
+    from scale_render.train import init_weights
 
     source = make_config("tiny", {"data": str(fake_data), "out": str(tmp_path / "mlp"), "epochs": 1, "batch_size": 2})
     train(source, progress=False)
-    trained, _, _ = load_trained(tmp_path / "mlp")
+    trained = load_scale_run(tmp_path / "mlp").model
     target = make_config("tiny", {"data": str(fake_data), "out": str(tmp_path / "tex"), "model": {"color": "texture"}})
     model, _ = build_model(target, load_body("anny"))
     report = init_weights(model, tmp_path / "mlp")
@@ -90,7 +92,7 @@ def test_a_budgeted_run_ends_with_weights_and_a_held_out_curve(fake_data, tmp_pa
     assert (run / "model.safetensors").exists() and 1 <= len(rows) < 1000 * 3
     assert len(curve) >= 2 and curve[-1]["step"] == rows[-1]["step"]
     assert all(float(r["chamfer_l2_1e4"]) > 0 for r in curve)
-    load_trained(run)
+    load_scale_run(run)
 
 
 def test_cosine_schedule_warms_up_then_decays_to_zero():

@@ -7,7 +7,8 @@ import json
 import pytest
 
 from scale_render.cli import main
-from scale_render.train import make_config, train
+from scale_render.config import make_config
+from scale_render.train import train
 from smplpix.pairs import ImagePairs
 from tests.model.fake_data import write_fake_dataset
 

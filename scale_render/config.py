@@ -1,0 +1,125 @@
+"""The configuration of a SCALE training run: :class:`TrainConfig` (saved as ``config.json`` in
+every run), the named presets and the strict builders.
+
+It lives apart from the trainer so that whoever only loads a trained run (render, eval, the
+viewer) reads its config without importing the training loop.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from scale_render.errors import InputError
+from scale_render.model.config import ScaleModelConfig
+from scale_render.model.losses import LossWeights
+
+
+@dataclass
+class TrainConfig:
+    """A SCALE training run (saved as ``config.json`` in the run folder).
+
+    Attributes:
+        data: packed dataset folder. out: run folder.
+        model: the architecture (:class:`ScaleModelConfig`).
+        epochs: passes over the training frames. batch_size: frames per optimizer step (global).
+        micro_batches: per-process gradient-accumulation chunks of a step.
+        lr: Adam learning rate (paper 3e-4).
+        chamfer_weight, residual_weight: λ_d, λ_r (paper 2e4, 2e3).
+        normal_weight, color_weight: λ_n, λ_c once enabled (paper 0.1).
+        normal_color_from: epoch from which λ_n, λ_c apply (paper: about 200–250 of 800).
+        gt_points: ground-truth points kept per frame (a fixed random subset; paper 40,000).
+        seed: data order and initialisation. device: cpu or cuda.
+        checkpoint_minutes: also checkpoint mid-epoch this often.
+        threads: torch CPU threads (0 = all cores).
+        color_lr: Adam learning rate of a separate colour model; 0: its own default
+            (``COLOR_LRS``). A texel is reached by few points per step, so a texture needs far
+            larger steps than a network.
+        jitter_grid: draw each step's M positions p at random, one in each cell of the √M×√M
+            grid (False: the fixed cell centres, as the official code). Evaluation and adaptive
+            upsampling decode at any p, so training sees them all.
+        lr_schedule: after a linear warm-up over ``warmup``, ``constant`` or ``cosine`` (to
+            zero), over the time budget when ``max_minutes`` is set, else over all epochs.
+        warmup: fraction of the run spent warming up.
+        max_minutes: training-time budget of this call (0: none); the run then ends with its
+            final weights and a last row in its logs.
+        init_from: warm start: a run folder or a shipped outfit name whose weights initialise
+            every tensor of the same name and shape (the rest keep their fresh initialisation).
+        eval_data: packed dataset whose test split is evaluated during training (the learning
+            curve, ``eval_log.csv``); "" for none.
+        eval_minutes: evaluate every this many minutes of training time (and at the end).
+        eval_frames: held-out frames per evaluation (evenly spaced over the split).
+    """
+
+    data: str = ""
+    out: str = ""
+    model: ScaleModelConfig = field(default_factory=ScaleModelConfig)
+    epochs: int = 800
+    batch_size: int = 16
+    micro_batches: int = 1
+    lr: float = 3e-4
+    chamfer_weight: float = 2e4
+    residual_weight: float = 2e3
+    normal_weight: float = 0.1
+    color_weight: float = 0.1
+    normal_color_from: int = 250
+    gt_points: int = 40000
+    seed: int = 0
+    device: str = "cpu"
+    checkpoint_minutes: float = 5.0
+    threads: int = 0
+    color_lr: float = 0.0
+    jitter_grid: bool = True
+    lr_schedule: str = "constant"
+    warmup: float = 0.05
+    max_minutes: float = 0.0
+    init_from: str = ""
+    eval_data: str = ""
+    eval_minutes: float = 5.0
+    eval_frames: int = 40
+
+    def __post_init__(self) -> None:
+        from smplpix.runs.config import check_loop_values
+
+        check_loop_values(self, "train config")
+
+    def weights(self, epoch: int) -> LossWeights:
+        late = epoch >= self.normal_color_from
+        return LossWeights(self.chamfer_weight, self.residual_weight,
+                           self.normal_weight if late else 0.0, self.color_weight if late else 0.0)
+
+
+COLOR_LRS = {"texture": 0.1, "fourier": 3e-3}  # measured on a striped tiny set (tests/model/test_color.py)
+
+
+PRESETS: dict[str, dict] = {
+    "paper": {},
+    # What this 2-core CPU trains in hours: a narrower decoder and UNet, fewer ground-truth points.
+    # The colour as a UV texture: held-out colour L1 0.054 against the paper's head's 0.141 at
+    # equal time (docs/learning_curves.md).
+    "cpu": {"epochs": 4, "batch_size": 8, "normal_color_from": 1, "gt_points": 8192,
+            "model": {"mlp_width": 128, "unet_width": 16, "color": "texture"}},
+    # Seconds: for tests and smoke runs.
+    "tiny": {"epochs": 2, "batch_size": 4, "normal_color_from": 1, "gt_points": 2048, "checkpoint_minutes": 0.0,
+             "model": {"uv_res": 16, "patch_points": 4, "mlp_width": 32, "unet_width": 8, "color_texels": 2}},
+}
+
+
+def make_config(preset: str = "paper", overrides: dict | None = None) -> TrainConfig:
+    """A config from a preset plus overrides (nested dicts for ``model``)."""
+    if preset not in PRESETS:
+        raise InputError("--preset", f"expected one of {', '.join(PRESETS)}, got '{preset}'")
+    merged: dict = {}
+    for source in (PRESETS[preset], overrides or {}):
+        for key, value in source.items():
+            if key == "model":
+                merged.setdefault("model", {}).update(value)
+            else:
+                merged[key] = value
+    return config_from_dict(merged)
+
+
+def config_from_dict(values: dict) -> TrainConfig:
+    """Build a TrainConfig from plain values, naming any unknown key or wrongly typed value."""
+    from smplpix.runs.config import from_dict
+
+    return from_dict(TrainConfig, values, "train config")
