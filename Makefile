@@ -11,13 +11,19 @@ APT_PACKAGES := libegl1 libgl1 xvfb xauth xdotool gcc libc6-dev
 TORCH  := torch==2.13.0
 OUT    ?= out/demo
 
-.PHONY: demo test setup apt clean-venv
+.PHONY: demo test lint setup apt clean-venv
 
 demo: $(STAMP)
 	$(VENV)/bin/scale-render demo --out $(OUT)
 
 test: $(STAMP)
 	$(PY) -m pytest -q -n 2 --dist loadfile
+
+# the architecture contract (pyproject: [tool.importlinter]) and the linter; .ci/run runs both
+lint: $(STAMP)
+	$(VENV)/bin/lint-imports
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
 
 setup: $(STAMP)
 
@@ -33,7 +39,7 @@ $(STAMP): pyproject.toml | apt
 	@test -x $(PY) || python3 -m venv $(VENV)
 	$(PIP) install -q --upgrade pip
 	$(PIP) install -q "$(TORCH)"
-	$(PIP) install -q "$(TORCH)" -e ".[test,viewer]"
+	$(PIP) install -q "$(TORCH)" -e ".[test,viewer,lint]"
 	# anny without its warp-lang requirement: the torch LBS path needs only what is listed above.
 	$(PIP) install -q --no-deps "anny==0.6.2"
 	@touch $(STAMP)

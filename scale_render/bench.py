@@ -43,8 +43,9 @@ def median_ms(fn, repeats: int = 7, warmup: int = 2) -> float:
     return _median(times)
 
 
-def bench_scale(threads: int | None = None, batch: int = 4, gt_points: int = 40000, rounds: int = 15,
-                train_rounds: int = 5) -> dict:
+def bench_scale(
+    threads: int | None = None, batch: int = 4, gt_points: int = 40000, rounds: int = 15, train_rounds: int = 5
+) -> dict:
     """Inference and training speed of SCALE at paper size, against the FLOP floor and against the
     official network's computation (:mod:`scale_render.reference_scale`) timed in the same run.
 
@@ -56,9 +57,9 @@ def bench_scale(threads: int | None = None, batch: int = 4, gt_points: int = 400
     from scale_render.body import load_body
     from scale_render.geometry import interpolate, sample_surface
     from scale_render.model.config import ScaleModelConfig
+    from scale_render.model.decoder_kernel import kernel_name
     from scale_render.model.losses import LossWeights, nearest_indices, scale_losses
     from scale_render.model.scale import ScaleModel, body_inputs
-    from scale_render.model.decoder_kernel import kernel_name
     from scale_render.reference_scale import ReferenceScale
     from scale_render.uv.info import body_uv_layout
     from scale_render.uv.posmap import normalise_by_root
@@ -78,7 +79,7 @@ def bench_scale(threads: int | None = None, batch: int = 4, gt_points: int = 400
     points = model.num_patches * model.config.patch_points
 
     def infer(dtype=None):
-        with torch.no_grad(), (torch.autocast("cpu", dtype=dtype) if dtype else nullcontext()):
+        with torch.no_grad(), torch.autocast("cpu", dtype=dtype) if dtype else nullcontext():
             return model(one)
 
     def infer_reference():
@@ -125,8 +126,9 @@ def bench_scale(threads: int | None = None, batch: int = 4, gt_points: int = 400
     # a scan-like ground truth: points uniform over each posed body's surface, 1 cm out
     generator = torch.Generator().manual_seed(0)
     surface = normalise_by_root(posed.vertices, posed.root_rotation, posed.root_position)
-    gt_p = torch.stack([interpolate(v, body.faces, *sample_surface(v, body.faces, gt_points, generator))
-                        for v in surface])
+    gt_p = torch.stack(
+        [interpolate(v, body.faces, *sample_surface(v, body.faces, gt_points, generator)) for v in surface]
+    )
     gt_p = gt_p + 0.01 * torch.nn.functional.normalize(torch.randn_like(gt_p), dim=-1)
     gt_n = torch.nn.functional.normalize(torch.randn_like(gt_p), dim=-1)
     gt_c = torch.rand_like(gt_p)
@@ -150,8 +152,9 @@ def bench_scale(threads: int | None = None, batch: int = 4, gt_points: int = 400
             start = time.perf_counter()
             out = model(inputs).flat()
             t_forward = time.perf_counter()
-            terms = scale_losses(out.points, out.normals, out.colors, out.residuals, gt_p, gt_n, gt_c,
-                                 LossWeights(normal=0.1, color=0.1))
+            terms = scale_losses(
+                out.points, out.normals, out.colors, out.residuals, gt_p, gt_n, gt_c, LossWeights(normal=0.1, color=0.1)
+            )
             t_loss = time.perf_counter()
             optimizer.zero_grad()
             terms["total"].backward()
@@ -159,8 +162,13 @@ def bench_scale(threads: int | None = None, batch: int = 4, gt_points: int = 400
             t_end = time.perf_counter()
         finally:
             losses.nearest_indices = nearest_indices
-        return {"forward": 1000 * (t_forward - start), "loss": 1000 * (t_loss - t_forward), "nn": search_ms[0],
-                "backward": 1000 * (t_end - t_loss), "step": 1000 * (t_end - start)}
+        return {
+            "forward": 1000 * (t_forward - start),
+            "loss": 1000 * (t_loss - t_forward),
+            "nn": search_ms[0],
+            "backward": 1000 * (t_end - t_loss),
+            "step": 1000 * (t_end - start),
+        }
 
     def reference_step() -> float:
         start = time.perf_counter()
@@ -178,23 +186,35 @@ def bench_scale(threads: int | None = None, batch: int = 4, gt_points: int = 400
     step_ms = _median([s["step"] for s in steps])
     train_speedup = _median([ref / s["step"] for ref, s in zip(reference_steps, steps)])
     return {
-        "ms_per_frame": round(ms, 2), "points": points, "gflop_per_frame": round(flops / 1e9, 3),
-        "matmul_gflops": round(rate, 1), "floor_ms": round(flops / (rate * 1e9) * 1000, 2),
-        "ratio_to_floor": round(ratio, 3), "decoder_kernel": kernel_name(),
+        "ms_per_frame": round(ms, 2),
+        "points": points,
+        "gflop_per_frame": round(flops / 1e9, 3),
+        "matmul_gflops": round(rate, 1),
+        "floor_ms": round(flops / (rate * 1e9) * 1000, 2),
+        "ratio_to_floor": round(ratio, 3),
+        "decoder_kernel": kernel_name(),
         "bf16_ms_per_frame": round(_median(per_round["bf16"]), 2),
         "reference_ms_per_frame": round(_median(per_round["reference"]), 2),
         "speedup_vs_reference": round(speedup, 3),
-        "train_step_ms": round(step_ms, 1), "train_batch": batch,
-        "train_forward_ms": round(mean["forward"], 1), "train_loss_ms": round(mean["loss"], 1),
+        "train_step_ms": round(step_ms, 1),
+        "train_batch": batch,
+        "train_forward_ms": round(mean["forward"], 1),
+        "train_loss_ms": round(mean["loss"], 1),
         "train_backward_ms": round(mean["backward"], 1),
-        "train_nn_ms": round(mean["nn"], 1), "nn_share": round(mean["nn"] / step_ms, 3),
+        "train_nn_ms": round(mean["nn"], 1),
+        "nn_share": round(mean["nn"] / step_ms, 3),
         "reference_train_step_ms": round(_median(reference_steps), 1),
         "train_speedup_vs_reference": round(train_speedup, 3),
-        "rounds": rounds, "train_rounds": train_rounds, "per_round": {k: [round(v, 2) for v in vs] for k, vs in per_round.items()},
+        "rounds": rounds,
+        "train_rounds": train_rounds,
+        "per_round": {k: [round(v, 2) for v in vs] for k, vs in per_round.items()},
         "threads": torch.get_num_threads(),
-        "reference": {"official_scale_ms_per_frame": 181.0, "official_train_batch4_s": 4.1,
-                      "network": "scale_render.reference_scale.ReferenceScale (official layers, 16,384 points, "
-                                 "UNet width 32; training: forward + backward of the network, no loss search)"},
+        "reference": {
+            "official_scale_ms_per_frame": 181.0,
+            "official_train_batch4_s": 4.1,
+            "network": "scale_render.reference_scale.ReferenceScale (official layers, 16,384 points, "
+            "UNet width 32; training: forward + backward of the network, no loss search)",
+        },
     }
 
 
@@ -216,7 +236,9 @@ def _standing_cloud(num_points: int):
     posed = body.pose(torch.zeros(1, 24, 3), torch.tensor([[0.0, 0.0, 0.95]]))
     vertices = posed.vertices[0]
     faces = body.surface_faces
-    points = interpolate(vertices, faces, *sample_surface(vertices, faces, num_points, torch.Generator().manual_seed(0)))
+    points = interpolate(
+        vertices, faces, *sample_surface(vertices, faces, num_points, torch.Generator().manual_seed(0))
+    )
     colors = (points - points.min(0).values) / (points.max(0).values - points.min(0).values)
     return points, colors, vertices
 
@@ -242,8 +264,10 @@ def bench_render(threads: int | None = None, renderer_run: str | None = None) ->
             for size in (256, 512):
                 for n, (points, colors, vertices) in clouds.items():
                     camera = frame_camera(vertices, size, 20.0)
-                    figures[f"ms_{size}_{n // 1000}k"] = round(median_ms(
-                        lambda: rasteriser.rasterise(points, colors, camera, 1.0), repeats=7), 2)
+                    figures[f"ms_{size}_{n // 1000}k"] = round(
+                        median_ms(lambda: rasteriser.rasterise(points, colors, camera, 1.0), repeats=7),  # noqa: B023 (run at once)
+                        2,
+                    )
             raster[kind] = figures
     network: dict = {}
     rate = conv_gflops()
@@ -259,17 +283,23 @@ def bench_render(threads: int | None = None, renderer_run: str | None = None) ->
         for size in (256, 512):
             x = torch.rand(1, config.in_channels, size, size).to(memory_format=torch.channels_last)
             with torch.no_grad():
-                flops = count_flops(lambda: model(x))
-                figures[f"ms_{size}"] = round(median_ms(lambda: model(x), repeats=5), 1)
+
+                def forward(model=model, x=x):
+                    return model(x)
+
+                flops = count_flops(forward)
+                figures[f"ms_{size}"] = round(median_ms(forward, repeats=5), 1)
                 with torch.autocast("cpu", dtype=torch.bfloat16):
-                    figures[f"bf16_ms_{size}"] = round(median_ms(lambda: model(x), repeats=5), 1)
+                    figures[f"bf16_ms_{size}"] = round(median_ms(forward, repeats=5), 1)
             figures[f"gflop_{size}"] = round(flops / 1e9, 3)
         figures["ratio_to_floor"] = round(figures["ms_512"] / (figures["gflop_512"] / rate * 1000), 3)
         network[name] = figures
-    result = {"raster": raster, "network": {**network.pop("network"), "smplpix_size": network["smplpix_size"],
-                                            "conv_gflops": round(rate, 1)},
-              "threads": torch.get_num_threads(),
-              "reference": {"official_smplpix_ms_256": 210.0, "official_smplpix_ms_512": 1100.0}}
+    result = {
+        "raster": raster,
+        "network": {**network.pop("network"), "smplpix_size": network["smplpix_size"], "conv_gflops": round(rate, 1)},
+        "threads": torch.get_num_threads(),
+        "reference": {"official_smplpix_ms_256": 210.0, "official_smplpix_ms_512": 1100.0},
+    }
     result["network"]["speedup_512_vs_official_smplpix"] = round(1100.0 / result["network"]["ms_512"], 2)
     return result
 
@@ -291,8 +321,14 @@ def bench_pipeline(frames: int = 24, threads: int | None = None, raster: str = "
         for mode in ("points", "neural"):
             for size in (256, 512):
                 # a short warm-up clip first: model loading and GL/oneDNN set-up are not per-frame costs
-                config = RenderConfig(motion=str(DEFAULT_MOTION), out=str(Path(tmp) / f"{mode}_{size}.mp4"),
-                                      modes=[mode], size=size, frames=(0, 2), raster=raster)
+                config = RenderConfig(
+                    motion=str(DEFAULT_MOTION),
+                    out=str(Path(tmp) / f"{mode}_{size}.mp4"),
+                    modes=[mode],
+                    size=size,
+                    frames=(0, 2),
+                    raster=raster,
+                )
                 scale_run = scale_run or load_render_scale_run(config.outfit, config.scale_run)
                 render_motion(config, progress=False, scale_run=scale_run)
                 config.frames = (100, 100 + frames)

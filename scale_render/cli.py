@@ -12,8 +12,12 @@ from scale_render.errors import InputError
 def _add_body_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--body", default="anny", choices=["anny", "smpl"], help="body model (default: anny, embedded)")
     parser.add_argument("--smpl-model", metavar="PATH", help="your SMPL model file (.pkl or .npz) for --body smpl")
-    parser.add_argument("--phenotype", metavar="K=V,...", default="",
-                        help="Anny phenotype values in [0,1], e.g. gender=1,height=0.7 (default: all 0.5)")
+    parser.add_argument(
+        "--phenotype",
+        metavar="K=V,...",
+        default="",
+        help="Anny phenotype values in [0,1], e.g. gender=1,height=0.7 (default: all 0.5)",
+    )
 
 
 def _parse_phenotype(text: str) -> dict[str, float]:
@@ -75,30 +79,52 @@ def cmd_demo(args) -> int:
     frames = _frame_range(args.frames)
     common = dict(motion=str(DEFAULT_MOTION), outfit=DEFAULT_OUTFIT, frames=frames, raster=args.raster)
     scale_run = load_render_scale_run(DEFAULT_OUTFIT, None)
-    print(f"demo: the shipped '{DEFAULT_OUTFIT}' SCALE model and neural renderer on {DEFAULT_MOTION.name} "
-          "(CMU 131_01, start walk stop)")
-    neural = render_motion(RenderConfig(out=str(out / "neural_turntable.mp4"), modes=["neural"], size=args.size,
-                                        **common), scale_run=scale_run, keep=8)
-    points = render_motion(RenderConfig(out=str(out / "points.mp4"), modes=["points"], size=args.size, **common),
-                           scale_run=scale_run)
-    sheet = contact_sheet([image for _, image in neural["kept"]], [f"frame {i}" for i, _ in neural["kept"]],
-                          columns=4, title=f"scale-render demo: {DEFAULT_MOTION.name}, neural renderer")
+    print(
+        f"demo: the shipped '{DEFAULT_OUTFIT}' SCALE model and neural renderer on {DEFAULT_MOTION.name} "
+        "(CMU 131_01, start walk stop)"
+    )
+    neural = render_motion(
+        RenderConfig(out=str(out / "neural_turntable.mp4"), modes=["neural"], size=args.size, **common),
+        scale_run=scale_run,
+        keep=8,
+    )
+    points = render_motion(
+        RenderConfig(out=str(out / "points.mp4"), modes=["points"], size=args.size, **common), scale_run=scale_run
+    )
+    sheet = contact_sheet(
+        [image for _, image in neural["kept"]],
+        [f"frame {i}" for i, _ in neural["kept"]],
+        columns=4,
+        title=f"scale-render demo: {DEFAULT_MOTION.name}, neural renderer",
+    )
     save_image(sheet, out / "contact_sheet.png")
-    print(f"demo: wrote {out / 'neural_turntable.mp4'} ({neural['frames']} frames, {neural['fps']} fps), "
-          f"{out / 'points.mp4'} ({points['fps']} fps) and {out / 'contact_sheet.png'} "
-          f"in {time.perf_counter() - began:.0f} s")
+    print(
+        f"demo: wrote {out / 'neural_turntable.mp4'} ({neural['frames']} frames, {neural['fps']} fps), "
+        f"{out / 'points.mp4'} ({points['fps']} fps) and {out / 'contact_sheet.png'} "
+        f"in {time.perf_counter() - began:.0f} s"
+    )
     return 0
 
 
 def cmd_synth(args) -> int:
     from scale_render.data.synth import SynthConfig, generate
 
-    config = SynthConfig(outfit=args.outfit, out=args.out, motions=args.motion or [], procedural=args.procedural,
-                         points=args.points, uv_res=args.uv_res, frames_per_seq=args.frames_per_seq, fps=args.fps,
-                         seed=args.seed)
+    config = SynthConfig(
+        outfit=args.outfit,
+        out=args.out,
+        motions=args.motion or [],
+        procedural=args.procedural,
+        points=args.points,
+        uv_res=args.uv_res,
+        frames_per_seq=args.frames_per_seq,
+        fps=args.fps,
+        seed=args.seed,
+    )
     summary = generate(config)
-    print(f"synth: {summary['written']} new frames, {summary['total']} in all, in {config.out}"
-          + (f" ({summary['frames_per_second']} frames/s)" if summary.get("frames_per_second") else ""))
+    print(
+        f"synth: {summary['written']} new frames, {summary['total']} in all, in {config.out}"
+        + (f" ({summary['frames_per_second']} frames/s)" if summary.get("frames_per_second") else "")
+    )
     return 0
 
 
@@ -113,7 +139,9 @@ def cmd_show_data(args) -> int:
 def cmd_prepare(args) -> int:
     from scale_render.data.prepare import prepare_scans
 
-    summary = prepare_scans(args.scans, args.poses, args.out, uv_res=args.uv_res, num_points=args.points, seed=args.seed)
+    summary = prepare_scans(
+        args.scans, args.poses, args.out, uv_res=args.uv_res, num_points=args.points, seed=args.seed
+    )
     print(f"prepare: {summary}")
     return 0
 
@@ -148,8 +176,24 @@ def cmd_train(args) -> int:
     from scale_render.config import make_config
     from scale_render.train import train
 
-    overrides = _config_overrides(args, ("data", "out", "device", "epochs", "batch_size", "micro_batches", "lr", "seed",
-                                         "threads", "max_minutes", "init_from", "eval_data", "lr_schedule"))
+    overrides = _config_overrides(
+        args,
+        (
+            "data",
+            "out",
+            "device",
+            "epochs",
+            "batch_size",
+            "micro_batches",
+            "lr",
+            "seed",
+            "threads",
+            "max_minutes",
+            "init_from",
+            "eval_data",
+            "lr_schedule",
+        ),
+    )
     if args.color:
         overrides["model"] = {**overrides.get("model", {}), "color": args.color}
     if args.resume:  # the run's config.json, not the preset: only what a resume may change is applied
@@ -183,21 +227,45 @@ def cmd_eval(args) -> int:
 def cmd_train_renderer(args) -> int:
     from scale_render.neural import PairConfig, train_renderer_run
 
-    overrides = _config_overrides(args, ("epochs", "batch_size", "micro_batches", "lr", "seed", "threads", "device",
-                                         "max_minutes", "lr_schedule", "crop"))
+    overrides = _config_overrides(
+        args,
+        (
+            "epochs",
+            "batch_size",
+            "micro_batches",
+            "lr",
+            "seed",
+            "threads",
+            "device",
+            "max_minutes",
+            "lr_schedule",
+            "crop",
+        ),
+    )
     if args.init_from:
         from scale_render.render import renderer_run_for
 
         overrides["init_from"] = str(renderer_run_for(None if args.init_from == "shipped" else args.init_from))
     if args.smplpix_size:
-        overrides["network"] = {**overrides.get("network", {}), "width": 32, "levels": 5, "max_width": 512,
-                                "prefill": False}
+        overrides["network"] = {
+            **overrides.get("network", {}),
+            "width": 32,
+            "levels": 5,
+            "max_width": 512,
+            "prefill": False,
+        }
     pair_config = None
     if not args.resume:
         if not (args.scale_run and args.data):
             raise InputError("train-renderer", "--scale-run and --data are needed to start a run")
-        pair_config = PairConfig(scale_runs=args.scale_run, datas=args.data, size=args.size, views=args.views,
-                                 color_source=args.color_source, raster=args.raster)
+        pair_config = PairConfig(
+            scale_runs=args.scale_run,
+            datas=args.data,
+            size=args.size,
+            views=args.views,
+            color_source=args.color_source,
+            raster=args.raster,
+        )
     summary = train_renderer_run(pair_config, args.out, overrides, resume=args.resume)
     print(f"train-renderer: finished at step {summary.get('step')}; run in {args.out}")
     return 0
@@ -206,9 +274,17 @@ def cmd_train_renderer(args) -> int:
 def cmd_eval_renderer(args) -> int:
     from scale_render.neural import evaluate_renderer, renderer_table
 
-    result = evaluate_renderer(args.run, args.data, args.scale_run, args.split, max_frames=args.max_frames,
-                               strip=args.strip, bf16=args.bf16, size=args.size,
-                               target_supersample=args.target_supersample)
+    result = evaluate_renderer(
+        args.run,
+        args.data,
+        args.scale_run,
+        args.split,
+        max_frames=args.max_frames,
+        strip=args.strip,
+        bf16=args.bf16,
+        size=args.size,
+        target_supersample=args.target_supersample,
+    )
     print(f"{result['frames']} {args.split} frames × {result['views']} held-out views at {result['size']}²")
     print(renderer_table(result))
     _write_json(args.json, result)
@@ -218,12 +294,23 @@ def cmd_eval_renderer(args) -> int:
 def _render_config(args, motion: str, out: str | None):
     from scale_render.render import RenderConfig
 
-    return RenderConfig(motion=motion, out=out, outfit=args.outfit, scale_run=args.scale_run,
-                        renderer_run=args.renderer_run, modes=args.grid or [args.mode], size=args.size, fps=args.fps,
-                        turntable=0.0 if args.camera == "fixed" else args.turntable,
-                        frames=_frame_range(getattr(args, "frames", None)), raster=args.raster,
-                        frames_dir=getattr(args, "frames_dir", None), device=args.device, bf16=args.bf16,
-                        neural_size=args.neural_size)
+    return RenderConfig(
+        motion=motion,
+        out=out,
+        outfit=args.outfit,
+        scale_run=args.scale_run,
+        renderer_run=args.renderer_run,
+        modes=args.grid or [args.mode],
+        size=args.size,
+        fps=args.fps,
+        turntable=0.0 if args.camera == "fixed" else args.turntable,
+        frames=_frame_range(getattr(args, "frames", None)),
+        raster=args.raster,
+        frames_dir=getattr(args, "frames_dir", None),
+        device=args.device,
+        bf16=args.bf16,
+        neural_size=args.neural_size,
+    )
 
 
 def cmd_render_batch(args) -> int:
@@ -231,8 +318,10 @@ def cmd_render_batch(args) -> int:
 
     base = _render_config(args, motion="", out=str(Path(args.out) / "placeholder.mp4"))
     result = render_batch(args.motions, args.out, base)
-    print(f"render-batch (rank {result['rank']} of {result['world_size']}): rendered {len(result['rendered'])}, "
-          f"already done {len(result['skipped'])}, failed {len(result['failed'])} → {args.out}")
+    print(
+        f"render-batch (rank {result['rank']} of {result['world_size']}): rendered {len(result['rendered'])}, "
+        f"already done {len(result['skipped'])}, failed {len(result['failed'])} → {args.out}"
+    )
     return 1 if result["failed"] else 0
 
 
@@ -263,9 +352,18 @@ def _frame_range(text: str | None) -> tuple[int, int] | None:
 def cmd_infer(args) -> int:
     from scale_render.infer import infer_motion
 
-    summary = infer_motion(args.run, args.motion, args.out, per_patch=args.per_patch, points=args.points,
-                           adaptive=args.adaptive, patch_colors=args.patch_colors, mesh=args.mesh,
-                           frames=_frame_range(args.frames), fps=args.fps)
+    summary = infer_motion(
+        args.run,
+        args.motion,
+        args.out,
+        per_patch=args.per_patch,
+        points=args.points,
+        adaptive=args.adaptive,
+        patch_colors=args.patch_colors,
+        mesh=args.mesh,
+        frames=_frame_range(args.frames),
+        fps=args.fps,
+    )
     print(f"infer: {summary['frames']} frames of {summary['points_per_frame']} points in {summary['out']}")
     return 0
 
@@ -280,19 +378,32 @@ def cmd_bench(args) -> int:
     from scale_render.bench import bench_scale
 
     result = bench_scale(threads=args.threads)
-    print(f"SCALE inference (paper size, {result['points']} points, decoder kernel: {result['decoder_kernel']}): "
-          f"{result['ms_per_frame']} ms/frame fp32, {result['bf16_ms_per_frame']} ms bf16")
-    print(f"  {result['gflop_per_frame']} GFLOP/frame, matmul {result['matmul_gflops']} GFLOP/s measured now, "
-          f"floor {result['floor_ms']} ms, ratio {result['ratio_to_floor']}")
-    print(f"  official SCALE network in this run: {result['reference_ms_per_frame']} ms/frame → "
-          f"{result['speedup_vs_reference']:.2f}× faster; against the 181 ms reported for the official code (docs/bench.md): "
-          f"{181.0 / result['ms_per_frame']:.2f}×")
-    print(f"training step, batch {result['train_batch']}: {result['train_step_ms']} ms (forward {result['train_forward_ms']}, "
-          f"loss {result['train_loss_ms']} of which nearest neighbours {result['train_nn_ms']} = "
-          f"{100 * result['nn_share']:.1f} % of the step, backward and update {result['train_backward_ms']})")
-    print(f"  official network's forward + backward in this run: {result['reference_train_step_ms']} ms → "
-          f"{result['train_speedup_vs_reference']:.2f}× faster per sample; against the 4,100 ms reported for it (docs/bench.md): "
-          f"{4100 / result['train_step_ms']:.2f}×")
+    print(
+        f"SCALE inference (paper size, {result['points']} points, decoder kernel: {result['decoder_kernel']}): "
+        f"{result['ms_per_frame']} ms/frame fp32, {result['bf16_ms_per_frame']} ms bf16"
+    )
+    print(
+        f"  {result['gflop_per_frame']} GFLOP/frame, matmul {result['matmul_gflops']} GFLOP/s measured now, "
+        f"floor {result['floor_ms']} ms, ratio {result['ratio_to_floor']}"
+    )
+    print(
+        f"  official SCALE network in this run: {result['reference_ms_per_frame']} ms/frame → "
+        f"{result['speedup_vs_reference']:.2f}× faster; "
+        "against the 181 ms reported for the official code (docs/bench.md): "
+        f"{181.0 / result['ms_per_frame']:.2f}×"
+    )
+    print(
+        f"training step, batch {result['train_batch']}: {result['train_step_ms']} ms "
+        f"(forward {result['train_forward_ms']}, "
+        f"loss {result['train_loss_ms']} of which nearest neighbours {result['train_nn_ms']} = "
+        f"{100 * result['nn_share']:.1f} % of the step, backward and update {result['train_backward_ms']})"
+    )
+    print(
+        f"  official network's forward + backward in this run: {result['reference_train_step_ms']} ms → "
+        f"{result['train_speedup_vs_reference']:.2f}× faster per sample; "
+        "against the 4,100 ms reported for it (docs/bench.md): "
+        f"{4100 / result['train_step_ms']:.2f}×"
+    )
     _write_json(args.json, result)
     return 0
 
@@ -315,15 +426,21 @@ def _bench_render(args) -> int:
 
     result = bench_render(threads=args.threads, renderer_run=args.renderer_run)
     for kind, figures in result["raster"].items():
-        print(f"raster {kind}: " + ", ".join(f"{k[3:]} {v} ms" if k.startswith("ms_") else f"{k}: {v}"
-                                              for k, v in figures.items()))
+        print(
+            f"raster {kind}: "
+            + ", ".join(f"{k[3:]} {v} ms" if k.startswith("ms_") else f"{k}: {v}" for k, v in figures.items())
+        )
     n, ref = result["network"], result["network"]["smplpix_size"]
-    print(f"network ({n['params_m']} M params): 256² {n['ms_256']} ms (bf16 {n['bf16_ms_256']}), 512² {n['ms_512']} ms "
-          f"(bf16 {n['bf16_ms_512']}); {n['gflop_512']} GFLOP at 512², conv {n['conv_gflops']} GFLOP/s measured now, "
-          f"ratio to floor {n['ratio_to_floor']}")
-    print(f"SMPLpix-size network ({ref['params_m']} M params) here: 256² {ref['ms_256']} ms, 512² {ref['ms_512']} ms; "
-          f"ours is {ref['ms_512'] / n['ms_512']:.1f}× faster at 512², "
-          f"{n['speedup_512_vs_official_smplpix']}× faster than the official SMPLpix's 1,100 ms")
+    print(
+        f"network ({n['params_m']} M params): 256² {n['ms_256']} ms (bf16 {n['bf16_ms_256']}), 512² {n['ms_512']} ms "
+        f"(bf16 {n['bf16_ms_512']}); {n['gflop_512']} GFLOP at 512², conv {n['conv_gflops']} GFLOP/s measured now, "
+        f"ratio to floor {n['ratio_to_floor']}"
+    )
+    print(
+        f"SMPLpix-size network ({ref['params_m']} M params) here: 256² {ref['ms_256']} ms, 512² {ref['ms_512']} ms; "
+        f"ours is {ref['ms_512'] / n['ms_512']:.1f}× faster at 512², "
+        f"{n['speedup_512_vs_official_smplpix']}× faster than the official SMPLpix's 1,100 ms"
+    )
     _write_json(args.json, result)
     return 0
 
@@ -340,8 +457,11 @@ def _config_help(cls, indent: str = "  ") -> str:
 
     lines = []
     for f in dataclasses.fields(cls):
-        default = f.default if f.default is not dataclasses.MISSING else (
-            f.default_factory() if f.default_factory is not dataclasses.MISSING else None)
+        default = (
+            f.default
+            if f.default is not dataclasses.MISSING
+            else (f.default_factory() if f.default_factory is not dataclasses.MISSING else None)
+        )
         if dataclasses.is_dataclass(default):
             lines.append(f"{indent}{f.name}:")
             lines.append(_config_help(type(default), indent + "  "))
@@ -368,9 +488,12 @@ def _add_training_options(p) -> None:
     p.add_argument("--lr", type=float, help="Adam learning rate")
     p.add_argument("--seed", type=int, help="data order and initialisation")
     p.add_argument("--threads", type=int, help="torch CPU threads (0: all cores)")
-    p.add_argument("--max-minutes", type=float, help="training-time budget of this call; the run then ends with its "
-                                                     "final weights")
-    p.add_argument("--lr-schedule", choices=["constant", "cosine"], help="learning-rate schedule after a linear warm-up")
+    p.add_argument(
+        "--max-minutes", type=float, help="training-time budget of this call; the run then ends with its final weights"
+    )
+    p.add_argument(
+        "--lr-schedule", choices=["constant", "cosine"], help="learning-rate schedule after a linear warm-up"
+    )
 
 
 def _add_render_options(p) -> None:
@@ -382,17 +505,25 @@ def _add_render_options(p) -> None:
     p.add_argument("--mode", default="neural", choices=MODES, help="what to draw")
     p.add_argument("--grid", nargs="+", choices=MODES, metavar="MODE", help="several modes side by side")
     p.add_argument("--size", type=int, default=512, help="image side in pixels")
-    p.add_argument("--neural-size", type=int, default=0, metavar="N",
-                   help="the fast path: the network paints at N² on SCALE's own points, then upsampled "
-                        "(0: natively at --size, on points upsampled with the image area)")
+    p.add_argument(
+        "--neural-size",
+        type=int,
+        default=0,
+        metavar="N",
+        help="the fast path: the network paints at N² on SCALE's own points, then upsampled "
+        "(0: natively at --size, on points upsampled with the image area)",
+    )
     p.add_argument("--fps", type=float, default=30.0, help="video frame rate (the motion is resampled)")
     p.add_argument("--turntable", type=float, default=8.0, metavar="SECONDS_PER_TURN", help="camera orbit speed")
     p.add_argument("--camera", choices=["turntable", "fixed"], default="turntable", help="orbit, or a fixed front view")
     p.add_argument("--raster", default="auto", choices=["auto", "gl", "cpu"], help="point rasteriser")
     p.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
-    p.add_argument("--bf16", action="store_true",
-                   help="run SCALE and the renderer network in bfloat16 (about 2× faster on CPUs with AMX or "
-                        "AVX-512 bf16; see docs/bench.md for its accuracy)")
+    p.add_argument(
+        "--bf16",
+        action="store_true",
+        help="run SCALE and the renderer network in bfloat16 (about 2× faster on CPUs with AMX or "
+        "AVX-512 bf16; see docs/bench.md for its accuracy)",
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -402,8 +533,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("body-info", help="vertices, faces, bones and UV-map pixels of the body model")
     _add_body_options(p)
     p.add_argument("--uv-res", type=int, default=32, choices=[16, 32, 64, 128], help="UV positional map resolution R")
-    p.add_argument("--atlas", default="native", choices=["native", "balanced"],
-                   help="native UV layout, or charts rescaled by 3D/UV area and repacked")
+    p.add_argument(
+        "--atlas",
+        default="native",
+        choices=["native", "balanced"],
+        help="native UV layout, or charts rescaled by 3D/UV area and repacked",
+    )
     p.set_defaults(func=cmd_body_info)
 
     p = sub.add_parser("motion-info", help="format, frames, fps, duration and joint mapping of a motion file")
@@ -421,33 +556,53 @@ def build_parser() -> argparse.ArgumentParser:
     from scale_render.data.synth import SynthConfig
 
     synth_default = SynthConfig(outfit="", out="")
-    p = sub.add_parser("synth", help="generate the built-in synthetic clothed humans (packed SCALE format)",
-                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--outfit", required=True, choices=["shortlong", "blazerlong", "skirt"],
-                   help="T-shirt + trousers, loose jacket + trousers, or a simulated skirt")
+    p = sub.add_parser(
+        "synth",
+        help="generate the built-in synthetic clothed humans (packed SCALE format)",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument(
+        "--outfit",
+        required=True,
+        choices=["shortlong", "blazerlong", "skirt"],
+        help="T-shirt + trousers, loose jacket + trousers, or a simulated skirt",
+    )
     p.add_argument("--motion", nargs="+", metavar="FILE", help="motion files (clips are cut into sequences)")
-    p.add_argument("--procedural", type=int, default=synth_default.procedural, metavar="N", help="add N procedural motions")
+    p.add_argument(
+        "--procedural", type=int, default=synth_default.procedural, metavar="N", help="add N procedural motions"
+    )
     p.add_argument("--out", required=True, help="dataset folder (train/, test/, meta.json); an existing one is resumed")
     p.add_argument("--points", type=int, default=synth_default.points, help="ground-truth points per frame")
-    p.add_argument("--uv-res", type=int, default=synth_default.uv_res, choices=[16, 32, 64, 128],
-                   help="positional map resolution")
+    p.add_argument(
+        "--uv-res", type=int, default=synth_default.uv_res, choices=[16, 32, 64, 128], help="positional map resolution"
+    )
     p.add_argument("--frames-per-seq", type=int, default=synth_default.frames_per_seq, help="frames per sequence")
     p.add_argument("--fps", type=float, default=synth_default.fps, help="frame rate of the sequences")
-    p.add_argument("--seed", type=int, default=synth_default.seed, help="seed of everything random (and of the 70/30 split)")
+    p.add_argument(
+        "--seed", type=int, default=synth_default.seed, help="seed of everything random (and of the 70/30 split)"
+    )
     p.set_defaults(func=cmd_synth)
 
     from scale_render.config import PRESETS, TrainConfig
 
-    p = sub.add_parser("train", help="train SCALE on a packed dataset (torchrun for several processes)",
-                       formatter_class=argparse.RawDescriptionHelpFormatter,
-                       epilog="config (JSON keys of --config; the run saves it as config.json):\n"
-                              + _config_help(TrainConfig) + "\npresets: " + ", ".join(PRESETS))
+    p = sub.add_parser(
+        "train",
+        help="train SCALE on a packed dataset (torchrun for several processes)",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="config (JSON keys of --config; the run saves it as config.json):\n"
+        + _config_help(TrainConfig)
+        + "\npresets: "
+        + ", ".join(PRESETS),
+    )
     p.add_argument("--data", help="packed dataset folder (train/ is used)")
     p.add_argument("--out", required=True, help="run folder")
     p.add_argument("--config", help="JSON file of config values (see below)")
     p.add_argument("--preset", choices=list(PRESETS), help="starting values (default: paper; not with --resume)")
-    p.add_argument("--init-from", metavar="RUN_OR_OUTFIT",
-                   help="warm start from a run folder or a shipped outfit's weights (same names and shapes)")
+    p.add_argument(
+        "--init-from",
+        metavar="RUN_OR_OUTFIT",
+        help="warm start from a run folder or a shipped outfit's weights (same names and shapes)",
+    )
     p.add_argument("--eval-data", help="packed dataset whose test split is evaluated during training (eval_log.csv)")
     p.add_argument("--color", choices=["mlp", "fourier", "texture"], help="colour representation (model.color)")
     _add_training_options(p)
@@ -477,8 +632,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fps", type=float, help="resample the motion first")
     p.set_defaults(func=cmd_infer)
 
-    p = sub.add_parser("render", help="a motion file → an MP4 of the clothed body (neural, points, normals, ...)",
-                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = sub.add_parser(
+        "render",
+        help="a motion file → an MP4 of the clothed body (neural, points, normals, ...)",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
     p.add_argument("--motion", required=True, help="motion file (BVH, AMASS .npz, SMPL params, ...)")
     p.add_argument("--out", help="output .mp4 (written when complete)")
     _add_render_options(p)
@@ -486,8 +644,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames-dir", help="also write PNG frames here")
     p.set_defaults(func=cmd_render)
 
-    p = sub.add_parser("render-batch", help="render every motion file of a folder (torchrun: ranks share the files)",
-                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = sub.add_parser(
+        "render-batch",
+        help="render every motion file of a folder (torchrun: ranks share the files)",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
     p.add_argument("--motions", required=True, help="folder of motion files")
     p.add_argument("--out", required=True, help="output folder (one <name>.mp4 per motion; finished ones are skipped)")
     _add_render_options(p)
@@ -495,21 +656,29 @@ def build_parser() -> argparse.ArgumentParser:
 
     from smplpix.train import RendererTrainConfig
 
-    p = sub.add_parser("train-renderer", help="train the SMPLpix-style renderer on projections of a SCALE run",
-                       formatter_class=argparse.RawDescriptionHelpFormatter,
-                       epilog="config (JSON keys of --config; the run saves it as config.json):\n"
-                              + _config_help(RendererTrainConfig))
+    p = sub.add_parser(
+        "train-renderer",
+        help="train the SMPLpix-style renderer on projections of a SCALE run",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="config (JSON keys of --config; the run saves it as config.json):\n" + _config_help(RendererTrainConfig),
+    )
     p.add_argument("--scale-run", nargs="+", help="SCALE run folder(s) whose predictions are the inputs")
     p.add_argument("--data", nargs="+", help="packed dataset of each SCALE run (their train/ frames give the pairs)")
     p.add_argument("--out", required=True, help="renderer run folder")
     p.add_argument("--size", type=int, default=256, help="image side in pixels")
     p.add_argument("--views", type=int, default=2, help="random cameras per training frame")
-    p.add_argument("--color-source", default="rgb", choices=["rgb", "normals"],
-                   help="colours to learn: the data's, or camera-space normals (for untextured scans)")
+    p.add_argument(
+        "--color-source",
+        default="rgb",
+        choices=["rgb", "normals"],
+        help="colours to learn: the data's, or camera-space normals (for untextured scans)",
+    )
     p.add_argument("--raster", default="auto", choices=["auto", "gl", "cpu"], help="point rasteriser")
     p.add_argument("--config", help="JSON file of config values (see below)")
     p.add_argument("--smplpix-size", action="store_true", help="the official SMPLpix network size (for comparison)")
-    p.add_argument("--init-from", metavar="RUN", help="warm start from a renderer run's weights ('shipped': the shipped renderer)")
+    p.add_argument(
+        "--init-from", metavar="RUN", help="warm start from a renderer run's weights ('shipped': the shipped renderer)"
+    )
     p.add_argument("--crop", type=int, help="train on random crops of this side (512² pairs at the cost of 256² ones)")
     _add_training_options(p)
     p.set_defaults(func=cmd_train_renderer)
@@ -522,10 +691,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-frames", type=int, help="evaluate at most this many frames (evenly spread)")
     p.add_argument("--strip", help="also write a picture strip PNG here")
     p.add_argument("--bf16", action="store_true", help="also evaluate the network under bfloat16")
-    p.add_argument("--size", type=int, help="image side (default: the training size); SCALE's points scale "
-                                            "with the image area, so the network paints natively")
-    p.add_argument("--target-supersample", type=int, default=2, choices=[1, 2, 3, 4],
-                   help="splat the ground truth this many times larger and average it down (1: one point per pixel)")
+    p.add_argument(
+        "--size",
+        type=int,
+        help="image side (default: the training size); SCALE's points scale "
+        "with the image area, so the network paints natively",
+    )
+    p.add_argument(
+        "--target-supersample",
+        type=int,
+        default=2,
+        choices=[1, 2, 3, 4],
+        help="splat the ground truth this many times larger and average it down (1: one point per pixel)",
+    )
     p.add_argument("--json", help="also write the numbers here")
     p.set_defaults(func=cmd_eval_renderer)
 
@@ -542,8 +720,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output PNG")
     p.set_defaults(func=cmd_show_data)
 
-    p = sub.add_parser("prepare", help="pack your own scans (+ one pose per scan) for SCALE training",
-                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = sub.add_parser(
+        "prepare",
+        help="pack your own scans (+ one pose per scan) for SCALE training",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
     p.add_argument("--scans", required=True, help="folder of .ply/.obj meshes or oriented .ply point clouds")
     p.add_argument("--poses", required=True, help="motion file with one frame per scan (scans sorted by name)")
     p.add_argument("--out", required=True, help="dataset folder")
@@ -554,8 +735,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     _add_plugin_commands(sub)
 
-    p = sub.add_parser("demo", help="the demo on the embedded defaults: a neural turntable video, a points video, "
-                                    "a contact sheet", formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = sub.add_parser(
+        "demo",
+        help="the demo on the embedded defaults: a neural turntable video, a points video, a contact sheet",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
     p.add_argument("--out", default="out/demo", help="output folder")
     p.add_argument("--size", type=int, default=384, help="video size in pixels")
     p.add_argument("--frames", help="START:END frame range at 30 fps (default: the whole clip)")

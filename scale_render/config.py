@@ -84,8 +84,12 @@ class TrainConfig:
 
     def weights(self, epoch: int) -> LossWeights:
         late = epoch >= self.normal_color_from
-        return LossWeights(self.chamfer_weight, self.residual_weight,
-                           self.normal_weight if late else 0.0, self.color_weight if late else 0.0)
+        return LossWeights(
+            self.chamfer_weight,
+            self.residual_weight,
+            self.normal_weight if late else 0.0,
+            self.color_weight if late else 0.0,
+        )
 
 
 COLOR_LRS = {"texture": 0.1, "fourier": 3e-3}  # measured on a striped tiny set (tests/model/test_color.py)
@@ -96,11 +100,22 @@ PRESETS: dict[str, dict] = {
     # What this 2-core CPU trains in hours: a narrower decoder and UNet, fewer ground-truth points.
     # The colour as a UV texture: held-out colour L1 0.054 against the paper's head's 0.141 at
     # equal time (docs/learning_curves.md).
-    "cpu": {"epochs": 4, "batch_size": 8, "normal_color_from": 1, "gt_points": 8192,
-            "model": {"mlp_width": 128, "unet_width": 16, "color": "texture"}},
+    "cpu": {
+        "epochs": 4,
+        "batch_size": 8,
+        "normal_color_from": 1,
+        "gt_points": 8192,
+        "model": {"mlp_width": 128, "unet_width": 16, "color": "texture"},
+    },
     # Seconds: for tests and smoke runs.
-    "tiny": {"epochs": 2, "batch_size": 4, "normal_color_from": 1, "gt_points": 2048, "checkpoint_minutes": 0.0,
-             "model": {"uv_res": 16, "patch_points": 4, "mlp_width": 32, "unet_width": 8, "color_texels": 2}},
+    "tiny": {
+        "epochs": 2,
+        "batch_size": 4,
+        "normal_color_from": 1,
+        "gt_points": 2048,
+        "checkpoint_minutes": 0.0,
+        "model": {"uv_res": 16, "patch_points": 4, "mlp_width": 32, "unet_width": 8, "color_texels": 2},
+    },
 }
 
 

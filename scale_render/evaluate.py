@@ -16,8 +16,14 @@ import torch
 from scale_render.model.losses import frame_errors
 
 
-def frame_metrics(pred_points: torch.Tensor, pred_normals: torch.Tensor | None, pred_colors: torch.Tensor | None,
-                  gt_points: torch.Tensor, gt_normals: torch.Tensor, gt_colors: torch.Tensor) -> dict[str, float]:
+def frame_metrics(
+    pred_points: torch.Tensor,
+    pred_normals: torch.Tensor | None,
+    pred_colors: torch.Tensor | None,
+    gt_points: torch.Tensor,
+    gt_normals: torch.Tensor,
+    gt_colors: torch.Tensor,
+) -> dict[str, float]:
     """Metrics of one frame. pred_*: P×3, gt_*: N×3 (same frame of reference)."""
     errors = frame_errors(pred_points, pred_normals, pred_colors, gt_points, gt_normals, gt_colors)
     out = {"chamfer_l2": float(errors["chamfer"])}
@@ -33,8 +39,16 @@ def random_patch_grid(points_per_patch: int, seed: int) -> torch.Tensor:
     return torch.rand(points_per_patch, 2, generator=torch.Generator().manual_seed(seed))
 
 
-def evaluate_run(run: str | Path, data: str | Path, split: str = "test", seeds: int = 3, batch_size: int = 4,
-                 progress: bool = True, device: str = "cpu", bf16: bool = False) -> dict:
+def evaluate_run(
+    run: str | Path,
+    data: str | Path,
+    split: str = "test",
+    seeds: int = 3,
+    batch_size: int = 4,
+    progress: bool = True,
+    device: str = "cpu",
+    bf16: bool = False,
+) -> dict:
     """Evaluate a trained run on a split. Returns the paper-scaled numbers (and raw means).
 
     With ``bf16`` the network runs under bfloat16 autocast (the fast inference path).
@@ -46,14 +60,23 @@ def evaluate_run(run: str | Path, data: str | Path, split: str = "test", seeds: 
 
     scale_run = load_scale_run(run, device=device)
     check_same_body(dataset_body(read_meta(data), data), scale_run.body, data)
-    frames = load_split(data, split, scale_run.body, scale_run.layout, scale_run.config.model.frame_mode,
-                        gt_points=10**9, seed=0, progress=progress)
+    frames = load_split(
+        data,
+        split,
+        scale_run.body,
+        scale_run.layout,
+        scale_run.config.model.frame_mode,
+        gt_points=10**9,
+        seed=0,
+        progress=progress,
+    )
     result = evaluate_model(scale_run.model, frames, seeds, batch_size, progress, device, bf16)
     return {**result, "run": str(run), "split": split}
 
 
-def evaluate_model(model, frames, seeds: int = 3, batch_size: int = 4, progress: bool = True, device: str = "cpu",
-                   bf16: bool = False) -> dict:
+def evaluate_model(
+    model, frames, seeds: int = 3, batch_size: int = 4, progress: bool = True, device: str = "cpu", bf16: bool = False
+) -> dict:
     """The metrics of an eval-mode model on loaded frames (``train.FrameTensors``), averaged
     over ``seeds`` rounds of random positions p and over the frames."""
     from tqdm import tqdm
@@ -70,14 +93,25 @@ def evaluate_model(model, frames, seeds: int = 3, batch_size: int = 4, progress:
                 with torch.autocast(device.split(":")[0], dtype=torch.bfloat16, enabled=bf16):
                     out = model(inputs, grid).flat().float()
                 for b in range(index.shape[0]):
-                    m = frame_metrics(out.points[b], None if out.normals is None else out.normals[b],
-                                      None if out.colors is None else out.colors[b], gt_p[b], gt_n[b], gt_c[b])
+                    m = frame_metrics(
+                        out.points[b],
+                        None if out.normals is None else out.normals[b],
+                        None if out.colors is None else out.colors[b],
+                        gt_p[b],
+                        gt_n[b],
+                        gt_c[b],
+                    )
                     for k, v in m.items():
                         sums[k] = sums.get(k, 0.0) + v
                     count += 1
     means = {k: v / count for k, v in sums.items()}
-    result = {"chamfer_l2_1e4": means["chamfer_l2"] * 1e4, "frames": len(frames), "seeds": seeds,
-              "points_per_frame": model.num_patches * points_per_patch, "precision": "bf16" if bf16 else "fp32"}
+    result = {
+        "chamfer_l2_1e4": means["chamfer_l2"] * 1e4,
+        "frames": len(frames),
+        "seeds": seeds,
+        "points_per_frame": model.num_patches * points_per_patch,
+        "precision": "bf16" if bf16 else "fp32",
+    }
     if "normal_diff" in means:
         result["normal_diff_1e1"] = means["normal_diff"] * 10
     if "color_l1" in means:

@@ -32,8 +32,9 @@ def vertex_normals(vertices: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
     return normals / normals.norm(dim=-1, keepdim=True).clamp_min(1e-12)
 
 
-def sample_surface(vertices: torch.Tensor, faces: torch.Tensor, num_points: int,
-                   generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+def sample_surface(
+    vertices: torch.Tensor, faces: torch.Tensor, num_points: int, generator: torch.Generator | None = None
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Points uniformly distributed by area over a mesh.
 
     Args:
@@ -54,7 +55,9 @@ def random_barycentrics(num_points: int, generator: torch.Generator | None = Non
     return torch.stack([1 - r1, r1 * (1 - r2), r1 * r2], dim=-1)
 
 
-def interpolate(values: torch.Tensor, faces: torch.Tensor, face_ids: torch.Tensor, barycentrics: torch.Tensor) -> torch.Tensor:
+def interpolate(
+    values: torch.Tensor, faces: torch.Tensor, face_ids: torch.Tensor, barycentrics: torch.Tensor
+) -> torch.Tensor:
     """Barycentric interpolation of per-vertex values. values: ...×V×C → ...×N×C."""
     corners = values[..., faces[face_ids], :]  # ...×N×3×C
     return (barycentrics[..., None] * corners).sum(-2)

@@ -72,7 +72,9 @@ def patch_palette(num_patches: int) -> torch.Tensor:
     i = h6.floor().long() % 6
     f = h6 - h6.floor()
     p, q, t = val * (1 - sat), val * (1 - sat * f), val * (1 - sat * (1 - f))
-    table = torch.stack([torch.stack(c, -1) for c in ((val, t, p), (q, val, p), (p, val, t), (p, q, val), (t, p, val), (val, p, q))])
+    table = torch.stack(
+        [torch.stack(c, -1) for c in ((val, t, p), (q, val, p), (p, val, t), (p, q, val), (t, p, val), (val, p, q))]
+    )
     return table[i, torch.arange(num_patches)].float()
 
 
@@ -81,8 +83,9 @@ def require_open3d(option: str):
     try:
         import open3d
     except ImportError as err:
-        raise InputError(option, "needs Open3D: pip install 'scale-render[mesh]' (and Debian's libusb-1.0-0)"
-                                 f" [{err}]") from None
+        raise InputError(
+            option, f"needs Open3D: pip install 'scale-render[mesh]' (and Debian's libusb-1.0-0) [{err}]"
+        ) from None
     return open3d
 
 
@@ -98,8 +101,9 @@ def poisson_mesh(points: np.ndarray, normals: np.ndarray, colors: np.ndarray, de
     return mesh
 
 
-def decode_frame(model: ScaleModel, inputs, per_patch: int | None, points: int | None, adaptive: bool,
-                 seed: int = 0) -> tuple[ScaleOutput, torch.Tensor]:
+def decode_frame(
+    model: ScaleModel, inputs, per_patch: int | None, points: int | None, adaptive: bool, seed: int = 0
+) -> tuple[ScaleOutput, torch.Tensor]:
     """Decode one batch of bodies with the chosen point budget. Returns (B×P×3 output, patch index P)."""
     k = model.num_patches
     if adaptive:
@@ -139,9 +143,18 @@ class DressedBodies:
     vertices: torch.Tensor
 
 
-def dress_posed(model: ScaleModel, layout, faces: torch.Tensor, posed, per_patch: int | None = None,
-                points: int | None = None, adaptive: bool = False, seed: int = 0,
-                frame_mode: str = "paper", bf16: bool = False) -> DressedBodies:
+def dress_posed(
+    model: ScaleModel,
+    layout,
+    faces: torch.Tensor,
+    posed,
+    per_patch: int | None = None,
+    points: int | None = None,
+    adaptive: bool = False,
+    seed: int = 0,
+    frame_mode: str = "paper",
+    bf16: bool = False,
+) -> DressedBodies:
     """Decode SCALE's points for bodies already posed (a :class:`~scale_render.body.base.PosedBody`),
     back in the world frame (:meth:`scale_render.scale_run.ScaleRun.dress` poses and calls it).
     ``per_patch``, ``points``, ``adaptive``, ``seed``: the point budget (:func:`decode_frame`).
@@ -156,9 +169,19 @@ def dress_posed(model: ScaleModel, layout, faces: torch.Tensor, posed, per_patch
     return DressedBodies(world, normals, out.colors, index, posed.vertices)
 
 
-def infer_motion(run: str | Path, motion_path: str | Path, out_dir: str | Path, per_patch: int | None = None,
-                 points: int | None = None, adaptive: bool = False, patch_colors: bool = False, mesh: bool = False,
-                 frames: tuple[int, int] | None = None, fps: float | None = None, progress: bool = True) -> dict:
+def infer_motion(
+    run: str | Path,
+    motion_path: str | Path,
+    out_dir: str | Path,
+    per_patch: int | None = None,
+    points: int | None = None,
+    adaptive: bool = False,
+    patch_colors: bool = False,
+    mesh: bool = False,
+    frames: tuple[int, int] | None = None,
+    fps: float | None = None,
+    progress: bool = True,
+) -> dict:
     """Run a motion through a trained model and write one PLY per frame (world coordinates)."""
     from tqdm import tqdm
 
@@ -176,7 +199,9 @@ def infer_motion(run: str | Path, motion_path: str | Path, out_dir: str | Path, 
     written = 0
     with torch.no_grad():
         for f in tqdm(range(start, stop), desc="infer", unit="frame", disable=not progress):
-            dressed = scale_run.dress(motion.poses[f:f + 1], motion.trans[f:f + 1], per_patch, points, adaptive, seed=f)
+            dressed = scale_run.dress(
+                motion.poses[f : f + 1], motion.trans[f : f + 1], per_patch, points, adaptive, seed=f
+            )
             index = dressed.patch_index
             world = dressed.points[0].numpy()
             normals = None if dressed.normals is None else dressed.normals[0].numpy()
@@ -191,7 +216,8 @@ def infer_motion(run: str | Path, motion_path: str | Path, out_dir: str | Path, 
 
                 surface = poisson_mesh(world, normals, colors if colors is not None else np.full_like(world, 0.7))
                 # the temporary name ends in .ply too: open3d picks its writer by the extension
-                atomic_write(out_dir / f"frame_{f:05d}_mesh.ply",
-                             lambda tmp, s=surface: o3d.io.write_triangle_mesh(str(tmp), s))
+                atomic_write(
+                    out_dir / f"frame_{f:05d}_mesh.ply", lambda tmp, s=surface: o3d.io.write_triangle_mesh(str(tmp), s)
+                )
             written += 1
     return {"frames": written, "points_per_frame": int(world.shape[0]), "out": str(out_dir)}

@@ -82,8 +82,11 @@ class PairConfig:
 
     def __post_init__(self) -> None:
         if len(self.scale_runs) != len(self.datas) or not self.scale_runs:
-            raise InputError("--scale-run/--data", f"expected one dataset per SCALE run, got {len(self.scale_runs)} "
-                                                   f"run(s) and {len(self.datas)} dataset(s)")
+            raise InputError(
+                "--scale-run/--data",
+                f"expected one dataset per SCALE run, got {len(self.scale_runs)} "
+                f"run(s) and {len(self.datas)} dataset(s)",
+            )
         if self.size % 16:
             raise InputError("--size", f"expected a multiple of 16 (the network halves it 4 times), got {self.size}")
         if not 1 <= self.target_supersample <= 4:
@@ -113,12 +116,20 @@ def training_azimuth(generator: torch.Generator) -> float:
             return azimuth
 
 
-def frame_camera(vertices: torch.Tensor, size: int, azimuth: float, elevation: float = 10.0,
-                 margin: float = 1.0) -> Camera:
+def frame_camera(
+    vertices: torch.Tensor, size: int, azimuth: float, elevation: float = 10.0, margin: float = 1.0
+) -> Camera:
     """A camera on the body's bounding box (V×3 world vertices), padded 8 cm for the clothing."""
     pad = torch.tensor([0.08, 0.08, 0.08])
-    return frame_bounds(vertices.min(0).values - pad, vertices.max(0).values + pad, size, size,
-                        azimuth_degrees=azimuth, elevation_degrees=elevation, margin=margin)
+    return frame_bounds(
+        vertices.min(0).values - pad,
+        vertices.max(0).values + pad,
+        size,
+        size,
+        azimuth_degrees=azimuth,
+        elevation_degrees=elevation,
+        margin=margin,
+    )
 
 
 def median_spacing(points: np.ndarray) -> float:
@@ -159,16 +170,23 @@ class PairMaker:
             raise InputError(self.scale_run.path, "this SCALE model predicts no colours: use color_source 'normals'")
         return colors
 
-    def frame(self, sample, azimuths: tuple[float, ...] | None, generator: torch.Generator | None,
-              extra_point_sizes: tuple[float, ...] = (), oracle: bool = False,
-              cameras: list[Camera] | None = None, target_supersample: int | None = None
-              ) -> list[dict[str, RasterOutput]]:
+    def frame(
+        self,
+        sample,
+        azimuths: tuple[float, ...] | None,
+        generator: torch.Generator | None,
+        extra_point_sizes: tuple[float, ...] = (),
+        oracle: bool = False,
+        cameras: list[Camera] | None = None,
+        target_supersample: int | None = None,
+    ) -> list[dict[str, RasterOutput]]:
         """The projections of one packed frame: per camera ``input``, ``target`` and ``splat_<size>``.
 
         With ``azimuths`` None, ``views`` training cameras are drawn from ``generator``, which also
         draws the input dropout; with given azimuths (framed by :func:`frame_camera`) nothing is dropped.
-        ``cameras`` (given) replace both. With ``oracle``, also ``oracle_input``: the ground-truth points, subsampled to SCALE's
-        number of points, splatted like the input (what a perfect SCALE would give the network).
+        ``cameras`` (given) replace both. With ``oracle``, also ``oracle_input``: the ground-truth
+        points, subsampled to SCALE's number of points, splatted like the input (what a perfect
+        SCALE would give the network).
         """
         c = self.config
         model_m = self.scale_run.patch_points
@@ -186,10 +204,16 @@ class PairMaker:
         if cameras is None and azimuths is not None:
             cameras = [frame_camera(vertices, c.size, a) for a in azimuths]
         elif cameras is None:
-            cameras = [frame_camera(vertices, c.size, training_azimuth(generator),
-                                    elevation=float(-5 + 30 * torch.rand((), generator=generator)),
-                                    margin=float(0.95 + 0.25 * torch.rand((), generator=generator)))
-                       for _ in range(c.views)]
+            cameras = [
+                frame_camera(
+                    vertices,
+                    c.size,
+                    training_azimuth(generator),
+                    elevation=float(-5 + 30 * torch.rand((), generator=generator)),
+                    margin=float(0.95 + 0.25 * torch.rand((), generator=generator)),
+                )
+                for _ in range(c.views)
+            ]
         result = []
         for camera in cameras:
             keep = slice(None)
@@ -199,15 +223,24 @@ class PairMaker:
             pred_colours = self.colours(colors, normals, camera)
             images = {
                 "input": self.rasteriser.rasterise(points[keep], pred_colours[keep], camera, point_size),
-                "target": supersampled_splat(self.rasteriser, gt_points, self.colours(gt_colors, gt_normals, camera),
-                                             camera, radius, target_supersample or c.target_supersample),
+                "target": supersampled_splat(
+                    self.rasteriser,
+                    gt_points,
+                    self.colours(gt_colors, gt_normals, camera),
+                    camera,
+                    radius,
+                    target_supersample or c.target_supersample,
+                ),
             }
             for size in extra_point_sizes:
                 images[f"splat_{size:g}"] = self.rasteriser.rasterise(points, pred_colours, camera, size)
             if oracle:
-                subset = torch.randperm(gt_points.shape[0], generator=torch.Generator().manual_seed(0))[:points.shape[0]]
+                subset = torch.randperm(gt_points.shape[0], generator=torch.Generator().manual_seed(0))[
+                    : points.shape[0]
+                ]
                 images["oracle_input"] = self.rasteriser.rasterise(
-                    gt_points[subset], self.colours(gt_colors, gt_normals, camera)[subset], camera, point_size)
+                    gt_points[subset], self.colours(gt_colors, gt_normals, camera)[subset], camera, point_size
+                )
             result.append(images)
         return result
 
@@ -222,8 +255,11 @@ def matching_scale_run(config: PairConfig, data: str) -> str:
     for run, known in zip(config.scale_runs, config.datas):
         if Path(run).name == outfit or Path(known).name == outfit:
             return run
-    raise InputError(data, f"outfit '{outfit}' matches none of the renderer run's SCALE models "
-                           f"({', '.join(Path(r).name for r in config.scale_runs)}): pass --scale-run")
+    raise InputError(
+        data,
+        f"outfit '{outfit}' matches none of the renderer run's SCALE models "
+        f"({', '.join(Path(r).name for r in config.scale_runs)}): pass --scale-run",
+    )
 
 
 def make_pairs(config: PairConfig, split: str = "train", progress: bool = True) -> ImagePairs:
@@ -241,8 +277,9 @@ def make_pairs(config: PairConfig, split: str = "train", progress: bool = True) 
             if not paths:
                 raise InputError(data, f"no {split} frames")
             maker = PairMaker(config, scale_run, rasteriser)
-            for path in tqdm(paths, desc=f"renderer pairs ({Path(data).name}, {split})", unit="frame",
-                             disable=not progress):
+            for path in tqdm(
+                paths, desc=f"renderer pairs ({Path(data).name}, {split})", unit="frame", disable=not progress
+            ):
                 for images in maker.frame(read_sample(path), None, generator):
                     inputs.append(images["input"])
                     targets.append(images["target"])
@@ -253,8 +290,15 @@ def make_pairs(config: PairConfig, split: str = "train", progress: bool = True) 
 # train-renderer / eval-renderer
 # ---------------------------------------------------------------------------------------------
 
-def train_renderer_run(pair_config: PairConfig | None, out: str | Path, overrides: dict | None = None, resume: bool = False,
-                       progress: bool = True, stop_after_steps: int | None = None) -> dict:
+
+def train_renderer_run(
+    pair_config: PairConfig | None,
+    out: str | Path,
+    overrides: dict | None = None,
+    resume: bool = False,
+    progress: bool = True,
+    stop_after_steps: int | None = None,
+) -> dict:
     """Make (or reuse) the run's training pairs, then train the renderer in ``out``."""
     from smplpix.runs import atomic_write_text, resumed_settings
     from smplpix.train import ConfigError, renderer_config_from_dict, train_renderer
@@ -271,8 +315,11 @@ def train_renderer_run(pair_config: PairConfig | None, out: str | Path, override
         atomic_write_text(pairs_json, json.dumps(dataclasses.asdict(pair_config), indent=2))
         make_pairs(pair_config, "train", progress).save(pairs_file)
     try:
-        config = renderer_config_from_dict({**(overrides or {}), "pairs": str(pairs_file), "out": str(out)}) \
-            if not resume else renderer_config_from_dict(resumed_settings(out, overrides or {}))
+        config = (
+            renderer_config_from_dict({**(overrides or {}), "pairs": str(pairs_file), "out": str(out)})
+            if not resume
+            else renderer_config_from_dict(resumed_settings(out, overrides or {}))
+        )
     except (ConfigError, TypeError) as err:
         raise InputError("renderer config", str(err)) from None
     try:
@@ -286,10 +333,19 @@ LARGE_SPLAT = 3.0
 """Point size in pixels of the "larger splat" baseline (at 256²; scaled with the image size)."""
 
 
-def evaluate_renderer(run: str | Path, datas: list[str] | None = None, scale_runs: list[str] | None = None,
-                      split: str = "test", max_frames: int | None = None, progress: bool = True,
-                      strip: str | Path | None = None, bf16: bool = False, temporal_frames: int = 12,
-                      size: int | None = None, target_supersample: int = 2) -> dict:
+def evaluate_renderer(
+    run: str | Path,
+    datas: list[str] | None = None,
+    scale_runs: list[str] | None = None,
+    split: str = "test",
+    max_frames: int | None = None,
+    progress: bool = True,
+    strip: str | Path | None = None,
+    bf16: bool = False,
+    temporal_frames: int = 12,
+    size: int | None = None,
+    target_supersample: int = 2,
+) -> dict:
     """PSNR and SSIM (whole image and inside the body mask) of the network and the three baselines.
 
     Frames of ``split`` (held-out sequences) of every dataset of the run (or of ``datas``, with
@@ -315,7 +371,9 @@ def evaluate_renderer(run: str | Path, datas: list[str] | None = None, scale_run
     if datas:
         runs = scale_runs or [matching_scale_run(pair_config, data) for data in datas]
         pair_config = dataclasses.replace(pair_config, datas=list(datas), scale_runs=list(runs))
-    pair_config = dataclasses.replace(pair_config, scale_runs=[str(resolve_scale_run(r)) for r in pair_config.scale_runs])
+    pair_config = dataclasses.replace(
+        pair_config, scale_runs=[str(resolve_scale_run(r)) for r in pair_config.scale_runs]
+    )
     if size and size != pair_config.size:  # natively at another size: the points scale with the image area
         pair_config = dataclasses.replace(pair_config, size=size, density=0.0, per_patch=0)
     network, config = load_renderer(run)
@@ -325,7 +383,7 @@ def evaluate_renderer(run: str | Path, datas: list[str] | None = None, scale_run
         if not paths:
             raise InputError(data, f"no {split} frames")
         if max_frames:
-            paths = paths[::max(1, len(paths) // max_frames)][:max_frames]
+            paths = paths[:: max(1, len(paths) // max_frames)][:max_frames]
         sources.append((scale_run, paths))
     large = LARGE_SPLAT * input_point_size(pair_config.size, pair_config.points_density)
     methods = METHODS + (("network_bf16",) if bf16 else ())
@@ -337,42 +395,64 @@ def evaluate_renderer(run: str | Path, datas: list[str] | None = None, scale_run
     with make_rasteriser(pair_config.raster) as rasteriser, torch.no_grad():
         for i, (scale_run, path) in enumerate(tqdm(frames, desc="eval renderer", unit="frame", disable=not progress)):
             if scale_run not in makers:
-                makers[scale_run] = PairMaker(pair_config, scale_run, rasteriser, body=next(iter(makers.values())).body
-                                              if makers else None)
+                makers[scale_run] = PairMaker(
+                    pair_config, scale_run, rasteriser, body=next(iter(makers.values())).body if makers else None
+                )
             maker = makers[scale_run]
             sample = read_sample(path)
-            views = maker.frame(sample, EVAL_AZIMUTHS, None, extra_point_sizes=(large,), oracle=True,
-                                target_supersample=target_supersample)
+            views = maker.frame(
+                sample,
+                EVAL_AZIMUTHS,
+                None,
+                extra_point_sizes=(large,),
+                oracle=True,
+                target_supersample=target_supersample,
+            )
             stack = {k: torch.stack([v[k].rgb for v in views]).permute(0, 3, 1, 2) for k in views[0]}
             masks = {k: torch.stack([v[k].mask for v in views]) for k in views[0]}
             depth = torch.stack([v["input"].depth for v in views])
             rgb_in = stack["input"].permute(0, 2, 3, 1)
             oracle_depth = torch.stack([v["oracle_input"].depth for v in views])
-            outputs = {"network": paint(network, rgb_in, depth, masks["input"]),
-                       "oracle": paint(network, stack["oracle_input"].permute(0, 2, 3, 1), oracle_depth,
-                                       masks["oracle_input"]),
-                       "raw_splat": stack["input"],
-                       "large_splat": stack[f"splat_{large:g}"],
-                       "pull_push": pull_push_baseline(stack["input"], masks["input"])}
+            outputs = {
+                "network": paint(network, rgb_in, depth, masks["input"]),
+                "oracle": paint(
+                    network, stack["oracle_input"].permute(0, 2, 3, 1), oracle_depth, masks["oracle_input"]
+                ),
+                "raw_splat": stack["input"],
+                "large_splat": stack[f"splat_{large:g}"],
+                "pull_push": pull_push_baseline(stack["input"], masks["input"]),
+            }
             if bf16:
                 with torch.autocast("cpu", dtype=torch.bfloat16):
                     outputs["network_bf16"] = paint(network, rgb_in, depth, masks["input"])
             target, body_mask = stack["target"], masks["target"]
             for name, image in outputs.items():
-                for key, value in (("psnr", psnr(image, target)), ("ssim", ssim(image, target)),
-                                   ("psnr_masked", psnr(image, target, body_mask)),
-                                   ("ssim_masked", ssim(image, target, body_mask))):
+                for key, value in (
+                    ("psnr", psnr(image, target)),
+                    ("ssim", ssim(image, target)),
+                    ("psnr_masked", psnr(image, target, body_mask)),
+                    ("ssim_masked", ssim(image, target, body_mask)),
+                ):
                     sums[name][key] += float(value.sum())
             count += len(views)
             if strip and any(i == start for start in np.cumsum([0] + [len(p) for _, p in sources[:-1]])):
-                strip_images.append(torch.cat([stack["input"][:2], outputs["pull_push"][:2], outputs["network"][:2],
-                                               target[:2]], dim=3))
+                strip_images.append(
+                    torch.cat([stack["input"][:2], outputs["pull_push"][:2], outputs["network"][:2], target[:2]], dim=3)
+                )
         flicker = temporal_flicker(network, makers, pair_config, sources, split, temporal_frames, target_supersample)
     if strip and strip_images:
         save_strip(torch.cat(strip_images, dim=0), Path(strip))
-    return {"methods": {m: {k: round(v / count, 4) for k, v in values.items()} for m, values in sums.items()},
-            "temporal": flicker, "frames": len(frames), "views": len(EVAL_AZIMUTHS), "images": count,
-            "split": split, "size": pair_config.size, "target_supersample": target_supersample, "run": str(run)}
+    return {
+        "methods": {m: {k: round(v / count, 4) for k, v in values.items()} for m, values in sums.items()},
+        "temporal": flicker,
+        "frames": len(frames),
+        "views": len(EVAL_AZIMUTHS),
+        "images": count,
+        "split": split,
+        "size": pair_config.size,
+        "target_supersample": target_supersample,
+        "run": str(run),
+    }
 
 
 def pull_push_baseline(rgb: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -384,8 +464,15 @@ def pull_push_baseline(rgb: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     return pull_push(rgb, mask).clamp(0, 1) * silhouette(mask, max(1, round(0.02 * rgb.shape[-1])))
 
 
-def temporal_flicker(network, makers: dict[str, "PairMaker"], pair_config: PairConfig, sources, split: str,
-                     frames: int, target_supersample: int = 1) -> dict:
+def temporal_flicker(
+    network,
+    makers: dict[str, "PairMaker"],
+    pair_config: PairConfig,
+    sources,
+    split: str,
+    frames: int,
+    target_supersample: int = 1,
+) -> dict:
     """Temporal stability on held-out sequences seen by a fixed camera: for each method, the mean
     absolute difference between consecutive frames (RGB in [0, 1], over the image) minus that of
     the ground truth's. 0: it changes as much as the scene does; above: it flickers.
@@ -409,10 +496,12 @@ def temporal_flicker(network, makers: dict[str, "PairMaker"], pair_config: PairC
         for sample in clip:
             view = maker.frame(sample, None, None, cameras=[camera], target_supersample=target_supersample)[0]
             rgb, mask = view["input"].rgb[None], view["input"].mask[None]
-            images = {"ground_truth": view["target"].rgb.permute(2, 0, 1)[None],
-                      "network": paint(network, rgb, view["input"].depth[None], mask),
-                      "raw_splat": rgb.permute(0, 3, 1, 2),
-                      "pull_push": pull_push_baseline(rgb.permute(0, 3, 1, 2), mask)}
+            images = {
+                "ground_truth": view["target"].rgb.permute(2, 0, 1)[None],
+                "network": paint(network, rgb, view["input"].depth[None], mask),
+                "raw_splat": rgb.permute(0, 3, 1, 2),
+                "pull_push": pull_push_baseline(rgb.permute(0, 3, 1, 2), mask),
+            }
             for name, image in images.items():
                 if name in previous:
                     diffs.setdefault(name, []).append(float((image - previous[name]).abs().mean()))
@@ -420,15 +509,18 @@ def temporal_flicker(network, makers: dict[str, "PairMaker"], pair_config: PairC
     if not diffs:
         return {}
     mean = {name: sum(v) / len(v) for name, v in diffs.items()}
-    return {"consecutive_diff": {k: round(v, 5) for k, v in mean.items()},
-            "flicker_vs_ground_truth": {k: round(v - mean["ground_truth"], 5) for k, v in mean.items()
-                                        if k != "ground_truth"},
-            "pairs": len(diffs["ground_truth"])}
+    return {
+        "consecutive_diff": {k: round(v, 5) for k, v in mean.items()},
+        "flicker_vs_ground_truth": {
+            k: round(v - mean["ground_truth"], 5) for k, v in mean.items() if k != "ground_truth"
+        },
+        "pairs": len(diffs["ground_truth"]),
+    }
 
 
 def save_strip(rows: torch.Tensor, path: Path) -> None:
     """Rows B×3×H×W' (each a horizontal strip) stacked into one PNG, written atomically."""
-    from scale_render.render import to_uint8
+    from smplpix.pairs import to_uint8
     from smplpix.runs import save_image
 
     save_image(to_uint8(torch.cat(list(rows), dim=1).permute(1, 2, 0)), path)
@@ -436,20 +528,31 @@ def save_strip(rows: torch.Tensor, path: Path) -> None:
 
 def renderer_table(result: dict) -> str:
     """A markdown table of an ``eval-renderer`` result."""
-    labels = {"network": "network (ours)", "network_bf16": "network (ours), bfloat16",
-              "oracle": "network on ground-truth points (oracle: SCALE's density, no SCALE error)", "raw_splat": "raw point splat (1 px)",
-              "large_splat": f"larger splat ({LARGE_SPLAT:g} px at 256²)", "pull_push": "pull-push hole filling"}
+    labels = {
+        "network": "network (ours)",
+        "network_bf16": "network (ours), bfloat16",
+        "oracle": "network on ground-truth points (oracle: SCALE's density, no SCALE error)",
+        "raw_splat": "raw point splat (1 px)",
+        "large_splat": f"larger splat ({LARGE_SPLAT:g} px at 256²)",
+        "pull_push": "pull-push hole filling",
+    }
     lines = ["| method | PSNR (dB) ↑ | SSIM ↑ | PSNR in body mask ↑ | SSIM in body mask ↑ |", "|---|---|---|---|---|"]
     for name, m in result["methods"].items():
-        lines.append(f"| {labels.get(name, name)} | {m['psnr']:.2f} | {m['ssim']:.4f} | {m['psnr_masked']:.2f} | "
-                     f"{m['ssim_masked']:.4f} |")
+        lines.append(
+            f"| {labels.get(name, name)} | {m['psnr']:.2f} | {m['ssim']:.4f} | {m['psnr_masked']:.2f} | "
+            f"{m['ssim_masked']:.4f} |"
+        )
     temporal = result.get("temporal") or {}
     if temporal:
-        lines += ["", f"Temporal stability (fixed camera, {temporal['pairs']} pairs of consecutive held-out frames): "
-                      "mean |frame t − frame t−1| minus the ground truth's (0: no flicker)", "",
-                  "| method | consecutive difference | flicker vs ground truth |", "|---|---|---|"]
+        lines += [
+            "",
+            f"Temporal stability (fixed camera, {temporal['pairs']} pairs of consecutive held-out frames): "
+            "mean |frame t − frame t−1| minus the ground truth's (0: no flicker)",
+            "",
+            "| method | consecutive difference | flicker vs ground truth |",
+            "|---|---|---|",
+        ]
         for name, value in temporal["consecutive_diff"].items():
             extra = temporal["flicker_vs_ground_truth"].get(name)
             lines.append(f"| {labels.get(name, name)} | {value:.4f} | {'–' if extra is None else f'{extra:+.4f}'} |")
     return "\n".join(lines)
-

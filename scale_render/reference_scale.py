@@ -41,12 +41,14 @@ class ReferenceUNet(nn.Module):
         w = [width, 2 * width, 4 * width, 8 * width, 8 * width]
         ins = [3] + w[:4]
         self.down = nn.ModuleList(nn.Conv2d(i, o, 4, 2, 1, bias=False) for i, o in zip(ins, w))
-        self.down_norm = nn.ModuleList([nn.Identity()] + [nn.BatchNorm2d(c, affine=False) for c in w[1:4]]
-                                       + [nn.Identity()])
+        self.down_norm = nn.ModuleList(
+            [nn.Identity()] + [nn.BatchNorm2d(c, affine=False) for c in w[1:4]] + [nn.Identity()]
+        )
         up_in = [w[4], 2 * w[3], 2 * w[2], 2 * w[1], 2 * w[0]]
         up_out = [w[3], w[2], w[1], w[0], out_channels]
-        self.up = nn.ModuleList(nn.ConvTranspose2d(i, o, 4, 2, 1, bias=(k == 4))
-                                for k, (i, o) in enumerate(zip(up_in, up_out)))
+        self.up = nn.ModuleList(
+            nn.ConvTranspose2d(i, o, 4, 2, 1, bias=(k == 4)) for k, (i, o) in enumerate(zip(up_in, up_out))
+        )
         self.up_norm = nn.ModuleList(_ConditionalNorm(code, c) for c in up_out[:4])
 
     def forward(self, posmap: torch.Tensor, code: torch.Tensor) -> torch.Tensor:
@@ -68,10 +70,19 @@ class ReferenceShapeDecoder(nn.Module):
     def __init__(self, in_size: int = 68, width: int = 256):
         super().__init__()
         conv = lambda i, o: nn.Conv1d(i, o, 1)  # noqa: E731
-        self.trunk = nn.ModuleList([conv(in_size, width), conv(width, width), conv(width, width), conv(width, width),
-                                    conv(width + in_size, width)])
+        self.trunk = nn.ModuleList(
+            [
+                conv(in_size, width),
+                conv(width, width),
+                conv(width, width),
+                conv(width, width),
+                conv(width + in_size, width),
+            ]
+        )
         self.trunk_norm = nn.ModuleList(nn.BatchNorm1d(width) for _ in range(5))
-        self.heads = nn.ModuleList(nn.ModuleList([conv(width, width), conv(width, width), conv(width, 3)]) for _ in range(2))
+        self.heads = nn.ModuleList(
+            nn.ModuleList([conv(width, width), conv(width, width), conv(width, 3)]) for _ in range(2)
+        )
         self.head_norm = nn.ModuleList(nn.ModuleList([nn.BatchNorm1d(width), nn.BatchNorm1d(width)]) for _ in range(2))
         self.act = nn.Softplus()
 
@@ -103,12 +114,17 @@ class ReferenceScale(nn.Module):
         batch, m = posmap.shape[0], self.points_per_patch
         features = self.unet(posmap, self.code.expand(batch, -1))
         channels = features.shape[1]
-        features = features.view(batch, channels, -1).expand(m, -1, -1, -1).permute(1, 2, 3, 0).reshape(batch, channels, -1)
+        features = (
+            features.view(batch, channels, -1).expand(m, -1, -1, -1).permute(1, 2, 3, 0).reshape(batch, channels, -1)
+        )
         uv = uv.reshape(batch, -1, 2).transpose(1, 2)
         pq = pq.reshape(batch, -1, 2).transpose(1, 2)
         return self.decoder(torch.cat([features, uv, pq], dim=1))
 
     def example_inputs(self, batch: int = 1) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         r, m = self.resolution, self.points_per_patch
-        return (torch.randn(batch, 3, r, r), torch.rand(batch, r * r, 1, 2).expand(-1, -1, m, -1),
-                torch.rand(batch, r * r, m, 2))
+        return (
+            torch.randn(batch, 3, r, r),
+            torch.rand(batch, r * r, 1, 2).expand(-1, -1, m, -1),
+            torch.rand(batch, r * r, m, 2),
+        )

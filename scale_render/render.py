@@ -81,14 +81,18 @@ class RenderConfig:
         if not MIN_SIZE <= self.size <= MAX_SIZE or self.size % 16:
             raise InputError("--size", f"expected a multiple of 16 from {MIN_SIZE} to {MAX_SIZE}, got {self.size}")
         if self.neural_size and (not MIN_SIZE <= self.neural_size <= MAX_SIZE or self.neural_size % 16):
-            raise InputError("--neural-size", f"expected 0 or a multiple of 16 from {MIN_SIZE} to {MAX_SIZE}, "
-                                              f"got {self.neural_size}")
+            raise InputError(
+                "--neural-size", f"expected 0 or a multiple of 16 from {MIN_SIZE} to {MAX_SIZE}, got {self.neural_size}"
+            )
         if self.out is None and self.frames_dir is None:
             raise InputError("--out", "give an output video (or --frames-dir for PNG frames)")
         if self.out is not None and Path(self.out).suffix.lower() != ".mp4":
             raise InputError("--out", f"expected a .mp4 file name, got '{self.out}'")
-        for flag, value, low, high in (("--fps", self.fps, 1e-3, 240.0), ("--turntable", self.turntable, 0.0, 1e6),
-                                       ("--elevation", self.elevation, -89.0, 89.0)):
+        for flag, value, low, high in (
+            ("--fps", self.fps, 1e-3, 240.0),
+            ("--turntable", self.turntable, 0.0, 1e6),
+            ("--elevation", self.elevation, -89.0, 89.0),
+        ):
             if not (math.isfinite(value) and low <= value <= high):  # NaN fails every comparison
                 raise InputError(flag, f"expected a number from {low:g} to {high:g}, got {value}")
 
@@ -105,7 +109,9 @@ def scale_run_for(outfit: str | None, scale_run: str | None) -> Path:
         return resolve_scale_run(scale_run, "--scale-run")
     shipped = shipped_scale_model(outfit or "")
     if shipped is None:
-        raise InputError("--outfit", f"no shipped model for '{outfit}': shipped: {', '.join(shipped_outfits()) or 'none'}")
+        raise InputError(
+            "--outfit", f"no shipped model for '{outfit}': shipped: {', '.join(shipped_outfits()) or 'none'}"
+        )
     return shipped
 
 
@@ -184,7 +190,9 @@ class FramePainter:
         self.timings[stage] = self.timings.get(stage, 0.0) + now - started
         return now
 
-    def paint(self, pose: np.ndarray, trans: np.ndarray, camera, modes: list[str] | None = None) -> dict[str, torch.Tensor]:
+    def paint(
+        self, pose: np.ndarray, trans: np.ndarray, camera, modes: list[str] | None = None
+    ) -> dict[str, torch.Tensor]:
         """The image of each of ``modes`` (default: the config's; any of them) of one frame."""
         from scale_render.neural import input_point_size
         from smplpix.unet import paint
@@ -214,16 +222,22 @@ class FramePainter:
             elif mode == "neural":
                 # natively, the splat has the density the network was trained on at any size (its
                 # receptive field is fixed in pixels); with neural_size it paints small and is upsampled
-                work = camera.resized(self.neural_size, self.neural_size) \
-                    if self.neural_size and self.neural_size < camera.width else camera
+                work = (
+                    camera.resized(self.neural_size, self.neural_size)
+                    if self.neural_size and self.neural_size < camera.width
+                    else camera
+                )
                 splat = self.rasteriser.rasterise(points, colors, work, input_point_size(work.width, self.density))
                 started = self._time("raster", started)
-                with torch.no_grad(), torch.autocast(self.config.device.split(":")[0], dtype=torch.bfloat16,
-                                                     enabled=self.config.bf16):
+                with (
+                    torch.no_grad(),
+                    torch.autocast(self.config.device.split(":")[0], dtype=torch.bfloat16, enabled=self.config.bf16),
+                ):
                     out = paint(self.network, splat.rgb[None], splat.depth[None], splat.mask[None]).float()
                 if work is not camera:
-                    out = torch.nn.functional.interpolate(out, size=(camera.height, camera.width), mode="bilinear",
-                                                          align_corners=False)
+                    out = torch.nn.functional.interpolate(
+                        out, size=(camera.height, camera.width), mode="bilinear", align_corners=False
+                    )
                 images[mode] = out[0].permute(1, 2, 0).clamp(0, 1).cpu()
                 started = self._time("network", started)
             elif mode == "mesh":
@@ -289,9 +303,17 @@ class VideoWriter:
         self.path = path
         path.parent.mkdir(parents=True, exist_ok=True)
         self.tmp = path.with_name(f".{path.stem}.partial{path.suffix}")
-        self.writer = imageio.get_writer(str(self.tmp), format="FFMPEG", mode="I", fps=fps, codec="libx264",
-                                         quality=8, pixelformat="yuv420p", macro_block_size=16,
-                                         ffmpeg_log_level="error")
+        self.writer = imageio.get_writer(
+            str(self.tmp),
+            format="FFMPEG",
+            mode="I",
+            fps=fps,
+            codec="libx264",
+            quality=8,
+            pixelformat="yuv420p",
+            macro_block_size=16,
+            ffmpeg_log_level="error",
+        )
 
     def append(self, frame: np.ndarray) -> None:
         self.writer.append_data(frame)
@@ -336,8 +358,9 @@ def render_motion(config: RenderConfig, progress: bool = True, scale_run=None, k
     motion = load_motion(config.motion, fps=config.fps)
     start, stop = config.frames or (0, motion.num_frames)
     if not (0 <= start < stop <= motion.num_frames):
-        raise InputError("--frames", f"expected START:END within 0:{motion.num_frames} (at {config.fps:g} fps), "
-                                     f"got {start}:{stop}")
+        raise InputError(
+            "--frames", f"expected START:END within 0:{motion.num_frames} (at {config.fps:g} fps), got {start}:{stop}"
+        )
     poses = motion.poses[start:stop]
     trans, aims = grounded_clip(body, poses, motion.trans[start:stop], config.fps)
     timings: dict[str, float] = {s: 0.0 for s in STAGES}
@@ -349,8 +372,13 @@ def render_motion(config: RenderConfig, progress: bool = True, scale_run=None, k
     try:
         with make_rasteriser(config.raster) as rasteriser:
             painter = FramePainter(config, scale_run, rasteriser, timings)
-            bar = tqdm(range(stop - start), desc=f"render {Path(config.motion).name}", unit="frame",
-                       disable=not progress, dynamic_ncols=True)
+            bar = tqdm(
+                range(stop - start),
+                desc=f"render {Path(config.motion).name}",
+                unit="frame",
+                disable=not progress,
+                dynamic_ncols=True,
+            )
             for i in bar:
                 azimuth = 360.0 * (i / config.fps) / config.turntable if config.turntable else 0.0
                 camera = body_camera(aims[i], config.size, azimuth, config.elevation)
@@ -375,10 +403,15 @@ def render_motion(config: RenderConfig, progress: bool = True, scale_run=None, k
         raise
     seconds = time.perf_counter() - began
     frames = stop - start
-    return {"frames": frames, "seconds": round(seconds, 2), "fps": round(frames / seconds, 3), "out": config.out,
-            "stages_ms": {k: round(1000 * v / frames, 2) for k, v in timings.items()},
-            "config": dataclasses.asdict(config), "kept": kept}
-
+    return {
+        "frames": frames,
+        "seconds": round(seconds, 2),
+        "fps": round(frames / seconds, 3),
+        "out": config.out,
+        "stages_ms": {k: round(1000 * v / frames, 2) for k, v in timings.items()},
+        "config": dataclasses.asdict(config),
+        "kept": kept,
+    }
 
 
 def finished_video(path: Path) -> bool:

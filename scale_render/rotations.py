@@ -30,12 +30,41 @@ def rotmat_to_unitquat(rotmat: torch.Tensor) -> torch.Tensor:
     trace = m[..., 0, 0] + m[..., 1, 1] + m[..., 2, 2]
     diag = torch.stack([m[..., 0, 0], m[..., 1, 1], m[..., 2, 2], trace], dim=-1)
     best = diag.argmax(-1)
-    candidates = torch.stack([
-        torch.stack([1 + 2 * m[..., 0, 0] - trace, m[..., 1, 0] + m[..., 0, 1], m[..., 2, 0] + m[..., 0, 2], m[..., 2, 1] - m[..., 1, 2]], -1),
-        torch.stack([m[..., 1, 0] + m[..., 0, 1], 1 + 2 * m[..., 1, 1] - trace, m[..., 2, 1] + m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0]], -1),
-        torch.stack([m[..., 2, 0] + m[..., 0, 2], m[..., 2, 1] + m[..., 1, 2], 1 + 2 * m[..., 2, 2] - trace, m[..., 1, 0] - m[..., 0, 1]], -1),
-        torch.stack([m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1], 1 + trace], -1),
-    ], dim=-2)  # ...×4×4, row i is the well-conditioned formula when diag[i] is largest
+    candidates = torch.stack(
+        [
+            torch.stack(
+                [
+                    1 + 2 * m[..., 0, 0] - trace,
+                    m[..., 1, 0] + m[..., 0, 1],
+                    m[..., 2, 0] + m[..., 0, 2],
+                    m[..., 2, 1] - m[..., 1, 2],
+                ],
+                -1,
+            ),
+            torch.stack(
+                [
+                    m[..., 1, 0] + m[..., 0, 1],
+                    1 + 2 * m[..., 1, 1] - trace,
+                    m[..., 2, 1] + m[..., 1, 2],
+                    m[..., 0, 2] - m[..., 2, 0],
+                ],
+                -1,
+            ),
+            torch.stack(
+                [
+                    m[..., 2, 0] + m[..., 0, 2],
+                    m[..., 2, 1] + m[..., 1, 2],
+                    1 + 2 * m[..., 2, 2] - trace,
+                    m[..., 1, 0] - m[..., 0, 1],
+                ],
+                -1,
+            ),
+            torch.stack(
+                [m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1], 1 + trace], -1
+            ),
+        ],
+        dim=-2,
+    )  # ...×4×4, row i is the well-conditioned formula when diag[i] is largest
     quat = torch.gather(candidates, -2, best[..., None, None].expand(*best.shape, 1, 4))[..., 0, :]
     quat = quat / quat.norm(dim=-1, keepdim=True)
     return torch.where(quat[..., 3:] < 0, -quat, quat)

@@ -87,8 +87,13 @@ class _DtypeStandIn(_StateHolder):
 
     def _build(self) -> np.dtype:
         typestr = self.args[0] if self.args else None
-        if not isinstance(typestr, str) or len(typestr) < 2 or typestr[0] not in _DTYPE_KINDS \
-                or not typestr[1:].isascii() or not typestr[1:].isdigit():
+        if (
+            not isinstance(typestr, str)
+            or len(typestr) < 2
+            or typestr[0] not in _DTYPE_KINDS
+            or not typestr[1:].isascii()
+            or not typestr[1:].isdigit()
+        ):
             raise _BadArray(f"unsupported dtype {typestr!r} (plain numeric, bool, string or object only)")
         kind, size = typestr[0], int(typestr[1:])
         state = self.state if isinstance(self.state, tuple) else ()
@@ -189,7 +194,8 @@ def _frombuffer(buf: Any, dtype: Any, shape: Any, order: Any) -> np.ndarray:
 
 
 _NUMPY_GLOBALS = {
-    ("numpy", "ndarray"): _ArrayStandIn, ("numpy", "dtype"): _DtypeStandIn,
+    ("numpy", "ndarray"): _ArrayStandIn,
+    ("numpy", "dtype"): _DtypeStandIn,
     **{(m, "_reconstruct"): _reconstruct for m in ("numpy.core.multiarray", "numpy._core.multiarray")},
     **{(m, "scalar"): _scalar for m in ("numpy.core.multiarray", "numpy._core.multiarray")},
     **{(m, "_frombuffer"): _frombuffer for m in ("numpy.core.numeric", "numpy._core.numeric")},
@@ -198,12 +204,19 @@ _NUMPY_GLOBALS = {
 # Inert builtins that pickles use for containers, bytes and old-style object creation.
 # (Not bytearray: ``bytearray(10**10)`` would be a one-opcode memory bomb.)
 _BUILTIN_GLOBALS = {
-    ("builtins", "set"), ("builtins", "frozenset"), ("builtins", "object"),
-    ("builtins", "complex"), ("builtins", "slice"),
-    ("__builtin__", "set"), ("__builtin__", "frozenset"), ("__builtin__", "object"),
-    ("__builtin__", "complex"), ("__builtin__", "slice"),
+    ("builtins", "set"),
+    ("builtins", "frozenset"),
+    ("builtins", "object"),
+    ("builtins", "complex"),
+    ("builtins", "slice"),
+    ("__builtin__", "set"),
+    ("__builtin__", "frozenset"),
+    ("__builtin__", "object"),
+    ("__builtin__", "complex"),
+    ("__builtin__", "slice"),
     ("_codecs", "encode"),
-    ("copyreg", "_reconstructor"), ("copy_reg", "_reconstructor"),
+    ("copyreg", "_reconstructor"),
+    ("copy_reg", "_reconstructor"),
     ("collections", "OrderedDict"),
 }
 
@@ -365,8 +378,11 @@ def _chumpy_value(holder: _ChumpyStandIn, path: str, memo: dict[int, Any]) -> np
     """The value array of a pickled chumpy object: its ``x`` term (chumpy ``Ch`` objects store no other value)."""
     state = _state_dict(holder)
     if "x" not in state:
-        raise InputError(path, f"chumpy object {holder.qualname} has no stored value 'x' "
-                               "(only plain chumpy arrays can be read without chumpy)")
+        raise InputError(
+            path,
+            f"chumpy object {holder.qualname} has no stored value 'x' "
+            "(only plain chumpy arrays can be read without chumpy)",
+        )
     value = _to_plain(state["x"], path, memo)
     try:
         return np.asarray(value)
@@ -393,8 +409,12 @@ def _sparse_to_dense(holder: _SparseStandIn, path: str, memo: dict[int, Any]) ->
             indices = np.asarray(state["indices"], dtype=np.int64)
             indptr = np.asarray(state["indptr"], dtype=np.int64)
             n_major = n_cols if holder.layout == "csc" else n_rows
-            if indptr.shape != (n_major + 1,) or indptr[0] != 0 or np.any(np.diff(indptr) < 0) \
-                    or indptr[-1] != indices.size:
+            if (
+                indptr.shape != (n_major + 1,)
+                or indptr[0] != 0
+                or np.any(np.diff(indptr) < 0)
+                or indptr[-1] != indices.size
+            ):
                 raise ValueError("inconsistent indptr")
             major = np.repeat(np.arange(n_major), np.diff(indptr))
             rows, cols = (indices, major) if holder.layout == "csc" else (major, indices)

@@ -53,20 +53,44 @@ class ScaleRun:
     def num_patches(self) -> int:
         return self.model.num_patches
 
-    def dress(self, poses: torch.Tensor | np.ndarray, trans: torch.Tensor | np.ndarray, per_patch: int | None = None,
-              points: int | None = None, adaptive: bool = False, seed: int = 0):
+    def dress(
+        self,
+        poses: torch.Tensor | np.ndarray,
+        trans: torch.Tensor | np.ndarray,
+        per_patch: int | None = None,
+        points: int | None = None,
+        adaptive: bool = False,
+        seed: int = 0,
+    ):
         """Pose the body (poses B×24×3 axis-angle, trans B×3) and decode the clothed points:
         :class:`~scale_render.infer.DressedBodies` in world coordinates."""
         return self.dress_posed(self.body.pose_numpy(poses, trans), per_patch, points, adaptive, seed)
 
-    def dress_posed(self, posed, per_patch: int | None = None, points: int | None = None, adaptive: bool = False,
-                    seed: int = 0, bf16: bool = False):
+    def dress_posed(
+        self,
+        posed,
+        per_patch: int | None = None,
+        points: int | None = None,
+        adaptive: bool = False,
+        seed: int = 0,
+        bf16: bool = False,
+    ):
         """:meth:`dress` for bodies already posed (a :class:`~scale_render.body.PosedBody`);
         ``bf16`` runs the network under bfloat16 autocast."""
         from scale_render.infer import dress_posed
 
-        return dress_posed(self.model, self.layout, self.body.faces, posed, per_patch, points, adaptive, seed,
-                           self.config.model.frame_mode, bf16)
+        return dress_posed(
+            self.model,
+            self.layout,
+            self.body.faces,
+            posed,
+            per_patch,
+            points,
+            adaptive,
+            seed,
+            self.config.model.frame_mode,
+            bf16,
+        )
 
 
 def resolve_scale_run(name: str | Path, flag: str = "--scale-run") -> Path:
@@ -79,8 +103,11 @@ def resolve_scale_run(name: str | Path, flag: str = "--scale-run") -> Path:
         return path
     shipped = shipped_scale_model(path.name)
     if shipped is None:
-        raise InputError(flag, f"'{name}' is neither a SCALE run folder nor a shipped outfit "
-                               f"({', '.join(shipped_outfits()) or 'none shipped'})")
+        raise InputError(
+            flag,
+            f"'{name}' is neither a SCALE run folder nor a shipped outfit "
+            f"({', '.join(shipped_outfits()) or 'none shipped'})",
+        )
     return shipped
 
 

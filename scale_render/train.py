@@ -24,14 +24,21 @@ from scale_render.errors import InputError, check_output
 from scale_render.model.losses import scale_losses
 from scale_render.model.scale import BodyInputs, ScaleModel, body_inputs
 from smplpix.runs import (
-    RESUMABLE_CHANGES, check_run_folder, init_weights, lr_factor,
-    resumed_settings, run_epochs, shutdown_distributed, start_process, start_run,
+    RESUMABLE_CHANGES,
+    check_run_folder,
+    init_weights,
+    lr_factor,
+    resumed_settings,
+    run_epochs,
+    shutdown_distributed,
+    start_process,
+    start_run,
 )
 
 
 def jittered_grid(points_per_patch: int, generator: torch.Generator) -> torch.Tensor:
     """M positions p, one uniformly at random in each cell of the √M×√M grid: M×2 in [0, 1]²."""
-    side = int(round(points_per_patch ** 0.5))
+    side = int(round(points_per_patch**0.5))
     cells = torch.stack(torch.meshgrid(torch.arange(side), torch.arange(side), indexing="ij"), dim=-1).reshape(-1, 2)
     return (cells + torch.rand(cells.shape, generator=generator)) / side
 
@@ -39,6 +46,7 @@ def jittered_grid(points_per_patch: int, generator: torch.Generator) -> torch.Te
 # ---------------------------------------------------------------------------------------------
 # Data
 # ---------------------------------------------------------------------------------------------
+
 
 @dataclass
 class FrameTensors:
@@ -59,13 +67,31 @@ class FrameTensors:
     def __len__(self) -> int:
         return len(self.names)
 
-    def batch(self, index: torch.Tensor, device: str = "cpu") -> tuple[BodyInputs, torch.Tensor, torch.Tensor, torch.Tensor]:
-        inputs = BodyInputs(self.posmap[index].to(device), self.body_points[index].to(device), self.frames[index].to(device))
-        return inputs, self.gt_points[index].to(device), self.gt_normals[index].to(device), self.gt_colors[index].to(device)
+    def batch(
+        self, index: torch.Tensor, device: str = "cpu"
+    ) -> tuple[BodyInputs, torch.Tensor, torch.Tensor, torch.Tensor]:
+        inputs = BodyInputs(
+            self.posmap[index].to(device), self.body_points[index].to(device), self.frames[index].to(device)
+        )
+        return (
+            inputs,
+            self.gt_points[index].to(device),
+            self.gt_normals[index].to(device),
+            self.gt_colors[index].to(device),
+        )
 
 
-def load_split(data: str | Path, split: str, body, layout, frame_mode: str = "paper", gt_points: int = 40000,
-               seed: int = 0, progress: bool = False, max_frames: int | None = None) -> FrameTensors:
+def load_split(
+    data: str | Path,
+    split: str,
+    body,
+    layout,
+    frame_mode: str = "paper",
+    gt_points: int = 40000,
+    seed: int = 0,
+    progress: bool = False,
+    max_frames: int | None = None,
+) -> FrameTensors:
     """Read a split of a packed dataset and make SCALE's inputs from each frame's posed body.
 
     The body inputs are recomputed from ``body_verts`` with the model's UV layout (so a model
@@ -83,21 +109,26 @@ def load_split(data: str | Path, split: str, body, layout, frame_mode: str = "pa
     if max_frames and max_frames < len(paths):
         paths = [paths[i] for i in np.linspace(0, len(paths) - 1, max_frames).round().astype(int)]
     rng = np.random.default_rng(seed)
-    fields: dict[str, list] = {k: [] for k in ("posmap", "body_points", "frames", "gt_points", "gt_normals", "gt_colors")}
+    fields: dict[str, list] = {
+        k: [] for k in ("posmap", "body_points", "frames", "gt_points", "gt_normals", "gt_colors")
+    }
     names = []
     for path in tqdm(paths, desc=f"load {split}", unit="frame", disable=not progress):
         sample = read_sample(path)
         if sample.body_verts.shape[0] != body.num_vertices:
-            raise InputError(path, f"body_verts: {sample.body_verts.shape[0]} vertices, the {body.name} body has {body.num_vertices}")
+            raise InputError(
+                path, f"body_verts: {sample.body_verts.shape[0]} vertices, the {body.name} body has {body.num_vertices}"
+            )
         poses = torch.from_numpy(sample.pose)[None]
         root_rotation = body.root_rotation(poses)
         root_position = torch.from_numpy(sample.trans)[None]
-        inputs = body_inputs(torch.from_numpy(sample.body_verts)[None], body.faces, layout, root_rotation,
-                             root_position, frame_mode)
+        inputs = body_inputs(
+            torch.from_numpy(sample.body_verts)[None], body.faces, layout, root_rotation, root_position, frame_mode
+        )
         keep = rng.choice(sample.points.shape[0], size=min(gt_points, sample.points.shape[0]), replace=False)
         keep.sort()
         points = normalise_by_root(torch.from_numpy(sample.points[keep])[None], root_rotation, root_position)[0]
-        normals = (torch.from_numpy(sample.normals[keep]) @ root_rotation[0])  # Rᵀ n, row vectors
+        normals = torch.from_numpy(sample.normals[keep]) @ root_rotation[0]  # Rᵀ n, row vectors
         fields["posmap"].append(inputs.posmap[0])
         fields["body_points"].append(inputs.body_points[0])
         fields["frames"].append(inputs.frames[0])
@@ -117,7 +148,10 @@ def load_split(data: str | Path, split: str, body, layout, frame_mode: str = "pa
 # The loop
 # ---------------------------------------------------------------------------------------------
 
-def train(config: TrainConfig, resume: bool = False, progress: bool = True, stop_after_steps: int | None = None) -> dict:
+
+def train(
+    config: TrainConfig, resume: bool = False, progress: bool = True, stop_after_steps: int | None = None
+) -> dict:
     """Train (or continue) the run ``config.out``. Returns a summary of the last step.
 
     Args:
@@ -135,8 +169,11 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, stop
     if resume:  # the run's own settings, with what a resume may change taken from ``config``
         config = config_from_dict(resumed_settings(out, {k: getattr(config, k) for k in RESUMABLE_CHANGES}))
     if config.batch_size % (dist_info.world_size * config.micro_batches):
-        raise InputError("--batch-size", f"{config.batch_size} is not divisible by processes × micro-batches "
-                                         f"({dist_info.world_size} × {config.micro_batches})")
+        raise InputError(
+            "--batch-size",
+            f"{config.batch_size} is not divisible by processes × micro-batches "
+            f"({dist_info.world_size} × {config.micro_batches})",
+        )
     body_spec = dataset_body(read_meta(config.data), config.data)  # the body the data was made with
     body = body_spec.load(config.data)
     if resume:
@@ -150,8 +187,16 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, stop
             print(f"train: init from {config.init_from}: {report}")
     model.to(config.device)
     optimizer = make_optimizer(model, config)
-    data = load_split(config.data, "train", body, layout, config.model.frame_mode, config.gt_points, config.seed,
-                      progress=progress and dist_info.is_main)
+    data = load_split(
+        config.data,
+        "train",
+        body,
+        layout,
+        config.model.frame_mode,
+        config.gt_points,
+        config.seed,
+        progress=progress and dist_info.is_main,
+    )
     state = start_run(out, config, model, optimizer, resume, dist_info, config.device)
     if dist_info.is_main and not resume:  # loading the run rebuilds this body (scale_run.load_scale_run)
         atomic_write_text(out / BODY_FILE, json.dumps(body_spec.to_dict(), indent=2))
@@ -168,20 +213,41 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, stop
             generator = torch.Generator().manual_seed(config.seed * 1000003 + global_step * 31 + part)
             grid = jittered_grid(config.model.patch_points, generator).to(config.device)
         out_ = trainable(inputs, grid).flat()
-        terms = scale_losses(out_.points, out_.normals, out_.colors, out_.residuals, gt_p, gt_n, gt_c,
-                             config.weights(epoch))
+        terms = scale_losses(
+            out_.points, out_.normals, out_.colors, out_.residuals, gt_p, gt_n, gt_c, config.weights(epoch)
+        )
         return terms.pop("total"), terms
 
     def postfix(totals):
-        return {"cd": f"{totals['chamfer'] * 1e4:.2f}e-4", "n": f"{totals['normal']:.3f}", "c": f"{totals['color']:.3f}"}
+        return {
+            "cd": f"{totals['chamfer'] * 1e4:.2f}e-4",
+            "n": f"{totals['normal']:.3f}",
+            "c": f"{totals['color']:.3f}",
+        }
 
     try:
-        return run_epochs(model=model, optimizer=optimizer, out=out, config=config, num_items=len(data),
-                          epochs=config.epochs, batch_size=config.batch_size, micro_batches=config.micro_batches,
-                          seed=config.seed, checkpoint_minutes=config.checkpoint_minutes, dist_info=dist_info,
-                          state=state, step_losses=step_losses, postfix=postfix, desc="train SCALE", progress=progress,
-                          stop_after_steps=stop_after_steps, max_minutes=config.max_minutes,
-                          lr_factor=lr_factor(config.lr_schedule, config.warmup), after_step=after_step)
+        return run_epochs(
+            model=model,
+            optimizer=optimizer,
+            out=out,
+            config=config,
+            num_items=len(data),
+            epochs=config.epochs,
+            batch_size=config.batch_size,
+            micro_batches=config.micro_batches,
+            seed=config.seed,
+            checkpoint_minutes=config.checkpoint_minutes,
+            dist_info=dist_info,
+            state=state,
+            step_losses=step_losses,
+            postfix=postfix,
+            desc="train SCALE",
+            progress=progress,
+            stop_after_steps=stop_after_steps,
+            max_minutes=config.max_minutes,
+            lr_factor=lr_factor(config.lr_schedule, config.warmup),
+            after_step=after_step,
+        )
     finally:
         shutdown_distributed(dist_info)  # this trainer joined the group (start_process)
 
@@ -202,8 +268,16 @@ def held_out_curve(model: ScaleModel, config: TrainConfig, body, layout, out: Pa
     from scale_render.evaluate import evaluate_model
     from smplpix.runs import CSVLog
 
-    frames = load_split(config.eval_data, "test", body, layout, config.model.frame_mode, gt_points=10**9, seed=0,
-                        max_frames=config.eval_frames)
+    frames = load_split(
+        config.eval_data,
+        "test",
+        body,
+        layout,
+        config.model.frame_mode,
+        gt_points=10**9,
+        seed=0,
+        max_frames=config.eval_frames,
+    )
     log = CSVLog(out / "eval_log.csv")
     last_at = [-1.0]
 
@@ -214,7 +288,13 @@ def held_out_curve(model: ScaleModel, config: TrainConfig, body, layout, out: Pa
         model.eval()
         result = evaluate_model(model, frames, seeds=1, device=config.device, progress=False)
         model.train()
-        log.write({"step": summary["step"], "epoch": summary["epoch"], "train_seconds": round(trained_seconds, 1),
-                   **{k: round(result[k], 5) for k in ("chamfer_l2_1e4", "normal_diff_1e1", "color_l1") if k in result}})
+        log.write(
+            {
+                "step": summary["step"],
+                "epoch": summary["epoch"],
+                "train_seconds": round(trained_seconds, 1),
+                **{k: round(result[k], 5) for k in ("chamfer_l2_1e4", "normal_diff_1e1", "color_l1") if k in result},
+            }
+        )
 
     return after_step

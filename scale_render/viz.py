@@ -22,7 +22,9 @@ def shade_lambert(normals: torch.Tensor, albedo: torch.Tensor, camera: Camera) -
     return (albedo * intensity[:, None]).clamp(0, 1)
 
 
-def ground_points(center_xy: torch.Tensor, half_size: float, spacing: float = 0.01) -> tuple[torch.Tensor, torch.Tensor]:
+def ground_points(
+    center_xy: torch.Tensor, half_size: float, spacing: float = 0.01
+) -> tuple[torch.Tensor, torch.Tensor]:
     """A checkerboard floor at z = 0 around ``center_xy``: (points N×3, colours N×3)."""
     ticks = torch.arange(-half_size, half_size, spacing)
     x, y = torch.meshgrid(ticks + center_xy[0], ticks + center_xy[1], indexing="ij")
@@ -32,8 +34,13 @@ def ground_points(center_xy: torch.Tensor, half_size: float, spacing: float = 0.
     return points, colors
 
 
-def shaded_surface_points(vertices: torch.Tensor, faces: torch.Tensor, samples: tuple[torch.Tensor, torch.Tensor],
-                          albedo: torch.Tensor, camera: Camera) -> tuple[torch.Tensor, torch.Tensor]:
+def shaded_surface_points(
+    vertices: torch.Tensor,
+    faces: torch.Tensor,
+    samples: tuple[torch.Tensor, torch.Tensor],
+    albedo: torch.Tensor,
+    camera: Camera,
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Lambert-shaded surface samples of a mesh, to draw it with a point rasteriser.
 
     Args:
@@ -50,8 +57,14 @@ def shaded_surface_points(vertices: torch.Tensor, faces: torch.Tensor, samples: 
     return points, shade_lambert(face_normals(vertices, faces)[face_ids], albedo, camera)
 
 
-def render_shaded_mesh(vertices: torch.Tensor, faces: torch.Tensor, camera: Camera, num_points: int = 400_000,
-                       floor: bool = True, seed: int = 0) -> np.ndarray:
+def render_shaded_mesh(
+    vertices: torch.Tensor,
+    faces: torch.Tensor,
+    camera: Camera,
+    num_points: int = 400_000,
+    floor: bool = True,
+    seed: int = 0,
+) -> np.ndarray:
     """A shaded picture of a mesh, drawn as dense oriented surface samples through the point z-buffer.
 
     Args:
@@ -70,7 +83,9 @@ def render_shaded_mesh(vertices: torch.Tensor, faces: torch.Tensor, camera: Came
     return (out.rgb.numpy() * 255 + 0.5).astype(np.uint8)
 
 
-def contact_sheet(images: list[np.ndarray], labels: list[str], columns: int = 4, title: str | None = None) -> Image.Image:
+def contact_sheet(
+    images: list[np.ndarray], labels: list[str], columns: int = 4, title: str | None = None
+) -> Image.Image:
     """Tile equally sized H×W×3 uint8 images into one picture with a caption under each."""
     height, width = images[0].shape[:2]
     rows = (len(images) + columns - 1) // columns
@@ -86,8 +101,9 @@ def contact_sheet(images: list[np.ndarray], labels: list[str], columns: int = 4,
     return sheet
 
 
-def motion_contact_sheet(body, motion, num_frames: int = 8, size: tuple[int, int] = (240, 320),
-                         azimuth_degrees: float = 35.0) -> Image.Image:
+def motion_contact_sheet(
+    body, motion, num_frames: int = 8, size: tuple[int, int] = (240, 320), azimuth_degrees: float = 35.0
+) -> Image.Image:
     """Evenly spaced frames of a motion on the shaded body.
 
     One camera direction and distance for all frames (so sizes compare), following the body
@@ -104,10 +120,19 @@ def motion_contact_sheet(body, motion, num_frames: int = 8, size: tuple[int, int
     images = []
     for f, v in enumerate(vertices):
         centre = (lo[f] + hi[f]) / 2
-        camera = frame_bounds(centre - half, centre + half, size[0], size[1], azimuth_degrees=azimuth_degrees,
-                              elevation_degrees=12.0, margin=1.02)
+        camera = frame_bounds(
+            centre - half,
+            centre + half,
+            size[0],
+            size[1],
+            azimuth_degrees=azimuth_degrees,
+            elevation_degrees=12.0,
+            margin=1.02,
+        )
         images.append(render_shaded_mesh(v, body.surface_faces, camera))
-    labels = [f"frame {f}  t={f / motion.fps:.2f}s  pelvis ({motion.trans[f, 0]:+.2f}, {motion.trans[f, 1]:+.2f}) m"
-              for f in frames]
+    labels = [
+        f"frame {f}  t={f / motion.fps:.2f}s  pelvis ({motion.trans[f, 0]:+.2f}, {motion.trans[f, 1]:+.2f}) m"
+        for f in frames
+    ]
     title = f"{Path(motion.source).name}: {motion.num_frames} frames at {motion.fps:g} fps, {body.name} body"
     return contact_sheet(images, labels, columns=4, title=title)

@@ -24,15 +24,19 @@ VARIANTS: dict[str, dict] = {
     "vert_offset": {"vert_offset": True, "uv_res": 64},
 }
 LABELS = {
-    "full": "SCALE (full model)", "no_articulation": "no articulation (world offsets)", "no_uv": "no u_k",
-    "pointnet": "PointNet encoder", "no_normal": "no normal prediction", "global_pcn": "global pose code + PCN-style decoder",
+    "full": "SCALE (full model)",
+    "no_articulation": "no articulation (world offsets)",
+    "no_uv": "no u_k",
+    "pointnet": "PointNet encoder",
+    "no_normal": "no normal prediction",
+    "global_pcn": "global pose code + PCN-style decoder",
     "vert_offset": "Vert-Offset (K = valid pixels of 64², M = 1)",
 }
 
 
 def run_variant(name: str, data: str, out: Path, preset: str, epochs: int | None, extra: dict | None = None) -> dict:
-    from scale_render.evaluate import evaluate_run
     from scale_render.config import make_config
+    from scale_render.evaluate import evaluate_run
     from scale_render.train import train
 
     run = out / name
@@ -50,8 +54,12 @@ def run_variant(name: str, data: str, out: Path, preset: str, epochs: int | None
 
 
 def table(results: dict[str, dict], title: str) -> str:
-    lines = [f"### {title}", "", "| variant | Chamfer-L2 (×1e-4 m²) ↓ | normal diff. (×1e-1) ↓ | colour L1 ↓ | points |",
-             "|---|---|---|---|---|"]
+    lines = [
+        f"### {title}",
+        "",
+        "| variant | Chamfer-L2 (×1e-4 m²) ↓ | normal diff. (×1e-1) ↓ | colour L1 ↓ | points |",
+        "|---|---|---|---|---|",
+    ]
     for name, r in results.items():
         normal = f"{r['normal_diff_1e1']:.3f}" if "normal_diff_1e1" in r else "–"
         color = f"{r['color_l1']:.4f}" if "color_l1" in r else "–"
@@ -73,8 +81,9 @@ def main() -> None:
     for name in args.variants.split(","):
         if name not in VARIANTS:
             raise SystemExit(f"unknown variant '{name}': expected one of {', '.join(VARIANTS)}")
-        results[name] = run_variant(name, args.data, Path(args.out), args.preset, args.epochs,
-                                    {"threads": args.threads})
+        results[name] = run_variant(
+            name, args.data, Path(args.out), args.preset, args.epochs, {"threads": args.threads}
+        )
         print(table(results, f"{Path(args.data).name} (test split)"), flush=True)
     if args.table:
         Path(args.table).write_text(table(results, f"{Path(args.data).name} (test split)") + "\n")

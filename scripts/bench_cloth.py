@@ -61,13 +61,21 @@ def bench_garment(body, tube, poses, trans, substeps: int, iterations: int, samp
             inside.append(float(below.float().mean()))
             inside_trunk_legs.append(float((below & ~torch.isin(body.face_parts[hits.face], arms)).float().mean()))
     return {
-        "particles": tube.rings * tube.segments, "colours": sim.cloth.num_colours, "reset_s": reset_s,
-        "s_per_frame": float(np.mean(step_s)), "s_per_frame_median": float(np.median(step_s)),
-        "strain_max": max(strain_max), "strain_max_median": float(np.median(strain_max)),
-        "strain_mean": float(np.mean(strain_mean)), "strain_p95_worst": max(strain_p95),
-        "inside_mean": float(np.mean(inside)), "inside_worst": max(inside),
+        "particles": tube.rings * tube.segments,
+        "colours": sim.cloth.num_colours,
+        "reset_s": reset_s,
+        "s_per_frame": float(np.mean(step_s)),
+        "s_per_frame_median": float(np.median(step_s)),
+        "strain_max": max(strain_max),
+        "strain_max_median": float(np.median(strain_max)),
+        "strain_mean": float(np.mean(strain_mean)),
+        "strain_p95_worst": max(strain_p95),
+        "inside_mean": float(np.mean(inside)),
+        "inside_worst": max(inside),
         "inside_trunk_legs_mean": float(np.mean(inside_trunk_legs)),
-        "speed_max": max(speed_max), "speed_median": float(np.median(speed_max)), "nan": nan,
+        "speed_max": max(speed_max),
+        "speed_median": float(np.median(speed_max)),
+        "nan": nan,
     }
 
 
@@ -82,15 +90,18 @@ def bench_reference() -> dict:
     expected = T.reference_equilibrium(rest, faces, pinned, mass, 0.05, 0.5)
     inv_mass = torch.tensor(1 / mass, dtype=torch.float32)
     inv_mass[pinned] = 0
-    cloth = C.XPBDCloth(rest_t, faces, inv_mass, stretch_compliance=0.05, bend_compliance=0.5,
-                        dt=1 / (30 * C.SUBSTEPS), damping=4.0)
+    cloth = C.XPBDCloth(
+        rest_t, faces, inv_mass, stretch_compliance=0.05, bend_compliance=0.5, dt=1 / (30 * C.SUBSTEPS), damping=4.0
+    )
     for _ in range(90 * C.SUBSTEPS):
         cloth.substep(rest_t[pinned])
     x = cloth.x.double().numpy()
-    return {"mean_distance_m": float(np.linalg.norm(x - expected, axis=1).mean()),
-            "lowest_point_error_m": float(abs(x[:, 2].min() - expected[:, 2].min())),
-            "elongation_m": float(rest[:, 2].min() - x[:, 2].min()),
-            "reference_elongation_m": float(rest[:, 2].min() - expected[:, 2].min())}
+    return {
+        "mean_distance_m": float(np.linalg.norm(x - expected, axis=1).mean()),
+        "lowest_point_error_m": float(abs(x[:, 2].min() - expected[:, 2].min())),
+        "elongation_m": float(rest[:, 2].min() - x[:, 2].min()),
+        "reference_elongation_m": float(rest[:, 2].min() - expected[:, 2].min()),
+    }
 
 
 def main() -> None:
@@ -109,26 +120,38 @@ def main() -> None:
     body = AnnyBody()
     motion = load_motion(args.clip).resample(30)
     end = args.start + args.frames if args.frames else None
-    poses, trans = motion.poses[args.start:end], motion.trans[args.start:end]
-    print(f"{Path(args.clip).name}: frames {args.start}–{args.start + len(poses) - 1} at 30 fps; "
-          f"substeps {args.substeps}, "
-          f"iterations {args.iterations}; load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
+    poses, trans = motion.poses[args.start : end], motion.trans[args.start : end]
+    print(
+        f"{Path(args.clip).name}: frames {args.start}–{args.start + len(poses) - 1} at 30 fps; "
+        f"substeps {args.substeps}, "
+        f"iterations {args.iterations}; load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs"
+    )
     for name in args.garments:
         tube = getattr(C, name)(body)
         r = bench_garment(body, tube, poses, trans, args.substeps, args.iterations, args.samples, args.every)
         print(f"\n{name}: {r['particles']} particles ({tube.rings}×{tube.segments}), {r['colours']} colour groups")
-        print(f"  s/frame            {r['s_per_frame']:.4f} mean, {r['s_per_frame_median']:.4f} median "
-              f"(reset: pre-roll 15 + settle 30 frames, {r['reset_s']:.2f} s)")
-        print(f"  edge stretch       max {r['strain_max']:.3f} (median over frames {r['strain_max_median']:.3f}), "
-              f"95th percentile worst frame {r['strain_p95_worst']:.3f}, mean |strain| {r['strain_mean']:.4f}")
-        print(f"  inside the body    {100 * r['inside_mean']:.3f} % of sampled points (worst frame "
-              f"{100 * r['inside_worst']:.2f} %), of which trunk and legs {100 * r['inside_trunk_legs_mean']:.3f} %")
-        print(f"  stability          NaN {r['nan']}, max particle speed {r['speed_max']:.2f} m/s "
-              f"(median over frames {r['speed_median']:.2f} m/s)")
+        print(
+            f"  s/frame            {r['s_per_frame']:.4f} mean, {r['s_per_frame_median']:.4f} median "
+            f"(reset: pre-roll 15 + settle 30 frames, {r['reset_s']:.2f} s)"
+        )
+        print(
+            f"  edge stretch       max {r['strain_max']:.3f} (median over frames {r['strain_max_median']:.3f}), "
+            f"95th percentile worst frame {r['strain_p95_worst']:.3f}, mean |strain| {r['strain_mean']:.4f}"
+        )
+        print(
+            f"  inside the body    {100 * r['inside_mean']:.3f} % of sampled points (worst frame "
+            f"{100 * r['inside_worst']:.2f} %), of which trunk and legs {100 * r['inside_trunk_legs_mean']:.3f} %"
+        )
+        print(
+            f"  stability          NaN {r['nan']}, max particle speed {r['speed_max']:.2f} m/s "
+            f"(median over frames {r['speed_median']:.2f} m/s)"
+        )
     ref = bench_reference()
-    print(f"\nreference (hanging tube vs energy minimum): mean distance {1000 * ref['mean_distance_m']:.2f} mm, "
-          f"lowest point {1000 * ref['lowest_point_error_m']:.2f} mm, elongation {1000 * ref['elongation_m']:.1f} mm "
-          f"vs {1000 * ref['reference_elongation_m']:.1f} mm")
+    print(
+        f"\nreference (hanging tube vs energy minimum): mean distance {1000 * ref['mean_distance_m']:.2f} mm, "
+        f"lowest point {1000 * ref['lowest_point_error_m']:.2f} mm, elongation {1000 * ref['elongation_m']:.1f} mm "
+        f"vs {1000 * ref['reference_elongation_m']:.1f} mm"
+    )
 
 
 if __name__ == "__main__":

@@ -49,37 +49,42 @@ def main() -> None:
         if "unavailable" in figures:
             raster_rows.append(f"| {kind} | unavailable: {figures['unavailable']} | | | |")
         else:
-            raster_rows.append(f"| {kind} | {figures['ms_256_13k']} | {figures['ms_256_100k']} | {figures['ms_512_13k']} | "
-                               f"{figures['ms_512_100k']} |")
-    stage_rows = [f"| {name.replace('_', ' ')} | {run['fps']} | " + " | ".join(f"{run['stages_ms'][s]:.0f}" for s in
-                                                                             ("body", "scale", "raster", "network", "encode")) + " |"
-                  for name, run in pipeline["runs"].items()]
+            raster_rows.append(
+                f"| {kind} | {figures['ms_256_13k']} | {figures['ms_256_100k']} | {figures['ms_512_13k']} | "
+                f"{figures['ms_512_100k']} |"
+            )
+    stage_rows = [
+        f"| {name.replace('_', ' ')} | {run['fps']} | "
+        + " | ".join(f"{run['stages_ms'][s]:.0f}" for s in ("body", "scale", "raster", "network", "encode"))
+        + " |"
+        for name, run in pipeline["runs"].items()
+    ]
     text = f"""# Benchmarks
 
-Measured on this machine ({cpu_name()}, {scale['threads']} torch threads) by
+Measured on this machine ({cpu_name()}, {scale["threads"]} torch threads) by
 `.venv/bin/python scripts/bench_doc.py`, which runs `scale-render bench scale|render|pipeline --json`.
 
 ## SCALE (`bench scale`)
 
-Paper size: native 32² atlas ({scale['points']} points = 615 patches × 16), decoder width 256, UNet width 32.
+Paper size: native 32² atlas ({scale["points"]} points = 615 patches × 16), decoder width 256, UNet width 32.
 
 | figure | value |
 |---|---|
-| inference, float32 (decoder kernel: `{scale['decoder_kernel']}`) | {scale['ms_per_frame']} ms/frame |
-| inference, bfloat16 autocast | {scale['bf16_ms_per_frame']} ms/frame |
-| FLOPs per frame (matrix products + convolutions) | {scale['gflop_per_frame']} GFLOP |
-| float32 matmul rate measured in the same run (decoder shape) | {scale['matmul_gflops']} GFLOP/s |
-| FLOP floor → ratio (target ≤ 1.5) | {scale['floor_ms']} ms → {scale['ratio_to_floor']}× |
-| official SCALE network, rebuilt and timed in the same run | {scale['reference_ms_per_frame']} ms/frame → ours {scale['speedup_vs_reference']:.2f}× faster (target ≥ 2) |
-| the 181 ms reported for the official code on a 2-core Zen 4 EPYC (another day's CPU) | ours {181.0 / scale['ms_per_frame']:.2f}× faster (bf16 {181.0 / scale['bf16_ms_per_frame']:.2f}×) |
-| training step, batch {scale['train_batch']} | {scale['train_step_ms']} ms: forward {scale['train_forward_ms']}, loss {scale['train_loss_ms']} (nearest neighbours {scale['train_nn_ms']} = {100 * scale['nn_share']:.1f} % of the step, target ≤ 30 %), backward + update {scale['train_backward_ms']} |
-| official network's forward + backward, batch 4, same run | {scale['reference_train_step_ms']} ms → our whole step {scale['train_speedup_vs_reference']:.2f}× faster per sample, our forward + backward {scale['reference_train_step_ms'] / (scale['train_step_ms'] - scale['train_nn_ms']):.2f}× (target ≥ 2) |
-| the 4,100 ms reported for its training step on that CPU | our whole step {4100 / scale['train_step_ms']:.2f}× faster per sample |
+| inference, float32 (decoder kernel: `{scale["decoder_kernel"]}`) | {scale["ms_per_frame"]} ms/frame |
+| inference, bfloat16 autocast | {scale["bf16_ms_per_frame"]} ms/frame |
+| FLOPs per frame (matrix products + convolutions) | {scale["gflop_per_frame"]} GFLOP |
+| float32 matmul rate measured in the same run (decoder shape) | {scale["matmul_gflops"]} GFLOP/s |
+| FLOP floor → ratio (target ≤ 1.5) | {scale["floor_ms"]} ms → {scale["ratio_to_floor"]}× |
+| official SCALE network, rebuilt and timed in the same run | {scale["reference_ms_per_frame"]} ms/frame → ours {scale["speedup_vs_reference"]:.2f}× faster (target ≥ 2) |
+| the 181 ms reported for the official code on a 2-core Zen 4 EPYC (another day's CPU) | ours {181.0 / scale["ms_per_frame"]:.2f}× faster (bf16 {181.0 / scale["bf16_ms_per_frame"]:.2f}×) |
+| training step, batch {scale["train_batch"]} | {scale["train_step_ms"]} ms: forward {scale["train_forward_ms"]}, loss {scale["train_loss_ms"]} (nearest neighbours {scale["train_nn_ms"]} = {100 * scale["nn_share"]:.1f} % of the step, target ≤ 30 %), backward + update {scale["train_backward_ms"]} |
+| official network's forward + backward, batch 4, same run | {scale["reference_train_step_ms"]} ms → our whole step {scale["train_speedup_vs_reference"]:.2f}× faster per sample, our forward + backward {scale["reference_train_step_ms"] / (scale["train_step_ms"] - scale["train_nn_ms"]):.2f}× (target ≥ 2) |
+| the 4,100 ms reported for its training step on that CPU | our whole step {4100 / scale["train_step_ms"]:.2f}× faster per sample |
 
 This CPU's speed drifts by up to a third within seconds (the matmul rate has read 180–310
-GFLOP/s), so `bench scale` measures in {scale['rounds']} interleaved rounds (three frames of ours, three times a frame's FLOPs
+GFLOP/s), so `bench scale` measures in {scale["rounds"]} interleaved rounds (three frames of ours, three times a frame's FLOPs
 of the decoder's product, a frame of the official network's layers from
-`scale_render/reference_scale.py`, three bf16 frames) and reports medians of per-round ratios; training in {scale['train_rounds']} rounds. The official numbers
+`scale_render/reference_scale.py`, three bf16 frames) and reports medians of per-round ratios; training in {scale["train_rounds"]} rounds. The official numbers
 exclude its nearest-neighbour search (a CUDA Chamfer kernel); ours include the CPU KD-tree search.
 Six runs of `bench scale` on 2026-12-15 gave a floor ratio of 1.23–1.28 and 2.78–2.93× over the
 official network for inference; for training, 1.91–3.05× for our whole step and 2.1–3.6× for
@@ -110,15 +115,15 @@ Points on the standing body, ms per frame:
 
 | network | params | 256² | 512² | 512² bf16 | GFLOP at 512² | ratio to conv floor |
 |---|---|---|---|---|---|---|
-| ours (default `RendererConfig`) | {n['params_m']} M | {n['ms_256']} ms | {n['ms_512']} ms | {n['bf16_ms_512']} ms | {n['gflop_512']} | {n['ratio_to_floor']} |
-| SMPLpix size | {ref['params_m']} M | {ref['ms_256']} ms | {ref['ms_512']} ms | {ref['bf16_ms_512']} ms | {ref['gflop_512']} | {ref['ratio_to_floor']} |
+| ours (default `RendererConfig`) | {n["params_m"]} M | {n["ms_256"]} ms | {n["ms_512"]} ms | {n["bf16_ms_512"]} ms | {n["gflop_512"]} | {n["ratio_to_floor"]} |
+| SMPLpix size | {ref["params_m"]} M | {ref["ms_256"]} ms | {ref["ms_512"]} ms | {ref["bf16_ms_512"]} ms | {ref["gflop_512"]} | {ref["ratio_to_floor"]} |
 
-Convolution throughput measured in the same run: {n['conv_gflops']} GFLOP/s (3×3, 64 channels, 128²).
-The official SMPLpix network takes about 1,100 ms at 512² here: ours is {n['speedup_512_vs_official_smplpix']}× faster.
+Convolution throughput measured in the same run: {n["conv_gflops"]} GFLOP/s (3×3, 64 channels, 128²).
+The official SMPLpix network takes about 1,100 ms at 512² here: ours is {n["speedup_512_vs_official_smplpix"]}× faster.
 
 ## End to end (`bench pipeline`)
 
-`render` on CMU 131_01 ({pipeline['frames']} frames each, after a warm-up), encoding included:
+`render` on CMU 131_01 ({pipeline["frames"]} frames each, after a warm-up), encoding included:
 
 | run | frames/s | body ms | SCALE ms | raster ms | network ms | encode ms |
 |---|---|---|---|---|---|---|

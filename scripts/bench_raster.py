@@ -43,20 +43,26 @@ def main() -> None:
     parser.add_argument("--point-size", type=float, default=1.0)
     args = parser.parse_args()
     with GLPointRasteriser() as gl:
-        print(f"GL renderer: {gl.renderer}; torch threads: {torch.get_num_threads()}; "
-              f"point size {args.point_size:g}; median of {args.repeats} frames\n")
+        print(
+            f"GL renderer: {gl.renderer}; torch threads: {torch.get_num_threads()}; "
+            f"point size {args.point_size:g}; median of {args.repeats} frames\n"
+        )
         print("| points | image | GL ms (best) | CPU ms (best) | CPU / GL |")
         print("|---:|---:|---:|---:|---:|")
         for n in (13_000, 100_000):
             points = sphere(n)
             colors = torch.rand(n, 3, generator=torch.Generator().manual_seed(1))
             for size in (256, 512):
-                cameras = [frame_bounds(points.min(0).values, points.max(0).values, size, size,
-                                        azimuth_degrees=7.0 * i) for i in range(args.repeats)]
+                cameras = [
+                    frame_bounds(points.min(0).values, points.max(0).values, size, size, azimuth_degrees=7.0 * i)
+                    for i in range(args.repeats)
+                ]
                 gl_ms, gl_best = frame_ms(gl.rasterise, points, colors, cameras, args.point_size)
                 cpu_ms, cpu_best = frame_ms(rasterise_points, points, colors, cameras, args.point_size)
-                print(f"| {n // 1000}K | {size}² | {gl_ms:.1f} ({gl_best:.1f}) | {cpu_ms:.1f} ({cpu_best:.1f}) "
-                      f"| {cpu_ms / gl_ms:.2f} |")
+                print(
+                    f"| {n // 1000}K | {size}² | {gl_ms:.1f} ({gl_best:.1f}) | {cpu_ms:.1f} ({cpu_best:.1f}) "
+                    f"| {cpu_ms / gl_ms:.2f} |"
+                )
 
 
 if __name__ == "__main__":

@@ -45,13 +45,21 @@ def main() -> None:
     if not subset.exists():
         pairs = ImagePairs.load(source / "pairs_train.safetensors")
         step = max(1, len(pairs) // args.pairs)
-        ImagePairs(*(getattr(pairs, f)[::step][:args.pairs] for f in FIELDS)).save(subset)
+        ImagePairs(*(getattr(pairs, f)[::step][: args.pairs] for f in FIELDS)).save(subset)
     rows = ["| loss | PSNR ↑ | SSIM ↑ | PSNR in mask ↑ | SSIM in mask ↑ |", "|---|---|---|---|---|"]
     for name, weights in LOSSES.items():
         run = out / name.split(" (")[0].replace(" + ", "_").replace(" ", "_").lower()
         if not (run / "model.safetensors").exists():
-            config = renderer_config_from_dict({"pairs": str(subset), "out": str(run), "loss": weights,
-                                                "epochs": args.epochs, "batch_size": 8, "threads": args.threads})
+            config = renderer_config_from_dict(
+                {
+                    "pairs": str(subset),
+                    "out": str(run),
+                    "loss": weights,
+                    "epochs": args.epochs,
+                    "batch_size": 8,
+                    "threads": args.threads,
+                }
+            )
             train_renderer(config, resume=(run / "checkpoint.safetensors").exists())
         shutil.copy2(source / "pairs.json", run / "pairs.json")
         result_path = run / "eval_test.json"

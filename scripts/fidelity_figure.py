@@ -52,8 +52,14 @@ def main() -> None:
             sample = read_sample(paths[int(args.frame * (len(paths) - 1))])
             cells = []
             for size in (256, 512):
-                config = dataclasses.replace(base, scale_runs=[str(args.scale_root / outfit)],
-                                             datas=[str(args.data_root / outfit)], size=size, density=0.0, per_patch=0)
+                config = dataclasses.replace(
+                    base,
+                    scale_runs=[str(args.scale_root / outfit)],
+                    datas=[str(args.data_root / outfit)],
+                    size=size,
+                    density=0.0,
+                    per_patch=0,
+                )
                 maker = PairMaker(config, config.scale_runs[0], rasteriser, body)
                 body = maker.body
                 camera = frame_camera(torch.as_tensor(sample.body_verts), size, AZIMUTH)
@@ -65,13 +71,22 @@ def main() -> None:
                     points = dressed.points[0]
                     spacing = 2.0 * median_spacing(points.numpy())
                     splat = rasteriser.rasterise(points, dressed.colors[0], camera, radius_m=spacing).rgb
-                    cells = [("ground truth", view["target"].rgb), ("SCALE points", splat)] + cells + \
-                            [("network, native 512²", out)]
+                    cells = (
+                        [("ground truth", view["target"].rgb), ("SCALE points", splat)]
+                        + cells
+                        + [("network, native 512²", out)]
+                    )
                 else:
-                    cells.append(("network 256² (enlarged)",
-                                  out.repeat_interleave(2, 0).repeat_interleave(2, 1)))
-            rows.append(np.concatenate([label(to_uint8(image), f"{outfit}: {name}" if i == 0 else name)
-                                        for i, (name, image) in enumerate(cells)], axis=1))
+                    cells.append(("network 256² (enlarged)", out.repeat_interleave(2, 0).repeat_interleave(2, 1)))
+            rows.append(
+                np.concatenate(
+                    [
+                        label(to_uint8(image), f"{outfit}: {name}" if i == 0 else name)
+                        for i, (name, image) in enumerate(cells)
+                    ],
+                    axis=1,
+                )
+            )
     picture = Image.fromarray(np.concatenate(rows, axis=0))
     atomic_write(args.out, lambda tmp: picture.save(tmp, format="PNG"))
     print(f"wrote {args.out}")

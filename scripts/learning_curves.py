@@ -17,8 +17,11 @@ import csv
 import sys
 from pathlib import Path
 
-METRICS = (("chamfer_l2_1e4", "Chamfer-L2 ×1e-4 m²"), ("normal_diff_1e1", "normal diff. ×1e-1"),
-           ("color_l1", "colour L1"))
+METRICS = (
+    ("chamfer_l2_1e4", "Chamfer-L2 ×1e-4 m²"),
+    ("normal_diff_1e1", "normal diff. ×1e-1"),
+    ("color_l1", "colour L1"),
+)
 
 
 def read_curve(run: Path) -> list[dict[str, float]]:
@@ -57,7 +60,9 @@ def table(curves: dict[str, list[dict[str, float]]]) -> str:
     for name, rows in curves.items():
         for tag, row in (("start", rows[0]), ("end", rows[-1])):
             cells = [f"{row[k]:.3f}" if k in row else "–" for k, _ in METRICS]
-            lines.append(f"| {name} ({tag}) | {row['train_seconds'] / 60:.1f} | {int(row['step'])} | " + " | ".join(cells) + " |")
+            lines.append(
+                f"| {name} ({tag}) | {row['train_seconds'] / 60:.1f} | {int(row['step'])} | " + " | ".join(cells) + " |"
+            )
     return "\n".join(lines)
 
 

@@ -33,7 +33,8 @@ def main() -> None:
         "limbs gain: forearms and shins get about twice the native pixels while the head drops to its\n"
         "area share.\n\n"
         "Regenerate: `.venv/bin/python scripts/make_body_docs.py`; one resolution on the command line:\n"
-        "`.venv/bin/scale-render body-info --uv-res 32 --atlas balanced`.\n\n" + table + "\n")
+        "`.venv/bin/scale-render body-info --uv-res 32 --atlas balanced`.\n\n" + table + "\n"
+    )
     print(table)
 
 

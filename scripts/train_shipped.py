@@ -33,8 +33,17 @@ PRESET = "cpu"
 
 
 def synth_command(outfit: str, data: Path) -> list[str]:
-    return [str(REPO / ".venv/bin/scale-render"), "synth", "--outfit", outfit, "--motion", *MOTIONS, *SYNTH_ARGS,
-            "--out", str(data)]
+    return [
+        str(REPO / ".venv/bin/scale-render"),
+        "synth",
+        "--outfit",
+        outfit,
+        "--motion",
+        *MOTIONS,
+        *SYNTH_ARGS,
+        "--out",
+        str(data),
+    ]
 
 
 def make_data(outfit: str, work: Path) -> Path:
@@ -52,29 +61,41 @@ def ship(outfit: str, run: Path) -> Path:
 
     target = REPO / "scale_render" / "assets" / "models" / outfit
     target.mkdir(parents=True, exist_ok=True)
-    tensors = {k: v.half() if v.is_floating_point() else v for k, v in load_file(str(run / "model.safetensors")).items()}
-    atomic_write(target / "model.safetensors", lambda tmp: save_file(tensors, str(tmp), metadata={"format": "scale-render"}))
+    tensors = {
+        k: v.half() if v.is_floating_point() else v for k, v in load_file(str(run / "model.safetensors")).items()
+    }
+    atomic_write(
+        target / "model.safetensors", lambda tmp: save_file(tensors, str(tmp), metadata={"format": "scale-render"})
+    )
     for name in ("model.json", "config.json", "eval_test.json"):
         shutil.copy2(run / name, target / name)
     return target
 
 
 def table(results: dict[str, dict[str, dict]], epochs: int) -> str:
-    lines = ["| outfit | variant | Chamfer-L2 (×1e-4 m²) ↓ | normal diff. (×1e-1) ↓ | colour L1 ↓ | full model's Chamfer gain |",
-             "|---|---|---|---|---|---|"]
+    lines = [
+        "| outfit | variant | Chamfer-L2 (×1e-4 m²) ↓ | normal diff. (×1e-1) ↓ | colour L1 ↓ | full model's Chamfer gain |",
+        "|---|---|---|---|---|---|",
+    ]
     for outfit, variants in results.items():
         full = variants["full"]["chamfer_l2_1e4"]
         for name, r in variants.items():
             gain = "–" if name == "full" else f"{100 * (1 - full / r['chamfer_l2_1e4']):+.1f} %"
             normal = f"{r['normal_diff_1e1']:.3f}" if "normal_diff_1e1" in r else "–"
-            lines.append(f"| {outfit} | {LABELS[name]} | {r['chamfer_l2_1e4']:.3f} | {normal} | {r['color_l1']:.4f} | {gain} |")
+            lines.append(
+                f"| {outfit} | {LABELS[name]} | {r['chamfer_l2_1e4']:.3f} | {normal} | {r['color_l1']:.4f} | {gain} |"
+            )
     frames = {o: v["full"]["frames"] for o, v in results.items()}
-    return "\n".join(lines) + f"\n\nTest frames per outfit: {frames}; preset `{PRESET}`, {epochs} epochs per variant, 3 sampling seeds.\n"
+    return (
+        "\n".join(lines)
+        + f"\n\nTest frames per outfit: {frames}; preset `{PRESET}`, {epochs} epochs per variant, 3 sampling seeds.\n"
+    )
 
 
 def write_docs(results: dict[str, dict[str, dict]], epochs: int, work: Path) -> None:
-    commands = "\n".join(" ".join(synth_command(o, Path(f"{work}/data/{o}"))[1:]).replace(str(REPO) + "/", "")
-                         for o in results)
+    commands = "\n".join(
+        " ".join(synth_command(o, Path(f"{work}/data/{o}"))[1:]).replace(str(REPO) + "/", "") for o in results
+    )
     text = f"""# Shipped SCALE models
 
 One model per built-in outfit, in `scale_render/assets/models/<outfit>/` (weights as
@@ -113,8 +134,9 @@ def main() -> None:
         for outfit in outfits:
             data = make_data(outfit, work)
             for variant in variants:
-                results[outfit][variant] = run_variant(variant, str(data), work / "runs" / outfit, PRESET, args.epochs,
-                                                       {"threads": args.threads})
+                results[outfit][variant] = run_variant(
+                    variant, str(data), work / "runs" / outfit, PRESET, args.epochs, {"threads": args.threads}
+                )
                 print(json.dumps({outfit: {variant: results[outfit][variant]}}), flush=True)
             if variants[0] == "full":
                 print("shipped", ship(outfit, work / "runs" / outfit / "full"), flush=True)

@@ -33,8 +33,22 @@ def train(out: Path, scale_runs: list[str], datas: list[str], extra: list[str]) 
     if (out / "model.safetensors").exists():
         return
     resume = ["--resume"] if (out / "checkpoint.safetensors").exists() else []
-    command = [CLI, "train-renderer", "--scale-run", *scale_runs, "--data", *datas, "--out", str(out),
-               "--size", "256", "--views", "2", *extra, *resume]
+    command = [
+        CLI,
+        "train-renderer",
+        "--scale-run",
+        *scale_runs,
+        "--data",
+        *datas,
+        "--out",
+        str(out),
+        "--size",
+        "256",
+        "--views",
+        "2",
+        *extra,
+        *resume,
+    ]
     print(" ".join(command), flush=True)
     subprocess.run(command, cwd=REPO, check=True)
 
@@ -46,8 +60,16 @@ EVAL_FRAMES = 20
 def evaluate(run: Path, strip: Path | None = None, bf16: bool = False) -> dict:
     result_path = run / "eval_test.json"
     if not result_path.exists():
-        command = [CLI, "eval-renderer", "--run", str(run), "--json", str(result_path), "--max-frames",
-                   str(EVAL_FRAMES)]
+        command = [
+            CLI,
+            "eval-renderer",
+            "--run",
+            str(run),
+            "--json",
+            str(result_path),
+            "--max-frames",
+            str(EVAL_FRAMES),
+        ]
         if strip:
             command += ["--strip", str(strip)]
         if bf16:
@@ -93,8 +115,12 @@ def main() -> None:
         shutil.copy2(ours / "pairs.json", smplpix / "pairs.json")
     budget = work / "smplpix_budget.json"
     budget.write_text(json.dumps({"max_minutes": round(minutes, 2), "epochs": 1000}))
-    train(smplpix, scale_runs, datas, ["--smplpix-size", "--config", str(budget), "--batch-size", "8",
-                                       "--threads", str(args.threads)])
+    train(
+        smplpix,
+        scale_runs,
+        datas,
+        ["--smplpix-size", "--config", str(budget), "--batch-size", "8", "--threads", str(args.threads)],
+    )
     docs = REPO / "docs"
     result = evaluate(ours, docs / "renderer_strip.png", bf16=True)
     reference = evaluate(smplpix)
@@ -105,7 +131,8 @@ def main() -> None:
     reference_row = reference["methods"]["network"]
     table = renderer_table(result) + (
         f"\n| SMPLpix-size network, same pairs and {minutes:.0f} min | {reference_row['psnr']:.2f} | "
-        f"{reference_row['ssim']:.4f} | {reference_row['psnr_masked']:.2f} | {reference_row['ssim_masked']:.4f} |")
+        f"{reference_row['ssim']:.4f} | {reference_row['psnr_masked']:.2f} | {reference_row['ssim_masked']:.4f} |"
+    )
     (work / "table.md").write_text(table + "\n")
     print(table)
     write_docs(work, result, reference, minutes, args.epochs)
@@ -113,7 +140,6 @@ def main() -> None:
 
 def write_docs(work: Path, result: dict, reference: dict, minutes: float, epochs: int) -> None:
     from scale_render.neural import renderer_table
-
     from smplpix.runs import CSVLog
 
     ours_log = CSVLog(work / "ours" / "log.csv").rows()
@@ -122,8 +148,12 @@ def write_docs(work: Path, result: dict, reference: dict, minutes: float, epochs
     r = reference["methods"]["network"]
     losses = Path(work).parent / "losses" / "table.md"
     loss_text = losses.read_text() if losses.exists() else "(not measured)\n"
-    bf16_line = (f"bfloat16 autocast changes the network's PSNR by {bf['psnr'] - m['psnr']:+.3f} dB "
-                 f"(SSIM {bf['ssim'] - m['ssim']:+.4f})." if bf else "")
+    bf16_line = (
+        f"bfloat16 autocast changes the network's PSNR by {bf['psnr'] - m['psnr']:+.3f} dB "
+        f"(SSIM {bf['ssim'] - m['ssim']:+.4f})."
+        if bf
+        else ""
+    )
     text = f"""# The neural renderer
 
 The shipped renderer (`scale_render/assets/models/renderer/`) was made by
@@ -135,16 +165,16 @@ which runs `scale-render train-renderer --scale-run scale_render/assets/models/{
 synthetic sets of `docs/scale_models.md` (their train splits: 1,320 frames, 2,640 pairs from random
 cameras outside the held-out ±15° bands around the diagonals), then evaluates with
 `scale-render eval-renderer --run RUN --max-frames {EVAL_FRAMES} --bf16` on held-out sequences seen from
-the four held-out diagonal azimuths ({result['frames']} frames, {result['images']} images at {result['size']}²).
+the four held-out diagonal azimuths ({result["frames"]} frames, {result["images"]} images at {result["size"]}²).
 Training took {len(ours_log)} steps and {minutes:.0f} minutes of step time (one thread, beside other jobs).
 
 ## Held-out evaluation
 
 {renderer_table(result)}
-| SMPLpix-size network (8.6 M parameters, no pull-push input), same pairs, same {minutes:.0f} min ({len(ref_log)} steps) | {r['psnr']:.2f} | {r['ssim']:.4f} | {r['psnr_masked']:.2f} | {r['ssim_masked']:.4f} |
+| SMPLpix-size network (8.6 M parameters, no pull-push input), same pairs, same {minutes:.0f} min ({len(ref_log)} steps) | {r["psnr"]:.2f} | {r["ssim"]:.4f} | {r["psnr_masked"]:.2f} | {r["ssim_masked"]:.4f} |
 
 {bf16_line} The body mask is the ground truth's coverage. Baselines: SCALE's points at one pixel
-each (the network's input), the same points splatted {3 * result['size'] // 256} px wide, and pull-push
+each (the network's input), the same points splatted {3 * result["size"] // 256} px wide, and pull-push
 hole filling of the one-pixel splat (`smplpix.fill.pull_push`).
 
 Picture strip (rows: the first held-out frame of each outfit — blazerlong, shortlong, skirt — from two

@@ -41,15 +41,39 @@ from train_shipped import OUTFITS, PRESET, make_data  # noqa: E402
 
 CLI = [sys.executable, "-m", "scale_render"]  # this checkout's package (cwd=REPO), whatever the venv points at
 MODELS = REPO / "scale_render" / "assets" / "models"
-STRETCH = {"model": {"color": "texture"}, "lr_schedule": "cosine", "warmup": 0.1, "normal_color_from": 0,
-           "epochs": 100000, "threads": 1, "eval_minutes": 5.0, "eval_frames": 40}
+STRETCH = {
+    "model": {"color": "texture"},
+    "lr_schedule": "cosine",
+    "warmup": 0.1,
+    "normal_color_from": 0,
+    "epochs": 100000,
+    "threads": 1,
+    "eval_minutes": 5.0,
+    "eval_frames": 40,
+}
 """The stretch's settings over the ``cpu`` preset (see docs/learning_curves.md for why)."""
 
 
 def train_command(outfit: str, data: Path, run: Path, minutes: float, config: Path) -> list[str]:
     """The stretch's command (warm-started from the shipped model)."""
-    return [*CLI, "train", "--preset", PRESET, "--config", str(config), "--data", str(data), "--out", str(run),
-            "--eval-data", str(data), "--max-minutes", str(minutes), "--init-from", outfit]
+    return [
+        *CLI,
+        "train",
+        "--preset",
+        PRESET,
+        "--config",
+        str(config),
+        "--data",
+        str(data),
+        "--out",
+        str(run),
+        "--eval-data",
+        str(data),
+        "--max-minutes",
+        str(minutes),
+        "--init-from",
+        outfit,
+    ]
 
 
 def resume_command(run: Path) -> list[str]:
@@ -65,8 +89,11 @@ def training_minutes(run: Path) -> tuple[float, int]:
 
 
 def beats(new: dict, old: dict) -> bool:
-    return (new["color_l1"] < old["color_l1"] and new["normal_diff_1e1"] < old["normal_diff_1e1"]
-            and new["chamfer_l2_1e4"] <= 1.02 * old["chamfer_l2_1e4"])
+    return (
+        new["color_l1"] < old["color_l1"]
+        and new["normal_diff_1e1"] < old["normal_diff_1e1"]
+        and new["chamfer_l2_1e4"] <= 1.02 * old["chamfer_l2_1e4"]
+    )
 
 
 def ship(outfit: str, run: Path, command: list[str]) -> None:
@@ -77,14 +104,27 @@ def ship(outfit: str, run: Path, command: list[str]) -> None:
 
     target = MODELS / outfit
     history_path = target / "training.json"
-    history = json.loads(history_path.read_text()) if history_path.exists() else {
-        "stretches": [{"what": "scripts/train_shipped.py --epochs 4 (the first shipped model)", "epochs": 4}]}
+    history = (
+        json.loads(history_path.read_text())
+        if history_path.exists()
+        else {"stretches": [{"what": "scripts/train_shipped.py --epochs 4 (the first shipped model)", "epochs": 4}]}
+    )
     minutes, steps = training_minutes(run)
     settings = json.loads(Path(command[command.index("--config") + 1]).read_text())
-    history["stretches"].append({"what": " ".join(command[1:]).replace(str(REPO) + "/", ""), "settings": settings,
-                                 "minutes": round(minutes, 1), "steps": steps})
-    tensors = {k: v.half() if v.is_floating_point() else v for k, v in load_file(str(run / "model.safetensors")).items()}
-    atomic_write(target / "model.safetensors", lambda tmp: save_file(tensors, str(tmp), metadata={"format": "scale-render"}))
+    history["stretches"].append(
+        {
+            "what": " ".join(command[1:]).replace(str(REPO) + "/", ""),
+            "settings": settings,
+            "minutes": round(minutes, 1),
+            "steps": steps,
+        }
+    )
+    tensors = {
+        k: v.half() if v.is_floating_point() else v for k, v in load_file(str(run / "model.safetensors")).items()
+    }
+    atomic_write(
+        target / "model.safetensors", lambda tmp: save_file(tensors, str(tmp), metadata={"format": "scale-render"})
+    )
     for name in ("model.json", "config.json", "eval_test.json"):
         shutil.copy2(run / name, target / name)
     atomic_write_text(history_path, json.dumps(history, indent=2))
@@ -93,8 +133,9 @@ def ship(outfit: str, run: Path, command: list[str]) -> None:
 def better_scale_model(work: Path, outfit: str) -> Path:
     """The stretch's SCALE run of an outfit where it beats the shipped model (evaluated), else the shipped one."""
     run = work / "stretch" / outfit
-    if (run / "eval_test.json").exists() and beats(json.loads((run / "eval_test.json").read_text()),
-                                                   json.loads((MODELS / outfit / "eval_test.json").read_text())):
+    if (run / "eval_test.json").exists() and beats(
+        json.loads((run / "eval_test.json").read_text()), json.loads((MODELS / outfit / "eval_test.json").read_text())
+    ):
         return run
     return MODELS / outfit
 
@@ -109,13 +150,46 @@ def renderer_stage(args, outfits: list[str]) -> None:
     work = args.work / "stretch" / "renderer"
     scale_runs = [str(better_scale_model(args.work, o)) for o in outfits]
     datas = [str(args.work / "data" / o) for o in outfits]
-    common = ["--scale-run", *scale_runs, "--data", *datas, "--lr-schedule", "cosine", "--epochs", "100000",
-              "--batch-size", "8", "--device", args.device, "--threads", str(args.renderer_threads)]
-    stages = [("r256", ["--size", "256", "--views", "2", "--init-from", "shipped",
-                        "--max-minutes", str(args.renderer_minutes)])]
+    common = [
+        "--scale-run",
+        *scale_runs,
+        "--data",
+        *datas,
+        "--lr-schedule",
+        "cosine",
+        "--epochs",
+        "100000",
+        "--batch-size",
+        "8",
+        "--device",
+        args.device,
+        "--threads",
+        str(args.renderer_threads),
+    ]
+    stages = [
+        (
+            "r256",
+            ["--size", "256", "--views", "2", "--init-from", "shipped", "--max-minutes", str(args.renderer_minutes)],
+        )
+    ]
     if args.renderer_512_minutes:
-        stages.append(("r512", ["--size", "512", "--views", "1", "--crop", "256", "--init-from", str(work / "r256"),
-                                "--max-minutes", str(args.renderer_512_minutes)]))
+        stages.append(
+            (
+                "r512",
+                [
+                    "--size",
+                    "512",
+                    "--views",
+                    "1",
+                    "--crop",
+                    "256",
+                    "--init-from",
+                    str(work / "r256"),
+                    "--max-minutes",
+                    str(args.renderer_512_minutes),
+                ],
+            )
+        )
     for name, extra in stages:
         run = work / name
         if (run / "model.safetensors").exists():
@@ -130,14 +204,33 @@ def renderer_stage(args, outfits: list[str]) -> None:
         for size in ("256", "512"):
             path = work / f"eval_{name}_{size}.json"
             if not path.exists():
-                subprocess.run([*CLI, "eval-renderer", "--run", str(run), "--data", *datas, "--scale-run", *scale_runs,
-                                "--max-frames", RENDERER_EVAL_FRAMES, "--size", size, "--json", str(path)],
-                               cwd=REPO, check=True)
+                subprocess.run(
+                    [
+                        *CLI,
+                        "eval-renderer",
+                        "--run",
+                        str(run),
+                        "--data",
+                        *datas,
+                        "--scale-run",
+                        *scale_runs,
+                        "--max-frames",
+                        RENDERER_EVAL_FRAMES,
+                        "--size",
+                        size,
+                        "--json",
+                        str(path),
+                    ],
+                    cwd=REPO,
+                    check=True,
+                )
             results[f"{name}_{size}"] = json.loads(path.read_text())
     summary = {key: r["methods"]["network"] for key, r in results.items()}
     atomic_write_text(work / "summary.json", json.dumps(summary, indent=2))
     for key, m in summary.items():
-        print(f"renderer {key}: PSNR in mask {m['psnr_masked']:.2f} dB, SSIM in mask {m['ssim_masked']:.4f}", flush=True)
+        print(
+            f"renderer {key}: PSNR in mask {m['psnr_masked']:.2f} dB, SSIM in mask {m['ssim_masked']:.4f}", flush=True
+        )
     best = max((n for n, _ in stages), key=lambda n: summary[f"{n}_256"]["psnr_masked"])
     if args.ship and summary[f"{best}_256"]["psnr_masked"] > summary["shipped_256"]["psnr_masked"]:
         target = MODELS / "renderer"
@@ -177,8 +270,11 @@ def main() -> None:
         run = args.work / "stretch" / outfit
         if (run / "model.safetensors").exists():
             continue
-        command = resume_command(run) if (run / "checkpoint.safetensors").exists() else \
-            train_command(outfit, data, run, args.minutes, config)
+        command = (
+            resume_command(run)
+            if (run / "checkpoint.safetensors").exists()
+            else train_command(outfit, data, run, args.minutes, config)
+        )
         print(" ".join(command), flush=True)
         log = open(args.work / "stretch" / f"{outfit}.log", "a")
         running.append(subprocess.Popen(command, cwd=REPO, stdout=log, stderr=subprocess.STDOUT))
@@ -190,14 +286,33 @@ def main() -> None:
         run = args.work / "stretch" / outfit
         result_path = run / "eval_test.json"
         if not result_path.exists():
-            subprocess.run([*CLI, "eval", "--run", str(run), "--data", str(args.work / "data" / outfit), "--split", "test",
-                            "--seeds", "3", "--json", str(result_path)], cwd=REPO, check=True)
+            subprocess.run(
+                [
+                    *CLI,
+                    "eval",
+                    "--run",
+                    str(run),
+                    "--data",
+                    str(args.work / "data" / outfit),
+                    "--split",
+                    "test",
+                    "--seeds",
+                    "3",
+                    "--json",
+                    str(result_path),
+                ],
+                cwd=REPO,
+                check=True,
+            )
         new, old = json.loads(result_path.read_text()), json.loads((MODELS / outfit / "eval_test.json").read_text())
         minutes, steps = training_minutes(run)
         verdict = beats(new, old)
-        print(f"{outfit}: {minutes:.1f} min, {steps} steps; Chamfer {old['chamfer_l2_1e4']:.3f} → {new['chamfer_l2_1e4']:.3f}, "
-              f"normal {old['normal_diff_1e1']:.3f} → {new['normal_diff_1e1']:.3f}, colour {old['color_l1']:.4f} → "
-              f"{new['color_l1']:.4f}: {'beats' if verdict else 'does not beat'} the shipped model", flush=True)
+        print(
+            f"{outfit}: {minutes:.1f} min, {steps} steps; Chamfer {old['chamfer_l2_1e4']:.3f} → {new['chamfer_l2_1e4']:.3f}, "
+            f"normal {old['normal_diff_1e1']:.3f} → {new['normal_diff_1e1']:.3f}, colour {old['color_l1']:.4f} → "
+            f"{new['color_l1']:.4f}: {'beats' if verdict else 'does not beat'} the shipped model",
+            flush=True,
+        )
         if args.ship and verdict:
             ship(outfit, run, train_command(outfit, args.work / "data" / outfit, run, args.minutes, config))
             print(f"shipped {MODELS / outfit}", flush=True)

@@ -57,7 +57,9 @@ def intrinsics(width: int, height: int, fov_y_degrees: float = 30.0) -> torch.Te
     return torch.tensor([[f, 0.0, width / 2], [0.0, f, height / 2], [0.0, 0.0, 1.0]])
 
 
-def look_at(eye: torch.Tensor, target: torch.Tensor, up: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+def look_at(
+    eye: torch.Tensor, target: torch.Tensor, up: torch.Tensor | None = None
+) -> tuple[torch.Tensor, torch.Tensor]:
     """World→camera (R 3×3, t 3) for a camera at ``eye`` looking at ``target``; ``up`` defaults to +Z."""
     up = torch.tensor([0.0, 0.0, 1.0]) if up is None else up
     forward = target - eye
@@ -69,8 +71,15 @@ def look_at(eye: torch.Tensor, target: torch.Tensor, up: torch.Tensor | None = N
     return R, -R @ eye
 
 
-def orbit_camera(center: torch.Tensor, distance: float, width: int, height: int, azimuth_degrees: float = 0.0,
-                 elevation_degrees: float = 5.0, fov_y_degrees: float = 30.0) -> Camera:
+def orbit_camera(
+    center: torch.Tensor,
+    distance: float,
+    width: int,
+    height: int,
+    azimuth_degrees: float = 0.0,
+    elevation_degrees: float = 5.0,
+    fov_y_degrees: float = 30.0,
+) -> Camera:
     """A camera ``distance`` from ``center`` (3), looking at it from an azimuth and elevation.
 
     Azimuth 0 looks at the front of a body facing −Y (the camera sits on −Y); positive azimuth
@@ -82,9 +91,16 @@ def orbit_camera(center: torch.Tensor, distance: float, width: int, height: int,
     return Camera(intrinsics(width, height, fov_y_degrees), R, t, width, height)
 
 
-def frame_bounds(bounds_min: torch.Tensor, bounds_max: torch.Tensor, width: int, height: int,
-                 azimuth_degrees: float = 0.0, elevation_degrees: float = 5.0, fov_y_degrees: float = 30.0,
-                 margin: float = 1.1) -> Camera:
+def frame_bounds(
+    bounds_min: torch.Tensor,
+    bounds_max: torch.Tensor,
+    width: int,
+    height: int,
+    azimuth_degrees: float = 0.0,
+    elevation_degrees: float = 5.0,
+    fov_y_degrees: float = 30.0,
+    margin: float = 1.1,
+) -> Camera:
     """A camera that orbits the box centre and fits the whole box in view (see :func:`orbit_camera`).
 
     The distance makes the box's bounding sphere fit the narrower field of view, times ``margin``.
@@ -94,12 +110,16 @@ def frame_bounds(bounds_min: torch.Tensor, bounds_max: torch.Tensor, width: int,
     K = intrinsics(width, height, fov_y_degrees)
     fov_x = 2 * math.atan(width / (2 * float(K[0, 0])))
     half_fov = min(math.radians(fov_y_degrees), fov_x) / 2
-    return orbit_camera(center, margin * radius / math.sin(half_fov), width, height, azimuth_degrees,
-                        elevation_degrees, fov_y_degrees)
+    return orbit_camera(
+        center, margin * radius / math.sin(half_fov), width, height, azimuth_degrees, elevation_degrees, fov_y_degrees
+    )
 
 
-def turntable(bounds_min: torch.Tensor, bounds_max: torch.Tensor, width: int, height: int, num_views: int,
-              **kwargs) -> list[Camera]:
+def turntable(
+    bounds_min: torch.Tensor, bounds_max: torch.Tensor, width: int, height: int, num_views: int, **kwargs
+) -> list[Camera]:
     """``num_views`` cameras evenly spaced over a full turn around the box."""
-    return [frame_bounds(bounds_min, bounds_max, width, height, azimuth_degrees=360.0 * i / num_views, **kwargs)
-            for i in range(num_views)]
+    return [
+        frame_bounds(bounds_min, bounds_max, width, height, azimuth_degrees=360.0 * i / num_views, **kwargs)
+        for i in range(num_views)
+    ]

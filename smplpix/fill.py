@@ -37,7 +37,9 @@ def pull_push(rgb: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         weights.append(total.clamp(max=1.0))
     filled = colours[-1]
     for colour, w in zip(reversed(colours[:-1]), reversed(weights[:-1])):  # push
-        up = F.interpolate(filled, scale_factor=2, mode="bilinear", align_corners=False)[..., :colour.shape[-2], :colour.shape[-1]]
+        up = F.interpolate(filled, scale_factor=2, mode="bilinear", align_corners=False)[
+            ..., : colour.shape[-2], : colour.shape[-1]
+        ]
         filled = w * colour + (1 - w) * up
     return filled
 

@@ -21,8 +21,9 @@ def psnr(prediction: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | No
     return 10 * torch.log10(1.0 / mse.clamp(min=1e-10))
 
 
-def ssim(prediction: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None = None,
-         window: int = 11) -> torch.Tensor:
+def ssim(
+    prediction: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None = None, window: int = 11
+) -> torch.Tensor:
     """Per-image SSIM (B), Gaussian window ``window``; averaged over the masked pixels when given."""
     values = ssim_map(prediction, target, window, max_val=1.0).mean(dim=1)  # B×H×W
     if mask is None:

@@ -48,9 +48,13 @@ class ImagePairs:
 
     @classmethod
     def from_rasters(cls, inputs: list[RasterOutput], targets: list[RasterOutput]) -> "ImagePairs":
-        return cls(torch.stack([to_uint8(r.rgb) for r in inputs]), torch.stack([r.depth.half() for r in inputs]),
-                   torch.stack([r.mask for r in inputs]), torch.stack([to_uint8(r.rgb) for r in targets]),
-                   torch.stack([r.mask for r in targets]))
+        return cls(
+            torch.stack([to_uint8(r.rgb) for r in inputs]),
+            torch.stack([r.depth.half() for r in inputs]),
+            torch.stack([r.mask for r in inputs]),
+            torch.stack([to_uint8(r.rgb) for r in targets]),
+            torch.stack([r.mask for r in targets]),
+        )
 
     @classmethod
     def concat(cls, parts: list["ImagePairs"]) -> "ImagePairs":
@@ -71,8 +75,14 @@ class ImagePairs:
         t = load_file(str(path))
         return cls(t["input_rgb"], t["input_depth"], t["input_mask"].bool(), t["target_rgb"], t["target_mask"].bool())
 
-    def batch(self, index: torch.Tensor, use_mask: bool = True, prefill: bool = False,
-              generator: torch.Generator | None = None, crop: int = 0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def batch(
+        self,
+        index: torch.Tensor,
+        use_mask: bool = True,
+        prefill: bool = False,
+        generator: torch.Generator | None = None,
+        crop: int = 0,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Network inputs B×C×H×W, targets B×3×H×W in [0, 1] and target masks B×H×W.
 
         With a ``generator`` the batch is augmented the same way on both sides: a random
@@ -80,8 +90,13 @@ class ImagePairs:
         crop×crop window of each pair (at random with a generator, else the centre), so large
         pairs train at the cost of small ones.
         """
-        fields = [self.input_rgb[index], self.input_depth[index], self.input_mask[index], self.target_rgb[index],
-                  self.target_mask[index]]
+        fields = [
+            self.input_rgb[index],
+            self.input_depth[index],
+            self.input_mask[index],
+            self.target_rgb[index],
+            self.target_mask[index],
+        ]
         if crop and crop < min(self.size):
             fields = crop_windows(fields, crop, generator)
         rgb, depth, mask, target, target_mask = fields
@@ -103,4 +118,6 @@ def crop_windows(fields: list[torch.Tensor], crop: int, generator: torch.Generat
     else:
         tops = torch.randint(0, h - crop + 1, (n,), generator=generator).tolist()
         lefts = torch.randint(0, w - crop + 1, (n,), generator=generator).tolist()
-    return [torch.stack([f[i, t:t + crop, l:l + crop] for i, (t, l) in enumerate(zip(tops, lefts))]) for f in fields]
+    return [
+        torch.stack([f[i, t : t + crop, x : x + crop] for i, (t, x) in enumerate(zip(tops, lefts))]) for f in fields
+    ]

@@ -95,8 +95,9 @@ def gl_projection(camera: Camera, near: float = DEFAULT_NEAR, far: float = DEFAU
     return P.float()
 
 
-def window_points(points: torch.Tensor, camera: Camera, near: float = DEFAULT_NEAR,
-                  far: float = DEFAULT_FAR) -> WindowPoints:
+def window_points(
+    points: torch.Tensor, camera: Camera, near: float = DEFAULT_NEAR, far: float = DEFAULT_FAR
+) -> WindowPoints:
     """World points N×3 → :class:`WindowPoints`, in float32 in the order GL's pipeline computes.
 
     Matching GL's rounding matters only at the 1/256-pixel snapping ties and the 24-bit depth
@@ -126,7 +127,7 @@ def _affine_like_glsl(x: torch.Tensor, M: torch.Tensor, b: torch.Tensor) -> torc
     """
     acc = x[:, 0:1] * M[:, 0]
     for j in range(1, x.shape[1]):
-        acc = acc + x[:, j:j + 1] * M[:, j]
+        acc = acc + x[:, j : j + 1] * M[:, j]
     return acc + b
 
 
@@ -136,7 +137,7 @@ def quantise_depth(z_window: torch.Tensor) -> torch.Tensor:
     llvmpipe multiplies by 2^24 − 1 in float32 and rounds to nearest (measured: it reproduces
     every tie/no-tie outcome of pairs of points one to three steps apart).
     """
-    scaled = z_window.float().clamp(0.0, 1.0) * float(2 ** DEPTH_BITS - 1)
+    scaled = z_window.float().clamp(0.0, 1.0) * float(2**DEPTH_BITS - 1)
     return torch.round(scaled).long()
 
 
@@ -151,7 +152,9 @@ def subpixel_snap(value: torch.Tensor) -> torch.Tensor:
     return (torch.sign(scaled) * torch.floor(scaled.abs().double() + 0.5)).long()
 
 
-def covered_pixel_span(window_coord: torch.Tensor, size_px: float | torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, int]:
+def covered_pixel_span(
+    window_coord: torch.Tensor, size_px: float | torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, int]:
     """Pixels covered along one axis under llvmpipe's point rule.
 
     Args:
@@ -191,9 +194,17 @@ def splat_sizes(depth: torch.Tensor, camera: Camera, point_size: float, radius_m
     return (depth_splat_scale(camera, radius_m) / depth.float()).clamp(max=MAX_POINT_SIZE)
 
 
-def rasterise_points(points: torch.Tensor, colors: torch.Tensor, camera: Camera, point_size: float = 1.0,
-                     background: tuple[float, float, float] = (0.0, 0.0, 0.0), *, radius_m: float | None = None,
-                     near: float = DEFAULT_NEAR, far: float = DEFAULT_FAR) -> RasterOutput:
+def rasterise_points(
+    points: torch.Tensor,
+    colors: torch.Tensor,
+    camera: Camera,
+    point_size: float = 1.0,
+    background: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    *,
+    radius_m: float | None = None,
+    near: float = DEFAULT_NEAR,
+    far: float = DEFAULT_FAR,
+) -> RasterOutput:
     """Z-buffer the points into an image with one ``scatter_reduce(amin)`` per splat offset.
 
     Args:
@@ -218,8 +229,15 @@ def rasterise_points(points: torch.Tensor, colors: torch.Tensor, camera: Camera,
     for dy in range(span):
         for dx in range(span):
             px, py = first_x + dx, first_y + dy
-            inside = (win.inside & (256 * px < end_x) & (256 * py < end_y)
-                      & (px >= 0) & (px < width) & (py >= 0) & (py < height))
+            inside = (
+                win.inside
+                & (256 * px < end_x)
+                & (256 * py < end_y)
+                & (px >= 0)
+                & (px < width)
+                & (py >= 0)
+                & (py < height)
+            )
             zbuffer.scatter_reduce_(0, (py * width + px)[inside], key[inside], reduce="amin")
     mask = zbuffer != sentinel
     index = torch.where(mask, zbuffer & 0xFFFFFFFF, torch.full_like(zbuffer, -1))
@@ -227,8 +245,12 @@ def rasterise_points(points: torch.Tensor, colors: torch.Tensor, camera: Camera,
     rgb[mask] = colors.float()[index[mask]]
     depth = torch.zeros(height * width)
     depth[mask] = win.depth[index[mask]]
-    return RasterOutput(rgb.reshape(height, width, 3), depth.reshape(height, width),
-                        mask.reshape(height, width), index.reshape(height, width))
+    return RasterOutput(
+        rgb.reshape(height, width, 3),
+        depth.reshape(height, width),
+        mask.reshape(height, width),
+        index.reshape(height, width),
+    )
 
 
 def splat_size_for_spacing(spacing_m: float, camera: Camera, depth_m: float) -> float:
@@ -236,8 +258,9 @@ def splat_size_for_spacing(spacing_m: float, camera: Camera, depth_m: float) -> 
     return max(1.0, math.ceil(spacing_m * float(camera.K[0, 0]) / depth_m))
 
 
-def supersampled_splat(rasteriser, points: torch.Tensor, colours: torch.Tensor, camera: Camera, radius_m: float,
-                       factor: int = 1) -> RasterOutput:
+def supersampled_splat(
+    rasteriser, points: torch.Tensor, colours: torch.Tensor, camera: Camera, radius_m: float, factor: int = 1
+) -> RasterOutput:
     """Points N×3 with colours N×3 splatted by ``rasteriser`` (GL or CPU) as discs of
     ``radius_m``, rendered ``factor`` times larger and averaged down over each pixel's covered
     sub-pixels: an H×W :class:`RasterOutput` with ``index`` −1 (no single winning point).
@@ -248,8 +271,9 @@ def supersampled_splat(rasteriser, points: torch.Tensor, colours: torch.Tensor, 
     """
     if factor <= 1:
         return rasteriser.rasterise(points, colours, camera, radius_m=radius_m)
-    fine = rasteriser.rasterise(points, colours, camera.resized(camera.width * factor, camera.height * factor),
-                                radius_m=radius_m)
+    fine = rasteriser.rasterise(
+        points, colours, camera.resized(camera.width * factor, camera.height * factor), radius_m=radius_m
+    )
     covered = fine.mask.float()[None, None]
     coverage = F.avg_pool2d(covered, factor)[0, 0]
     colour_sum = F.avg_pool2d((fine.rgb.permute(2, 0, 1) * covered[0])[None], factor)[0].permute(1, 2, 0)

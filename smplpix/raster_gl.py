@@ -19,8 +19,15 @@ import torch
 
 from smplpix.camera import Camera
 from smplpix.errors import UserError
-from smplpix.raster import (DEFAULT_FAR, DEFAULT_NEAR, MAX_POINT_SIZE, RasterOutput, constant_splat_size,
-                            depth_splat_scale, gl_projection)
+from smplpix.raster import (
+    DEFAULT_FAR,
+    DEFAULT_NEAR,
+    MAX_POINT_SIZE,
+    RasterOutput,
+    constant_splat_size,
+    depth_splat_scale,
+    gl_projection,
+)
 
 _VERTEX_SHADER = """
 #version 330
@@ -110,8 +117,14 @@ class GLPointRasteriser:
 
     kind = "gl"
 
-    def __init__(self, ctx: moderngl.Context | None = None, *, near: float = DEFAULT_NEAR, far: float = DEFAULT_FAR,
-                 max_cached_sizes: int = 4):
+    def __init__(
+        self,
+        ctx: moderngl.Context | None = None,
+        *,
+        near: float = DEFAULT_NEAR,
+        far: float = DEFAULT_FAR,
+        max_cached_sizes: int = 4,
+    ):
         self._owns_ctx = ctx is None
         self.ctx = create_context() if ctx is None else ctx
         self.near, self.far = near, far
@@ -126,8 +139,9 @@ class GLPointRasteriser:
         self._capacity = 1024
         self._positions = self.ctx.buffer(reserve=self._capacity * 12)
         self._colors = self.ctx.buffer(reserve=self._capacity * 12)
-        self._vao = self.ctx.vertex_array(self.program, [(self._positions, "3f", "in_position"),
-                                                         (self._colors, "3f", "in_color")])
+        self._vao = self.ctx.vertex_array(
+            self.program, [(self._positions, "3f", "in_position"), (self._colors, "3f", "in_color")]
+        )
         self._targets: OrderedDict[tuple[int, int], _Target] = OrderedDict()
         self._released = False
 
@@ -136,9 +150,16 @@ class GLPointRasteriser:
         """The GL renderer string (e.g. ``llvmpipe (LLVM 15.0.6, 256 bits)``)."""
         return str(self.ctx.info["GL_RENDERER"])
 
-    def rasterise(self, points: torch.Tensor, colors: torch.Tensor, camera: Camera, point_size: float = 1.0,
-                  background: tuple[float, float, float] = (0.0, 0.0, 0.0), *,
-                  radius_m: float | None = None) -> RasterOutput:
+    def rasterise(
+        self,
+        points: torch.Tensor,
+        colors: torch.Tensor,
+        camera: Camera,
+        point_size: float = 1.0,
+        background: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        *,
+        radius_m: float | None = None,
+    ) -> RasterOutput:
         """Draw the points; same arguments and result as :func:`smplpix.raster.rasterise_points`.
 
         Args:
@@ -216,9 +237,11 @@ class GLPointRasteriser:
         while len(self._targets) >= self.max_cached_sizes:
             self._targets.popitem(last=False)[1].release()
         size = (width, height)
-        attachments = [self.ctx.renderbuffer(size, 4, dtype="f4"),
-                       self.ctx.renderbuffer(size, 1, dtype="f4"),
-                       self.ctx.renderbuffer(size, 1, dtype="i4")]
+        attachments = [
+            self.ctx.renderbuffer(size, 4, dtype="f4"),
+            self.ctx.renderbuffer(size, 1, dtype="f4"),
+            self.ctx.renderbuffer(size, 1, dtype="i4"),
+        ]
         depth_buffer = self.ctx.depth_renderbuffer(size)
         fbo = self.ctx.framebuffer(color_attachments=attachments, depth_attachment=depth_buffer)
         target = _Target(fbo, attachments + [depth_buffer])

@@ -27,12 +27,20 @@ class CPURasteriser:
     def __init__(self, *, near: float = DEFAULT_NEAR, far: float = DEFAULT_FAR):
         self.near, self.far = near, far
 
-    def rasterise(self, points: torch.Tensor, colors: torch.Tensor, camera: Camera, point_size: float = 1.0,
-                  background: tuple[float, float, float] = (0.0, 0.0, 0.0), *,
-                  radius_m: float | None = None) -> RasterOutput:
+    def rasterise(
+        self,
+        points: torch.Tensor,
+        colors: torch.Tensor,
+        camera: Camera,
+        point_size: float = 1.0,
+        background: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        *,
+        radius_m: float | None = None,
+    ) -> RasterOutput:
         """Same arguments and result as :meth:`smplpix.raster_gl.GLPointRasteriser.rasterise`."""
-        return rasterise_points(points, colors, camera, point_size, background, radius_m=radius_m,
-                                near=self.near, far=self.far)
+        return rasterise_points(
+            points, colors, camera, point_size, background, radius_m=radius_m, near=self.near, far=self.far
+        )
 
     def release(self) -> None:
         """Nothing to free; here so callers can treat both backends alike."""
@@ -77,7 +85,8 @@ def make_rasteriser(kind: str = "auto", *, ctx=None, program: str | None = None)
     if kind == "gl":
         raise RasteriserUnavailable(
             f"no OpenGL context ({reason}); headless rendering needs EGL and Mesa "
-            "(Debian: apt-get install libegl1 libgl1), or use the CPU rasteriser")
+            "(Debian: apt-get install libegl1 libgl1), or use the CPU rasteriser"
+        )
     name = program or os.path.basename(sys.argv[0] or "") or "smplpix"
     print(f"{name}: no OpenGL context ({reason}), using the CPU rasteriser", file=sys.stderr)
     return CPURasteriser()

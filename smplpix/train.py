@@ -16,8 +16,18 @@ from smplpix.fill import target_holes
 from smplpix.losses import ImageLoss, ImageLossWeights
 from smplpix.pairs import ImagePairs
 from smplpix.runs import (
-    RESUMABLE_CHANGES, RunError, check_run_folder, init_weights, load_config_dict, load_weights,
-    lr_factor, resumed_settings, run_epochs, shutdown_distributed, start_process, start_run,
+    RESUMABLE_CHANGES,
+    RunError,
+    check_run_folder,
+    init_weights,
+    load_config_dict,
+    load_weights,
+    lr_factor,
+    resumed_settings,
+    run_epochs,
+    shutdown_distributed,
+    start_process,
+    start_run,
 )
 from smplpix.unet import RendererConfig, RendererUNet
 
@@ -77,7 +87,9 @@ class RendererTrainConfig:
         except RunError as err:
             raise ConfigError(str(err)) from None
         if self.crop < 0 or self.crop % 16:
-            raise ConfigError(f"crop: expected 0 or a positive multiple of 16 (the network halves it 4 times), got {self.crop}")
+            raise ConfigError(
+                f"crop: expected 0 or a positive multiple of 16 (the network halves it 4 times), got {self.crop}"
+            )
 
 
 def renderer_config_from_dict(values: dict) -> RendererTrainConfig:
@@ -91,18 +103,22 @@ def renderer_config_from_dict(values: dict) -> RendererTrainConfig:
         raise ConfigError(str(err)) from None
 
 
-def train_renderer(config: RendererTrainConfig, resume: bool = False, progress: bool = True,
-                   stop_after_steps: int | None = None) -> dict:
+def train_renderer(
+    config: RendererTrainConfig, resume: bool = False, progress: bool = True, stop_after_steps: int | None = None
+) -> dict:
     """Train (or continue) the run ``config.out`` on ``config.pairs``. Returns the last step's summary."""
     dist_info = start_process(config.device, config.threads)
     out = Path(config.out)
     check_run_folder(out, resume)
     if resume:  # the run's own settings, with what a resume may change taken from ``config``
-        config = renderer_config_from_dict(resumed_settings(out, {k: getattr(config, k) for k in RESUMABLE_CHANGES
-                                                                  if hasattr(config, k)}))
+        config = renderer_config_from_dict(
+            resumed_settings(out, {k: getattr(config, k) for k in RESUMABLE_CHANGES if hasattr(config, k)})
+        )
     if config.batch_size % (dist_info.world_size * config.micro_batches):
-        raise ConfigError(f"batch_size {config.batch_size} is not divisible by processes × micro-batches "
-                          f"({dist_info.world_size} × {config.micro_batches})")
+        raise ConfigError(
+            f"batch_size {config.batch_size} is not divisible by processes × micro-batches "
+            f"({dist_info.world_size} × {config.micro_batches})"
+        )
     pairs = ImagePairs.load(config.pairs)
     torch.manual_seed(config.seed)
     model = RendererUNet(config.network)
@@ -118,10 +134,14 @@ def train_renderer(config: RendererTrainConfig, resume: bool = False, progress: 
 
     def step_losses(indices, epoch, micro_index, global_step):
         # augmentation drawn from (seed, step, rank, micro-batch): identical after a resume
-        generator = torch.Generator().manual_seed(
-            ((config.seed * 7919 + global_step) * 31 + dist_info.rank) * 17 + micro_index) if config.augment else None
-        x, target, target_mask = pairs.batch(indices, config.network.use_mask, config.network.prefill, generator,
-                                             config.crop)
+        generator = (
+            torch.Generator().manual_seed(((config.seed * 7919 + global_step) * 31 + dist_info.rank) * 17 + micro_index)
+            if config.augment
+            else None
+        )
+        x, target, target_mask = pairs.batch(
+            indices, config.network.use_mask, config.network.prefill, generator, config.crop
+        )
         prediction = trainable(x.to(config.device))
         target = target.to(config.device)
         if config.ignore_target_holes:
@@ -133,12 +153,27 @@ def train_renderer(config: RendererTrainConfig, resume: bool = False, progress: 
         return {"loss": f"{totals['total']:.4f}", "l1": f"{totals['l1']:.4f}"}
 
     try:
-        return run_epochs(model=model, optimizer=optimizer, out=out, config=config, num_items=len(pairs),
-                          epochs=config.epochs, batch_size=config.batch_size, micro_batches=config.micro_batches,
-                          seed=config.seed, checkpoint_minutes=config.checkpoint_minutes, dist_info=dist_info,
-                          state=state, step_losses=step_losses, postfix=postfix, desc="train renderer",
-                          progress=progress, stop_after_steps=stop_after_steps, max_minutes=config.max_minutes,
-                          lr_factor=lr_factor(config.lr_schedule, config.warmup))
+        return run_epochs(
+            model=model,
+            optimizer=optimizer,
+            out=out,
+            config=config,
+            num_items=len(pairs),
+            epochs=config.epochs,
+            batch_size=config.batch_size,
+            micro_batches=config.micro_batches,
+            seed=config.seed,
+            checkpoint_minutes=config.checkpoint_minutes,
+            dist_info=dist_info,
+            state=state,
+            step_losses=step_losses,
+            postfix=postfix,
+            desc="train renderer",
+            progress=progress,
+            stop_after_steps=stop_after_steps,
+            max_minutes=config.max_minutes,
+            lr_factor=lr_factor(config.lr_schedule, config.warmup),
+        )
     finally:
         shutdown_distributed(dist_info)  # this trainer joined the group (start_process)
 

@@ -2,10 +2,10 @@
 
 Input channels: RGB (3) + normalised depth (1) + coverage mask (1) + optionally the pull-push
 filled RGB (3, :mod:`smplpix.fill`), so the network starts from a hole-free guess and learns
-the correction; output RGB through a Sigmoid. Five levels of [Conv 3×3, BatchNorm, ReLU] × 2 with max-pool down, bilinear resize +
-convolution up (SMPLpix's choice, free of checkerboard artefacts) and concatenated skips. The
-width and depth are configurable: SMPLpix's own is 32 → 512 channels over five levels (8.6 M
-parameters); a CPU-sized one is far narrower.
+the correction; output RGB through a Sigmoid. Five levels of [Conv 3×3, BatchNorm, ReLU] × 2
+with max-pool down, bilinear resize + convolution up (SMPLpix's choice, free of checkerboard
+artefacts) and concatenated skips. The width and depth are configurable: SMPLpix's own is
+32 → 512 channels over five levels (8.6 M parameters); a CPU-sized one is far narrower.
 """
 
 from __future__ import annotations
@@ -57,8 +57,12 @@ class RendererConfig:
 
 def conv_block(in_channels: int, out_channels: int) -> nn.Sequential:
     return nn.Sequential(
-        nn.Conv2d(in_channels, out_channels, 3, padding=1, bias=False), nn.BatchNorm2d(out_channels), nn.ReLU(inplace=True),
-        nn.Conv2d(out_channels, out_channels, 3, padding=1, bias=False), nn.BatchNorm2d(out_channels), nn.ReLU(inplace=True),
+        nn.Conv2d(in_channels, out_channels, 3, padding=1, bias=False),
+        nn.BatchNorm2d(out_channels),
+        nn.ReLU(inplace=True),
+        nn.Conv2d(out_channels, out_channels, 3, padding=1, bias=False),
+        nn.BatchNorm2d(out_channels),
+        nn.ReLU(inplace=True),
     )
 
 
@@ -103,8 +107,9 @@ class RendererUNet(nn.Module):
         return torch.sigmoid(x)
 
 
-def network_input(rgb: torch.Tensor, depth: torch.Tensor, mask: torch.Tensor, use_mask: bool = True,
-                  prefill: bool = False) -> torch.Tensor:
+def network_input(
+    rgb: torch.Tensor, depth: torch.Tensor, mask: torch.Tensor, use_mask: bool = True, prefill: bool = False
+) -> torch.Tensor:
     """Pack an RGB-D projection for the network.
 
     Depth is normalised per image over its covered pixels to [0, 1] (near → 0, far → 1, empty 0),
@@ -136,8 +141,9 @@ def silhouette(mask: torch.Tensor, radius: int) -> torch.Tensor:
     return F.max_pool2d(m, 2 * radius + 1, stride=1, padding=radius) if radius > 0 else m
 
 
-def paint(network: RendererUNet, rgb: torch.Tensor, depth: torch.Tensor, mask: torch.Tensor,
-          radius: int | None = None) -> torch.Tensor:
+def paint(
+    network: RendererUNet, rgb: torch.Tensor, depth: torch.Tensor, mask: torch.Tensor, radius: int | None = None
+) -> torch.Tensor:
     """Run the renderer on a projection and keep what lies near the points.
 
     The network fills holes; pixels farther than ``radius`` (default: 2 % of the image side)

@@ -23,7 +23,15 @@ def bad_calls(tmp: Path) -> dict[str, list[str]]:
         "show-data": ["show-data", str(empty), "--out", str(tmp / "s.png")],
         "prepare": ["prepare", "--scans", str(empty), "--poses", MISSING, "--out", str(tmp / "prep")],
         "train": ["train", "--data", str(empty), "--out", str(tmp / "run"), "--config", str(not_json)],
-        "train --init-from": ["train", "--data", str(empty), "--out", str(tmp / "run2"), "--init-from", "no_such_outfit"],
+        "train --init-from": [
+            "train",
+            "--data",
+            str(empty),
+            "--out",
+            str(tmp / "run2"),
+            "--init-from",
+            "no_such_outfit",
+        ],
         "eval": ["eval", "--run", str(empty), "--data", str(empty)],
         "infer": ["infer", "--run", str(empty), "--motion", CLIP, "--out", str(tmp / "inf")],
         "render": ["render", "--motion", MISSING, "--out", str(tmp / "r.mp4")],
@@ -58,10 +66,11 @@ def test_corrupt_shipped_style_models_are_one_line(tmp_path, capsys):
     renderer = tmp_path / "renderer"
     shutil.copytree(ASSETS / "models" / "renderer", renderer)
     (renderer / "config.json").write_text('{"network": {"width": "sixteen"}}')
-    for argv in (["render", "--motion", clip, "--out", str(tmp_path / "a.mp4"), "--scale-run", str(broken),
-                  "--mode", "points"],
-                 ["render", "--motion", clip, "--out", str(tmp_path / "b.mp4"), "--renderer-run", str(renderer)],
-                 ["eval-renderer", "--run", str(renderer)]):
+    for argv in (
+        ["render", "--motion", clip, "--out", str(tmp_path / "a.mp4"), "--scale-run", str(broken), "--mode", "points"],
+        ["render", "--motion", clip, "--out", str(tmp_path / "b.mp4"), "--renderer-run", str(renderer)],
+        ["eval-renderer", "--run", str(renderer)],
+    ):
         assert main(argv) == 2, argv
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and err[0].startswith("scale-render: error: "), err

@@ -13,7 +13,9 @@ def rotvecs():
     generator = torch.Generator().manual_seed(0)
     v = torch.randn(500, 3, generator=generator, dtype=torch.float64)
     v = v / v.norm(dim=-1, keepdim=True) * torch.rand(500, 1, generator=generator, dtype=torch.float64) * math.pi
-    return torch.cat([v, torch.zeros(1, 3, dtype=torch.float64), torch.tensor([[1e-9, 0, 0], [math.pi, 0, 0]], dtype=torch.float64)])
+    return torch.cat(
+        [v, torch.zeros(1, 3, dtype=torch.float64), torch.tensor([[1e-9, 0, 0], [math.pi, 0, 0]], dtype=torch.float64)]
+    )
 
 
 def test_rotvec_to_rotmat_matches_scipy(rotvecs):
@@ -32,8 +34,11 @@ def test_quaternions_match_scipy(rotvecs):
     expected = Rotation.from_rotvec(rotvecs.numpy()).as_quat()  # (x, y, z, w)
     same = np.minimum(np.abs(quat - expected).max(1), np.abs(quat + expected).max(1))
     assert same.max() < 1e-10
-    assert torch.allclose(rotations.unitquat_to_rotvec(torch.from_numpy(expected)).double(),
-                          torch.from_numpy(Rotation.from_quat(expected).as_rotvec()), atol=1e-9)
+    assert torch.allclose(
+        rotations.unitquat_to_rotvec(torch.from_numpy(expected)).double(),
+        torch.from_numpy(Rotation.from_quat(expected).as_rotvec()),
+        atol=1e-9,
+    )
 
 
 @pytest.mark.parametrize("axes", ["ZYX", "XYZ", "YXZ", "ZXY"])

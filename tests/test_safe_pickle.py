@@ -25,8 +25,13 @@ def _dump(tmp_path, obj, protocol=2, name="x.pkl"):
 
 @pytest.mark.parametrize("protocol", range(0, pickle.HIGHEST_PROTOCOL + 1))
 def test_arrays_and_containers_round_trip(tmp_path, protocol):
-    obj = {"a": np.arange(6, dtype=np.float32).reshape(2, 3), "b": [np.int64(3), (1.5, "s")],
-           "c": {"nested": np.array([True, False])}, "d": {1, 2}, "e": np.float64(30.0)}
+    obj = {
+        "a": np.arange(6, dtype=np.float32).reshape(2, 3),
+        "b": [np.int64(3), (1.5, "s")],
+        "c": {"nested": np.array([True, False])},
+        "d": {1, 2},
+        "e": np.float64(30.0),
+    }
     out = safe_load_pickle(_dump(tmp_path, obj, protocol))
     np.testing.assert_array_equal(out["a"], obj["a"])
     assert out["a"].dtype == np.float32
@@ -34,8 +39,7 @@ def test_arrays_and_containers_round_trip(tmp_path, protocol):
     np.testing.assert_array_equal(out["c"]["nested"], [True, False])
 
 
-_DTYPES = ["?", "i1", "i2", "i4", "i8", "u1", "u2", "u4", "u8", "f2", "f4", "f8", ">f8", ">i4", "c8", "c16",
-           "S5", "U3"]
+_DTYPES = ["?", "i1", "i2", "i4", "i8", "u1", "u2", "u4", "u8", "f2", "f4", "f8", ">f8", ">i4", "c8", "c16", "S5", "U3"]
 
 
 @pytest.mark.parametrize("protocol", [0, 2, 5])
@@ -75,8 +79,9 @@ def test_object_dtype_over_raw_bytes_is_refused(tmp_path):
 
 @pytest.mark.parametrize("typestr", [b"V8", b"M8", b"O8\x00", b"f8junk"])
 def test_unsupported_dtypes_are_refused(tmp_path, typestr):
-    raw = pickle.dumps(np.arange(4.0), protocol=2).replace(b"X\x02\x00\x00\x00f8",
-                                                           b"X" + struct.pack("<I", len(typestr)) + typestr)
+    raw = pickle.dumps(np.arange(4.0), protocol=2).replace(
+        b"X\x02\x00\x00\x00f8", b"X" + struct.pack("<I", len(typestr)) + typestr
+    )
     path = tmp_path / "dtype.pkl"
     path.write_bytes(raw)
     with pytest.raises(InputError):
@@ -94,9 +99,11 @@ def test_array_data_must_match_its_shape(tmp_path):
 def _py2_float_array(values: list[float]) -> bytes:
     """The bytes Python 2 + numpy 1.x write for ``np.array(values)`` at protocol 2 (py2 str = SHORT_BINSTRING)."""
     data = struct.pack(f"<{len(values)}d", *values)
-    return (b"cnumpy.core.multiarray\n_reconstruct\ncnumpy\nndarray\nK\x00\x85U\x01b\x87R"
-            b"(K\x01K" + bytes([len(values)]) + b"\x85cnumpy\ndtype\nU\x02f8K\x00K\x01\x87R"
-            b"(K\x03U\x01<NNNJ\xff\xff\xff\xffJ\xff\xff\xff\xffK\x00tb\x89U" + bytes([len(data)]) + data + b"tb")
+    return (
+        b"cnumpy.core.multiarray\n_reconstruct\ncnumpy\nndarray\nK\x00\x85U\x01b\x87R"
+        b"(K\x01K" + bytes([len(values)]) + b"\x85cnumpy\ndtype\nU\x02f8K\x00K\x01\x87R"
+        b"(K\x03U\x01<NNNJ\xff\xff\xff\xffJ\xff\xff\xff\xffK\x00tb\x89U" + bytes([len(data)]) + data + b"tb"
+    )
 
 
 def test_python2_pickle_with_latin1_bytes(tmp_path):
@@ -123,7 +130,11 @@ def test_both_numpy_module_names(tmp_path, module):
 @pytest.fixture
 def fake_chumpy(monkeypatch):
     """A ``chumpy.ch.Ch`` / ``chumpy.reordering.Select`` importable only while pickling."""
-    pkg, ch, reordering = types.ModuleType("chumpy"), types.ModuleType("chumpy.ch"), types.ModuleType("chumpy.reordering")
+    pkg, ch, reordering = (
+        types.ModuleType("chumpy"),
+        types.ModuleType("chumpy.ch"),
+        types.ModuleType("chumpy.reordering"),
+    )
 
     class Ch:
         def __init__(self, x):
@@ -152,8 +163,12 @@ def _unimport_chumpy():
 @pytest.mark.parametrize("protocol", [0, 1, 2, 5])
 def test_chumpy_objects_become_arrays(tmp_path, fake_chumpy, protocol):
     shapedirs = fake_chumpy.Ch(np.arange(12.0).reshape(2, 3, 2))
-    model = {"shapedirs": shapedirs, "J": [fake_chumpy.Ch([1.0, 2.0]), (fake_chumpy.Ch(3.0),)],
-             "same": shapedirs, "f": np.array([[0, 1, 2]], dtype=np.uint32)}
+    model = {
+        "shapedirs": shapedirs,
+        "J": [fake_chumpy.Ch([1.0, 2.0]), (fake_chumpy.Ch(3.0),)],
+        "same": shapedirs,
+        "f": np.array([[0, 1, 2]], dtype=np.uint32),
+    }
     path = _dump(tmp_path, model, protocol)
     _unimport_chumpy()  # the loader must not need chumpy at all
     out = safe_load_pickle(path)
@@ -208,19 +223,28 @@ class _Reduce:
         return (self.fn, self.args)
 
 
-@pytest.mark.parametrize("fn, args, shown", [
-    (os.system, ("touch {marker}",), "system"),
-    (builtins.eval, ("open({marker!r}, 'w')",), "eval"),
-    (builtins.exec, ("open({marker!r}, 'w')",), "exec"),
-    (subprocess.call, (["touch", "{marker}"],), r"\.call"),
-    (builtins.getattr, (1, "real"), "getattr"),
-    (np.load, ("{marker}",), "numpy.load"),
-])
+@pytest.mark.parametrize(
+    "fn, args, shown",
+    [
+        (os.system, ("touch {marker}",), "system"),
+        (builtins.eval, ("open({marker!r}, 'w')",), "eval"),
+        (builtins.exec, ("open({marker!r}, 'w')",), "exec"),
+        (subprocess.call, (["touch", "{marker}"],), r"\.call"),
+        (builtins.getattr, (1, "real"), "getattr"),
+        (np.load, ("{marker}",), "numpy.load"),
+    ],
+)
 @pytest.mark.parametrize("protocol", [0, 2, 5])
 def test_code_execution_is_refused(tmp_path, fn, args, shown, protocol):
     marker = str(tmp_path / "pwned")
-    args = tuple(a.format(marker=marker) if isinstance(a, str) else
-                 [x.format(marker=marker) for x in a] if isinstance(a, list) else a for a in args)
+    args = tuple(
+        a.format(marker=marker)
+        if isinstance(a, str)
+        else [x.format(marker=marker) for x in a]
+        if isinstance(a, list)
+        else a
+        for a in args
+    )
     path = _dump(tmp_path, {"poses": _Reduce(fn, args)}, protocol)
     # Protocols 0-2 name globals the Python-2 way (__builtin__.eval, commands.call).
     with pytest.raises(InputError, match=f"refusing to unpickle .*{shown}: only arrays are allowed") as err:
@@ -236,8 +260,10 @@ def test_cycles_are_kept(tmp_path):
     assert out["a"][1] is out["a"]
 
 
-@pytest.mark.parametrize("content", [b"", b"\x80\x02}q\x00(X\x01\x00\x00", b"not a pickle at all",
-                                     b"\x80\x05\x95\xff\xff\xff\xff\xff\xff\xff\x7f"])
+@pytest.mark.parametrize(
+    "content",
+    [b"", b"\x80\x02}q\x00(X\x01\x00\x00", b"not a pickle at all", b"\x80\x05\x95\xff\xff\xff\xff\xff\xff\xff\x7f"],
+)
 def test_corrupt_or_truncated_is_an_input_error(tmp_path, content):
     path = tmp_path / "bad.pkl"
     path.write_bytes(content)

@@ -25,8 +25,10 @@ from scale_render.motion.skeleton import SMPL_JOINTS
 from scale_render.render import DEFAULT_OUTFIT
 
 MODE_KEYS = ("points", "normals", "patches", "neural", "body")
-HELP = ("Space play/pause   <- -> step   [ ] speed   1-5 mode   drag orbit   right-drag pan   wheel zoom",
-        "click/J/K pick joint   Q/A W/S E/D rotate it   R reset pose   P screenshot   H help   Esc quit")
+HELP = (
+    "Space play/pause   <- -> step   [ ] speed   1-5 mode   drag orbit   right-drag pan   wheel zoom",
+    "click/J/K pick joint   Q/A W/S E/D rotate it   R reset pose   P screenshot   H help   Esc quit",
+)
 NEURAL_MAX_SIZE = 256
 """Neural mode paints at most this size and is scaled up, to stay interactive on a CPU."""
 ROTATE_STEP = math.radians(10)
@@ -67,8 +69,10 @@ class ViewState:
 def display_problem() -> str | None:
     """Why no window can open here, or None."""
     if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
-        return ("no display (DISPLAY is not set): run it in a desktop session, or headless with "
-                "xvfb-run -a scale-render view ...")
+        return (
+            "no display (DISPLAY is not set): run it in a desktop session, or headless with "
+            "xvfb-run -a scale-render view ..."
+        )
     return None
 
 
@@ -78,8 +82,9 @@ def rotate_joint(pose: np.ndarray, offset: np.ndarray) -> np.ndarray:
 
     if not offset.any():
         return pose
-    rotation = rotvec_to_rotmat(torch.as_tensor(offset, dtype=torch.float32)) @ \
-        rotvec_to_rotmat(torch.as_tensor(pose, dtype=torch.float32))
+    rotation = rotvec_to_rotmat(torch.as_tensor(offset, dtype=torch.float32)) @ rotvec_to_rotmat(
+        torch.as_tensor(pose, dtype=torch.float32)
+    )
     return rotmat_to_rotvec(rotation).numpy()
 
 
@@ -107,10 +112,18 @@ def run_viewer(options: ViewerOptions) -> int:
     motion = load_motion(options.motion, fps=options.fps)
     # one painter for every mode: the models load once (before the window: a bad run is one
     # line, not a window that dies), each frame is posed once
-    config = RenderConfig(motion=options.motion, out=None, frames_dir=".", outfit=options.outfit,
-                          scale_run=options.scale_run, renderer_run=options.renderer_run,
-                          modes=list(MODE_KEYS), size=options.size, fps=options.fps,
-                          neural_size=NEURAL_MAX_SIZE)
+    config = RenderConfig(
+        motion=options.motion,
+        out=None,
+        frames_dir=".",
+        outfit=options.outfit,
+        scale_run=options.scale_run,
+        renderer_run=options.renderer_run,
+        modes=list(MODE_KEYS),
+        size=options.size,
+        fps=options.fps,
+        neural_size=NEURAL_MAX_SIZE,
+    )
     scale_run = load_render_scale_run(options.outfit, options.scale_run)
     trans, aims = grounded_clip(scale_run.body, motion.poses, motion.trans, options.fps)
 
@@ -135,8 +148,9 @@ def run_viewer(options: ViewerOptions) -> int:
             self.texture.filter = (moderngl.LINEAR, moderngl.LINEAR)
             self.program = self.ctx.program(vertex_shader=QUAD_VERTEX, fragment_shader=QUAD_FRAGMENT)
             quad = np.array([-1, -1, 0, 1, 1, -1, 1, 1, -1, 1, 0, 0, 1, 1, 1, 0], dtype="f4")
-            self.quad = self.ctx.vertex_array(self.program, [(self.ctx.buffer(quad.tobytes()), "2f 2f",
-                                                              "in_position", "in_uv")])
+            self.quad = self.ctx.vertex_array(
+                self.program, [(self.ctx.buffer(quad.tobytes()), "2f 2f", "in_position", "in_uv")]
+            )
             self.last_image: np.ndarray | None = None
             self.last_camera = None
             self.last_joints: torch.Tensor | None = None
@@ -188,8 +202,10 @@ def run_viewer(options: ViewerOptions) -> int:
 
         def decorate(self, frame: np.ndarray, index: int) -> np.ndarray:
             s = self.state
-            lines = [f"{s.mode}  frame {index}/{motion.num_frames}  x{s.speed:g}  {'playing' if s.playing else 'paused'}"
-                     f"  {self.paint_ms:.0f} ms  joint: {SMPL_JOINTS[s.joint].replace('_', ' ')}"]
+            lines = [
+                f"{s.mode}  frame {index}/{motion.num_frames}  x{s.speed:g}  {'playing' if s.playing else 'paused'}"
+                f"  {self.paint_ms:.0f} ms  joint: {SMPL_JOINTS[s.joint].replace('_', ' ')}"
+            ]
             if self.error:
                 lines.append(f"error: {self.error}"[:110])
             if s.show_help:
@@ -225,7 +241,14 @@ def run_viewer(options: ViewerOptions) -> int:
             elif key == keys.P:
                 self.screenshot()
             else:
-                axes = {keys.Q: (0, 1), keys.A: (0, -1), keys.W: (1, 1), keys.S: (1, -1), keys.E: (2, 1), keys.D: (2, -1)}
+                axes = {
+                    keys.Q: (0, 1),
+                    keys.A: (0, -1),
+                    keys.W: (1, 1),
+                    keys.S: (1, -1),
+                    keys.E: (2, 1),
+                    keys.D: (2, -1),
+                }
                 if key in axes:
                     axis, sign = axes[key]
                     s.pose_offsets[s.joint, axis] += sign * ROTATE_STEP
@@ -251,7 +274,7 @@ def run_viewer(options: ViewerOptions) -> int:
                 self.state.elevation = float(np.clip(self.state.elevation + 0.3 * dy, -60, 80))
 
         def on_mouse_scroll_event(self, x_offset, y_offset) -> None:
-            self.state.zoom = float(np.clip(self.state.zoom * (0.9 ** y_offset), 0.3, 3.0))
+            self.state.zoom = float(np.clip(self.state.zoom * (0.9**y_offset), 0.3, 3.0))
 
         def on_mouse_press_event(self, x, y, button) -> None:
             if button != 1 or self.last_camera is None or self.last_joints is None:

@@ -11,9 +11,12 @@ def register(sub) -> None:
     from scale_render.render import DEFAULT_OUTFIT
     from viewer import app
 
-    p = sub.add_parser("view", help="a window: play a motion, orbit, switch modes, pose joints by hand",
-                       formatter_class=argparse.ArgumentDefaultsHelpFormatter,
-                       description=app.__doc__)
+    p = sub.add_parser(
+        "view",
+        help="a window: play a motion, orbit, switch modes, pose joints by hand",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        description=app.__doc__,
+    )
     p.add_argument("--motion", help="motion file (default: the shipped CMU 131_01 clip)")
     p.add_argument("--outfit", default=DEFAULT_OUTFIT, help="shipped SCALE model to use")
     p.add_argument("--scale-run", help="a SCALE run folder instead of a shipped outfit")
@@ -39,7 +42,16 @@ def run(args) -> int:
         return 2
     if args.size < 64 or args.size % 16:
         raise InputError("--size", f"expected a multiple of 16 of at least 64, got {args.size}")
-    return run_viewer(ViewerOptions(motion=args.motion or str(DEFAULT_MOTION), outfit=args.outfit,
-                                    scale_run=args.scale_run, renderer_run=args.renderer_run, mode=args.mode,
-                                    size=args.size, fps=args.fps, screenshot_dir=args.screenshot_dir,
-                                    window=args.window))
+    return run_viewer(
+        ViewerOptions(
+            motion=args.motion or str(DEFAULT_MOTION),
+            outfit=args.outfit,
+            scale_run=args.scale_run,
+            renderer_run=args.renderer_run,
+            mode=args.mode,
+            size=args.size,
+            fps=args.fps,
+            screenshot_dir=args.screenshot_dir,
+            window=args.window,
+        )
+    )

@@ -11,8 +11,11 @@ MODELS = ASSETS / "models"
 
 def shipped_outfits() -> list[str]:
     """The outfits with a shipped SCALE model (every model folder but the renderer's)."""
-    return sorted(p.name for p in MODELS.iterdir() if p.name != "renderer" and (p / "model.safetensors").exists()) \
-        if MODELS.exists() else []
+    return (
+        sorted(p.name for p in MODELS.iterdir() if p.name != "renderer" and (p / "model.safetensors").exists())
+        if MODELS.exists()
+        else []
+    )
 
 
 def shipped_scale_model(name: str) -> Path | None:

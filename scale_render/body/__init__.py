@@ -5,7 +5,9 @@ from scale_render.body.base import BODY_PARTS, BodyModel, PosedBody
 __all__ = ["BODY_PARTS", "BodyModel", "PosedBody", "load_body"]
 
 
-def load_body(name: str = "anny", smpl_model: str | None = None, phenotype: dict[str, float] | None = None) -> BodyModel:
+def load_body(
+    name: str = "anny", smpl_model: str | None = None, phenotype: dict[str, float] | None = None
+) -> BodyModel:
     """The body model by name: ``"anny"`` (embedded) or ``"smpl"`` (needs ``smpl_model``, a user file)."""
     from scale_render.errors import InputError
 

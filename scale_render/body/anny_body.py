@@ -22,8 +22,8 @@ import torch
 from scale_render.body.base import BODY_PARTS, BodyModel, PosedBody
 from scale_render.body.lbs import pose_skeleton
 from scale_render.body.retarget import (
-    SMPL_REST_TO_ANNY_AXES,
     SMPL_JOINT_ON_ANNY,
+    SMPL_REST_TO_ANNY_AXES,
     anny_global_rotations,
     driving_joints,
     smpl_world_rotations,
@@ -38,8 +38,16 @@ ANNY_DATA_VERSION = 1
 PHENOTYPE_LABELS = ("gender", "age", "muscle", "weight", "height", "proportions")
 """Anny's phenotype parameters, each in [0, 1]; 0.5 everywhere is the neutral body."""
 
-INTERNAL_SEGMENTS = ("eye_back.L", "eye_front.L", "eye_back.R", "eye_front.R",
-                     "eye_cavity.L", "eye_cavity.R", "mouth_cavity", "tongue")
+INTERNAL_SEGMENTS = (
+    "eye_back.L",
+    "eye_front.L",
+    "eye_back.R",
+    "eye_front.R",
+    "eye_cavity.L",
+    "eye_cavity.R",
+    "mouth_cavity",
+    "tongue",
+)
 """Anny's UV segmentation labels of faces inside the head."""
 
 _BONE_PART_PREFIXES = (
@@ -84,28 +92,39 @@ def build_anny_model_data(out_dir: Path) -> None:
         model = anny.Anny(skinning_method="lbs")
         data = model.to_model_data()
         internal = get_face_segmentation_mask(model, INTERNAL_SEGMENTS)
-    data32 = dataclasses.replace(data, **{
-        f.name: getattr(data, f.name).float() for f in dataclasses.fields(data)
-        if isinstance(getattr(data, f.name), torch.Tensor) and getattr(data, f.name).is_floating_point()
-    })
+    data32 = dataclasses.replace(
+        data,
+        **{
+            f.name: getattr(data, f.name).float()
+            for f in dataclasses.fields(data)
+            if isinstance(getattr(data, f.name), torch.Tensor) and getattr(data, f.name).is_floating_point()
+        },
+    )
     rig = {
-        "faces": data32.faces.long(), "uvs": data32.texture_coordinates,
+        "faces": data32.faces.long(),
+        "uvs": data32.texture_coordinates,
         "face_uv_indices": data32.face_texture_coordinate_indices.long(),
         "internal_face_mask": internal.bool(),
         "vertex_bone_indices": data32.vertex_bone_indices.long(),
         "vertex_bone_weights": data32.vertex_bone_weights,
     }
-    rig_meta = {"bone_names": json.dumps(list(model.bone_labels)),
-                "bone_parents": json.dumps([int(p) for p in model.bone_parents])}
+    rig_meta = {
+        "bone_names": json.dumps(list(model.bone_labels)),
+        "bone_parents": json.dumps([int(p) for p in model.bone_parents]),
+    }
     paths = _cache_files(out_dir)
     atomic_write(paths["model_data"], lambda tmp: data32.save_safetensors(tmp))
-    atomic_write(paths["rig"], lambda tmp: save_file({k: v.contiguous() for k, v in rig.items()}, tmp, metadata=rig_meta))
+    atomic_write(
+        paths["rig"], lambda tmp: save_file({k: v.contiguous() for k, v in rig.items()}, tmp, metadata=rig_meta)
+    )
     _save_rest(_rest_shape(data32, parse_phenotype(None)), rest_cache_path(parse_phenotype(None)))
 
 
 def _cache_files(root: Path) -> dict[str, Path]:
-    return {"model_data": root / f"anny_model_data_v{ANNY_DATA_VERSION}.safetensors",
-            "rig": root / f"anny_rig_v{ANNY_DATA_VERSION}.safetensors"}
+    return {
+        "model_data": root / f"anny_model_data_v{ANNY_DATA_VERSION}.safetensors",
+        "rig": root / f"anny_rig_v{ANNY_DATA_VERSION}.safetensors",
+    }
 
 
 def rest_cache_path(phenotype: dict[str, float]) -> Path:
@@ -120,8 +139,10 @@ def _rest_shape(model_data, phenotype: dict[str, float]) -> dict[str, torch.Tens
     model = anny.Anny.from_model_data(model_data, skinning_method="lbs", bone_orientation="cached")
     with torch.no_grad():
         rest = model(phenotype_kwargs={k: torch.tensor([v]) for k, v in phenotype.items()})
-    return {"rest_vertices": rest["rest_vertices"][0].float().contiguous(),
-            "rest_joints": rest["rest_bone_heads"][0].float().contiguous()}
+    return {
+        "rest_vertices": rest["rest_vertices"][0].float().contiguous(),
+        "rest_joints": rest["rest_bone_heads"][0].float().contiguous(),
+    }
 
 
 def _save_rest(rest: dict[str, torch.Tensor], path: Path) -> None:
@@ -142,10 +163,15 @@ def ensure_anny_model_data(quiet: bool = False) -> dict[str, Path]:
         return paths
     root.mkdir(parents=True, exist_ok=True)
     if not quiet:
-        print(f"scale-render: building the Anny body model once into {root} "
-              "(about a minute, 1.5 GB RAM; no network)...", file=sys.stderr, flush=True)
-    code = ("import sys, pathlib; from scale_render.body.anny_body import build_anny_model_data; "
-            "build_anny_model_data(pathlib.Path(sys.argv[1]))")
+        print(
+            f"scale-render: building the Anny body model once into {root} (about a minute, 1.5 GB RAM; no network)...",
+            file=sys.stderr,
+            flush=True,
+        )
+    code = (
+        "import sys, pathlib; from scale_render.body.anny_body import build_anny_model_data; "
+        "build_anny_model_data(pathlib.Path(sys.argv[1]))"
+    )
     result = subprocess.run([sys.executable, "-c", code, str(root)], capture_output=True, text=True)
     if result.returncode != 0 or not all(p.exists() for p in paths.values()):
         raise RuntimeError(f"building the Anny model data failed:\n{result.stderr[-4000:]}")
@@ -229,10 +255,12 @@ class AnnyBody(BodyModel):
     def pose(self, poses: torch.Tensor, trans: torch.Tensor) -> PosedBody:
         world = smpl_world_rotations(poses)
         rotations = anny_global_rotations(world, self.drivers, self.alignment)
-        vertices, joints = pose_skeleton(rotations, self.rest_joints, self.bone_parents, trans,
-                                         self.rest_vertices, self.skin_weights)
-        return PosedBody(vertices=vertices, joints=joints[:, self.joint_bones],
-                         root_rotation=rotations[:, 0], root_position=trans)
+        vertices, joints = pose_skeleton(
+            rotations, self.rest_joints, self.bone_parents, trans, self.rest_vertices, self.skin_weights
+        )
+        return PosedBody(
+            vertices=vertices, joints=joints[:, self.joint_bones], root_rotation=rotations[:, 0], root_position=trans
+        )
 
     def info(self) -> dict:
         return {"phenotype": json.dumps(self.phenotype)}

@@ -14,8 +14,22 @@ import numpy as np
 import torch
 
 BODY_PARTS: tuple[str, ...] = (
-    "head", "torso", "shoulder.L", "shoulder.R", "upperarm.L", "upperarm.R", "forearm.L", "forearm.R",
-    "hand.L", "hand.R", "thigh.L", "thigh.R", "shin.L", "shin.R", "foot.L", "foot.R",
+    "head",
+    "torso",
+    "shoulder.L",
+    "shoulder.R",
+    "upperarm.L",
+    "upperarm.R",
+    "forearm.L",
+    "forearm.R",
+    "hand.L",
+    "hand.R",
+    "thigh.L",
+    "thigh.R",
+    "shin.L",
+    "shin.R",
+    "foot.L",
+    "foot.R",
 )
 """Coarse body parts used for per-part statistics (pixels per part, point density)."""
 
@@ -85,8 +99,7 @@ class BodyModel(ABC):
     def pose_numpy(self, poses: np.ndarray, trans: np.ndarray) -> PosedBody:
         """:meth:`pose` for numpy input (e.g. frames of a :class:`~scale_render.motion.Motion`)."""
         with torch.no_grad():
-            return self.pose(torch.as_tensor(poses, dtype=torch.float32),
-                             torch.as_tensor(trans, dtype=torch.float32))
+            return self.pose(torch.as_tensor(poses, dtype=torch.float32), torch.as_tensor(trans, dtype=torch.float32))
 
     @property
     def num_vertices(self) -> int:

@@ -7,8 +7,9 @@ Shapes: B batch, J bones/joints, V vertices.
 
 from __future__ import annotations
 
-from scale_render import rotations
 import torch
+
+from scale_render import rotations
 
 
 def axis_angle_to_rotmat(axis_angle: torch.Tensor) -> torch.Tensor:
@@ -37,8 +38,12 @@ def chain_rotations(local_rotations: torch.Tensor, parents: list[int] | tuple[in
     return torch.stack(globals_, dim=1)
 
 
-def posed_joint_positions(global_rotations: torch.Tensor, rest_joints: torch.Tensor,
-                          parents: list[int] | tuple[int, ...], root_position: torch.Tensor) -> torch.Tensor:
+def posed_joint_positions(
+    global_rotations: torch.Tensor,
+    rest_joints: torch.Tensor,
+    parents: list[int] | tuple[int, ...],
+    root_position: torch.Tensor,
+) -> torch.Tensor:
     """Forward kinematics for joint positions: each joint hangs off its parent's posed frame.
 
     Args:
@@ -57,8 +62,9 @@ def posed_joint_positions(global_rotations: torch.Tensor, rest_joints: torch.Ten
     return torch.stack(posed, dim=1)
 
 
-def skinning_transforms(global_rotations: torch.Tensor, rest_joints: torch.Tensor,
-                        posed_joints: torch.Tensor) -> torch.Tensor:
+def skinning_transforms(
+    global_rotations: torch.Tensor, rest_joints: torch.Tensor, posed_joints: torch.Tensor
+) -> torch.Tensor:
     """Per-joint rigid transforms that carry rest-space points to posed space.
 
     Args:
@@ -71,8 +77,7 @@ def skinning_transforms(global_rotations: torch.Tensor, rest_joints: torch.Tenso
     return torch.cat([global_rotations, translation[..., None]], dim=-1)
 
 
-def blend_vertices(rest_vertices: torch.Tensor, skin_weights: torch.Tensor,
-                   transforms: torch.Tensor) -> torch.Tensor:
+def blend_vertices(rest_vertices: torch.Tensor, skin_weights: torch.Tensor, transforms: torch.Tensor) -> torch.Tensor:
     """Linear blend skinning.
 
     Args:
@@ -87,8 +92,14 @@ def blend_vertices(rest_vertices: torch.Tensor, skin_weights: torch.Tensor,
     return (blended[..., :3] @ rest[..., None])[..., 0] + blended[..., 3]
 
 
-def pose_skeleton(global_rotations: torch.Tensor, rest_joints: torch.Tensor, parents, root_position: torch.Tensor,
-                  rest_vertices: torch.Tensor, skin_weights: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def pose_skeleton(
+    global_rotations: torch.Tensor,
+    rest_joints: torch.Tensor,
+    parents,
+    root_position: torch.Tensor,
+    rest_vertices: torch.Tensor,
+    skin_weights: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Forward kinematics then skinning.
 
     Returns:

@@ -21,17 +21,27 @@ from scale_render.motion.skeleton import JOINT_INDEX, SMPL_PARENTS
 
 SMPL_TO_ANNY: dict[str, tuple[str, ...]] = {
     "pelvis": ("root",),
-    "left_hip": ("upperleg01.L",), "right_hip": ("upperleg01.R",),
-    "spine1": ("spine04",), "spine2": ("spine02",), "spine3": ("spine01",),
-    "left_knee": ("lowerleg01.L",), "right_knee": ("lowerleg01.R",),
-    "left_ankle": ("foot.L",), "right_ankle": ("foot.R",),
+    "left_hip": ("upperleg01.L",),
+    "right_hip": ("upperleg01.R",),
+    "spine1": ("spine04",),
+    "spine2": ("spine02",),
+    "spine3": ("spine01",),
+    "left_knee": ("lowerleg01.L",),
+    "right_knee": ("lowerleg01.R",),
+    "left_ankle": ("foot.L",),
+    "right_ankle": ("foot.R",),
     "left_foot": tuple(f"toe{i}-1.L" for i in range(1, 6)),
     "right_foot": tuple(f"toe{i}-1.R" for i in range(1, 6)),
-    "neck": ("neck01",), "head": ("head",),
-    "left_collar": ("clavicle.L",), "right_collar": ("clavicle.R",),
-    "left_shoulder": ("upperarm01.L",), "right_shoulder": ("upperarm01.R",),
-    "left_elbow": ("lowerarm01.L",), "right_elbow": ("lowerarm01.R",),
-    "left_wrist": ("wrist.L",), "right_wrist": ("wrist.R",),
+    "neck": ("neck01",),
+    "head": ("head",),
+    "left_collar": ("clavicle.L",),
+    "right_collar": ("clavicle.R",),
+    "left_shoulder": ("upperarm01.L",),
+    "right_shoulder": ("upperarm01.R",),
+    "left_elbow": ("lowerarm01.L",),
+    "right_elbow": ("lowerarm01.R",),
+    "left_wrist": ("wrist.L",),
+    "right_wrist": ("wrist.R",),
     # SMPL's hand joint bends the four fingers; the thumb (finger1) stays with the wrist.
     "left_hand": tuple(f"finger{i}-1.L" for i in range(2, 6)),
     "right_hand": tuple(f"finger{i}-1.R" for i in range(2, 6)),
@@ -40,8 +50,10 @@ SMPL_TO_ANNY: dict[str, tuple[str, ...]] = {
 
 SMPL_JOINT_ON_ANNY: dict[str, str] = {
     **{joint: bones[0] for joint, bones in SMPL_TO_ANNY.items()},
-    "left_foot": "toe3-1.L", "right_foot": "toe3-1.R",
-    "left_hand": "finger3-1.L", "right_hand": "finger3-1.R",
+    "left_foot": "toe3-1.L",
+    "right_foot": "toe3-1.R",
+    "left_hand": "finger3-1.L",
+    "right_hand": "finger3-1.R",
 }
 """The Anny bone whose head is the position of each SMPL joint on the Anny body."""
 
@@ -112,8 +124,9 @@ def smpl_world_rotations(poses: torch.Tensor) -> torch.Tensor:
     return chain_rotations(axis_angle_to_rotmat(poses), SMPL_PARENTS)
 
 
-def anny_global_rotations(world_rotations: torch.Tensor, drivers: torch.Tensor,
-                          alignment: torch.Tensor) -> torch.Tensor:
+def anny_global_rotations(
+    world_rotations: torch.Tensor, drivers: torch.Tensor, alignment: torch.Tensor
+) -> torch.Tensor:
     """G_bone = W_driver · Aᵀ · C_bone.
 
     Args:

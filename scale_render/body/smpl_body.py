@@ -23,12 +23,30 @@ from scale_render.errors import InputError
 from scale_render.motion.skeleton import NUM_JOINTS, SMPL_JOINTS, SMPL_PARENTS
 
 _JOINT_PART = {
-    "pelvis": "torso", "spine1": "torso", "spine2": "torso", "spine3": "torso", "neck": "head", "head": "head",
-    "left_hip": "thigh.L", "right_hip": "thigh.R", "left_knee": "shin.L", "right_knee": "shin.R",
-    "left_ankle": "foot.L", "right_ankle": "foot.R", "left_foot": "foot.L", "right_foot": "foot.R",
-    "left_collar": "shoulder.L", "right_collar": "shoulder.R", "left_shoulder": "upperarm.L",
-    "right_shoulder": "upperarm.R", "left_elbow": "forearm.L", "right_elbow": "forearm.R",
-    "left_wrist": "hand.L", "right_wrist": "hand.R", "left_hand": "hand.L", "right_hand": "hand.R",
+    "pelvis": "torso",
+    "spine1": "torso",
+    "spine2": "torso",
+    "spine3": "torso",
+    "neck": "head",
+    "head": "head",
+    "left_hip": "thigh.L",
+    "right_hip": "thigh.R",
+    "left_knee": "shin.L",
+    "right_knee": "shin.R",
+    "left_ankle": "foot.L",
+    "right_ankle": "foot.R",
+    "left_foot": "foot.L",
+    "right_foot": "foot.R",
+    "left_collar": "shoulder.L",
+    "right_collar": "shoulder.R",
+    "left_shoulder": "upperarm.L",
+    "right_shoulder": "upperarm.R",
+    "left_elbow": "forearm.L",
+    "right_elbow": "forearm.R",
+    "left_wrist": "hand.L",
+    "right_wrist": "hand.R",
+    "left_hand": "hand.L",
+    "right_hand": "hand.R",
 }
 
 
@@ -60,14 +78,22 @@ def read_smpl_file(path: str | Path) -> dict[str, np.ndarray]:
         if key in raw:
             arrays[key] = np.asarray(raw[key])
     num_vertices = arrays["v_template"].shape[0]
-    expected = {"v_template": (num_vertices, 3), "weights": (num_vertices, NUM_JOINTS),
-                "J_regressor": (NUM_JOINTS, num_vertices), "kintree_table": (2, NUM_JOINTS)}
+    expected = {
+        "v_template": (num_vertices, 3),
+        "weights": (num_vertices, NUM_JOINTS),
+        "J_regressor": (NUM_JOINTS, num_vertices),
+        "kintree_table": (2, NUM_JOINTS),
+    }
     for key, shape in expected.items():
         if arrays[key].shape != shape:
             raise InputError(path, f"'{key}': expected shape {shape}, got {arrays[key].shape}")
     if arrays["f"].ndim != 2 or arrays["f"].shape[1] != 3:
         raise InputError(path, f"'f': expected F×3 triangles, got {arrays['f'].shape}")
-    if arrays["shapedirs"].shape[:2] != (num_vertices, 3) or arrays["posedirs"].shape != (num_vertices, 3, 9 * (NUM_JOINTS - 1)):
+    if arrays["shapedirs"].shape[:2] != (num_vertices, 3) or arrays["posedirs"].shape != (
+        num_vertices,
+        3,
+        9 * (NUM_JOINTS - 1),
+    ):
         raise InputError(path, "'shapedirs'/'posedirs': expected V×3×S and V×3×207")
     parents = arrays["kintree_table"][0].astype(np.int64)
     parents[0] = -1

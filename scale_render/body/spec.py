@@ -93,8 +93,11 @@ class BodySpec:
 
         if self.kind == "smpl":
             if not self.smpl_model or not Path(self.smpl_model).is_file():
-                raise InputError(source, f"made with the SMPL model '{self.smpl_model}', which is not there "
-                                         "(it is the user's file and is not copied)")
+                raise InputError(
+                    source,
+                    f"made with the SMPL model '{self.smpl_model}', which is not there "
+                    "(it is the user's file and is not copied)",
+                )
             if self.smpl_sha256 and file_sha256(self.smpl_model) != self.smpl_sha256:
                 raise InputError(source, f"made with an SMPL model whose SHA-256 differs from '{self.smpl_model}' now")
             return load_body("smpl", self.smpl_model)

@@ -78,6 +78,7 @@ class torch_threads:
         def wrapped(*args, **kwargs):
             with torch_threads(self.n):
                 return function(*args, **kwargs)
+
         return wrapped
 
 
@@ -87,6 +88,7 @@ single_threaded = torch_threads(1)
 # ----------------------------------------------------------------------------------------------
 # Topology
 # ----------------------------------------------------------------------------------------------
+
 
 def grid_faces(rows: int, columns: int, wrap: bool) -> torch.Tensor:
     """Triangles of a rows × columns vertex grid (vertex ``r * columns + c``).
@@ -179,8 +181,16 @@ def vertex_areas(vertices: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
 # XPBD
 # ----------------------------------------------------------------------------------------------
 
-def solve_distance_group(x: torch.Tensor, ij: torch.Tensor, weights: torch.Tensor, rest: torch.Tensor,
-                         alpha: torch.Tensor, inv_denominator: torch.Tensor, lam: torch.Tensor | None) -> None:
+
+def solve_distance_group(
+    x: torch.Tensor,
+    ij: torch.Tensor,
+    weights: torch.Tensor,
+    rest: torch.Tensor,
+    alpha: torch.Tensor,
+    inv_denominator: torch.Tensor,
+    lam: torch.Tensor | None,
+) -> None:
     """One XPBD projection of n independent distance constraints |x_j − x_i| = rest, in place.
 
     Δλ = (−C − α̃λ) / (w_i + w_j + α̃), Δx_j = w_j Δλ n, Δx_i = −w_i Δλ n, n = (x_j − x_i)/|·|.
@@ -231,8 +241,9 @@ def radial_direction(points: torch.Tensor, origin: torch.Tensor, up: torch.Tenso
     return r / torch.linalg.vector_norm(r, dim=-1, keepdim=True).clamp_min(1e-9)
 
 
-def capsule_pairs(x: torch.Tensor, reach: torch.Tensor, a: torch.Tensor, b: torch.Tensor, radius: torch.Tensor
-                  ) -> tuple[torch.Tensor, torch.Tensor]:
+def capsule_pairs(
+    x: torch.Tensor, reach: torch.Tensor, a: torch.Tensor, b: torch.Tensor, radius: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Broad phase for one frame: the (particle, capsule) pairs that may touch during it.
 
     Args:
@@ -247,8 +258,16 @@ def capsule_pairs(x: torch.Tensor, reach: torch.Tensor, a: torch.Tensor, b: torc
     return torch.nonzero(gap < reach[:, None], as_tuple=True)
 
 
-def project_capsules(x: torch.Tensor, particles: torch.Tensor, capsules: torch.Tensor, a: torch.Tensor,
-                     b: torch.Tensor, radius_a: torch.Tensor, radius_b: torch.Tensor, margin: float) -> None:
+def project_capsules(
+    x: torch.Tensor,
+    particles: torch.Tensor,
+    capsules: torch.Tensor,
+    a: torch.Tensor,
+    b: torch.Tensor,
+    radius_a: torch.Tensor,
+    radius_b: torch.Tensor,
+    margin: float,
+) -> None:
     """Push particles out of tapered capsules (radius linear along the axis), in place.
 
     Only the broad-phase pairs are tested. Each particle leaves the capsule it is deepest in,
@@ -278,8 +297,9 @@ def capsule_closest_pairs(points: torch.Tensor, a: torch.Tensor, b: torch.Tensor
     return t, a + t[:, None] * ab
 
 
-def project_planes(x: torch.Tensor, particles: torch.Tensor, points: torch.Tensor, normals: torch.Tensor,
-                   margin: float) -> None:
+def project_planes(
+    x: torch.Tensor, particles: torch.Tensor, points: torch.Tensor, normals: torch.Tensor, margin: float
+) -> None:
     """One-sided contact planes: keep each listed particle ``margin`` in front of its plane, in
     place. x: P×3; particles: T (no repeats); points, normals: T×3 (unit)."""
     p = x[particles]
@@ -306,10 +326,21 @@ class XPBDCloth:
     """
 
     @single_threaded
-    def __init__(self, positions: torch.Tensor, faces: torch.Tensor, inv_mass: torch.Tensor, *,
-                 rest_positions: torch.Tensor | None = None, stretch_compliance: float = 0.0,
-                 bend_compliance: float = 1.0, dt: float = 1 / 600, iterations: int = 1, damping: float = 1.0,
-                 gravity: float = GRAVITY, tethers: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None):
+    def __init__(
+        self,
+        positions: torch.Tensor,
+        faces: torch.Tensor,
+        inv_mass: torch.Tensor,
+        *,
+        rest_positions: torch.Tensor | None = None,
+        stretch_compliance: float = 0.0,
+        bend_compliance: float = 1.0,
+        dt: float = 1 / 600,
+        iterations: int = 1,
+        damping: float = 1.0,
+        gravity: float = GRAVITY,
+        tethers: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None,
+    ):
         rest_positions = positions if rest_positions is None else rest_positions
         self.x = positions.float().clone()
         self.v = torch.zeros_like(self.x)
@@ -324,11 +355,13 @@ class XPBDCloth:
         stretch = unique_edges(faces)[0]
         bend = bending_pairs(faces)
         pairs = torch.cat([stretch, bend])
-        compliance = torch.cat([torch.full((len(stretch),), float(stretch_compliance)),
-                                torch.full((len(bend),), float(bend_compliance))])
+        compliance = torch.cat(
+            [torch.full((len(stretch),), float(stretch_compliance)), torch.full((len(bend),), float(bend_compliance))]
+        )
         self.stretch_edges = stretch
         self.stretch_rest = torch.linalg.vector_norm(
-            rest_positions[stretch[:, 1]] - rest_positions[stretch[:, 0]], dim=1).float()
+            rest_positions[stretch[:, 1]] - rest_positions[stretch[:, 0]], dim=1
+        ).float()
         keep = (self.inv_mass[pairs] > 0).any(1)  # constraints between two pins do nothing
         pairs, compliance = pairs[keep], compliance[keep]
         colour = cached_colouring(pairs, self.x.shape[0])
@@ -344,13 +377,21 @@ class XPBDCloth:
         bounds = torch.searchsorted(colour, torch.arange(self.num_colours + 1))
         for start, end in zip(bounds[:-1].tolist(), bounds[1:].tolist()):
             sl = slice(start, end)
-            self.groups.append((torch.cat([pairs[sl, 0], pairs[sl, 1]]),
-                                torch.stack([-w[sl, 0], w[sl, 1]])[..., None].contiguous(),
-                                rest[sl].contiguous(), alpha[sl].contiguous(), inv_denominator[sl].contiguous(), sl))
+            self.groups.append(
+                (
+                    torch.cat([pairs[sl, 0], pairs[sl, 1]]),
+                    torch.stack([-w[sl, 0], w[sl, 1]])[..., None].contiguous(),
+                    rest[sl].contiguous(),
+                    alpha[sl].contiguous(),
+                    inv_denominator[sl].contiguous(),
+                    sl,
+                )
+            )
 
     @single_threaded
-    def substep(self, pin_targets: torch.Tensor | None = None, collide: Callable[[torch.Tensor], None] | None = None
-                ) -> None:
+    def substep(
+        self, pin_targets: torch.Tensor | None = None, collide: Callable[[torch.Tensor], None] | None = None
+    ) -> None:
         """Advance by ``dt``.
 
         Args:
@@ -366,8 +407,9 @@ class XPBDCloth:
         lam = None if self.iterations == 1 else torch.zeros(self.num_constraints)
         for _ in range(self.iterations):
             for ij, weights, rest, alpha, inv_denominator, sl in self.groups:
-                solve_distance_group(self.x, ij, weights, rest, alpha, inv_denominator,
-                                     None if lam is None else lam[sl])
+                solve_distance_group(
+                    self.x, ij, weights, rest, alpha, inv_denominator, None if lam is None else lam[sl]
+                )
             if self.tethers is not None:
                 apply_tethers(self.x, *self.tethers)
             if collide is not None:
@@ -384,8 +426,10 @@ class XPBDCloth:
 # Closed-mesh queries: closest point, signed distance, inside test
 # ----------------------------------------------------------------------------------------------
 
-def closest_point_on_triangles(p: torch.Tensor, a: torch.Tensor, b: torch.Tensor, c: torch.Tensor
-                               ) -> tuple[torch.Tensor, torch.Tensor]:
+
+def closest_point_on_triangles(
+    p: torch.Tensor, a: torch.Tensor, b: torch.Tensor, c: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Closest points on triangles (Ericson, Real-Time Collision Detection §5.1.5).
 
     Args:
@@ -465,8 +509,12 @@ class SurfaceHits:
     region: torch.Tensor
 
     def subset(self, mask: torch.Tensor) -> "SurfaceHits":
-        return SurfaceHits(*(getattr(self, f)[mask] for f in
-                             ("signed_distance", "closest", "normal", "face", "barycentrics", "region")))
+        return SurfaceHits(
+            *(
+                getattr(self, f)[mask]
+                for f in ("signed_distance", "closest", "normal", "face", "barycentrics", "region")
+            )
+        )
 
 
 class BodySurface:
@@ -501,17 +549,20 @@ class BodySurface:
         normals = face_normals(self.vertices, self.faces)
         self.face_normal = torch.cat([normals, torch.zeros(1, 3)])  # row F: padding
         self.edge_normal = torch.zeros(self.num_edges, 3).index_add_(
-            0, self.face_edge.flatten(), normals.repeat_interleave(3, 0))
+            0, self.face_edge.flatten(), normals.repeat_interleave(3, 0)
+        )
         weighted = corner_angles(self.vertices, self.faces)[..., None] * normals[:, None]
         self.vertex_normal = torch.zeros_like(self.vertices).index_add_(
-            0, self.faces.flatten(), weighted.reshape(-1, 3))
+            0, self.faces.flatten(), weighted.reshape(-1, 3)
+        )
         self.tree = cKDTree(self.vertices[self.used].numpy())
         self.corners = torch.cat([corners, torch.full((1, 3, 3), 1e6)])  # far padding triangle
         # Per vertex, the longest edge of the triangles around it: a point of those triangles is
         # at most that far from the vertex.
         longest = torch.linalg.vector_norm(corners - corners.roll(1, 1), dim=-1).max(1).values
         self.reach = torch.zeros(len(self.vertices)).scatter_reduce_(
-            0, self.faces.flatten(), longest.repeat_interleave(3), "amax")[self.used]
+            0, self.faces.flatten(), longest.repeat_interleave(3), "amax"
+        )[self.used]
         self.max_reach = float(self.reach.max())
         return self
 
@@ -559,8 +610,11 @@ class BodySurface:
         safe_face = face.clamp(max=self.faces.shape[0] - 1)
         edge = self.face_edge[safe_face, (region - 1).clamp(0, 2)]
         corner = self.faces[safe_face, (region - 4).clamp(0, 2)]
-        normal = torch.where((region == 0)[:, None], self.face_normal[face],
-                             torch.where((region <= 3)[:, None], self.edge_normal[edge], self.vertex_normal[corner]))
+        normal = torch.where(
+            (region == 0)[:, None],
+            self.face_normal[face],
+            torch.where((region <= 3)[:, None], self.edge_normal[edge], self.vertex_normal[corner]),
+        )
         return normal / torch.linalg.vector_norm(normal, dim=1, keepdim=True).clamp_min(1e-12)
 
 
@@ -583,9 +637,12 @@ def inside_body_fraction(points: torch.Tensor, body_vertices: torch.Tensor, body
 # ----------------------------------------------------------------------------------------------
 
 CAPSULE_BONES: tuple[tuple[str, str, str], ...] = (
-    ("thigh.L", "left_hip", "left_knee"), ("thigh.R", "right_hip", "right_knee"),
-    ("shin.L", "left_knee", "left_ankle"), ("shin.R", "right_knee", "right_ankle"),
-    ("foot.L", "left_ankle", "left_foot"), ("foot.R", "right_ankle", "right_foot"),
+    ("thigh.L", "left_hip", "left_knee"),
+    ("thigh.R", "right_hip", "right_knee"),
+    ("shin.L", "left_knee", "left_ankle"),
+    ("shin.R", "right_knee", "right_ankle"),
+    ("foot.L", "left_ankle", "left_foot"),
+    ("foot.R", "right_ankle", "right_foot"),
 )
 """Leg capsules: (body part, SMPL joint at one end, at the other). Arms have none (see :class:`ClothSim`)."""
 
@@ -635,19 +692,32 @@ class BodyCapsules:
         """The capsules named in ``names``, in their order here."""
         keep = [i for i, n in enumerate(self.names) if n in set(names)]
         index = torch.tensor(keep, dtype=torch.long)
-        return BodyCapsules(tuple(self.names[i] for i in keep), self.joint_a[index], self.joint_b[index],
-                            self.offset_a[index], self.offset_b[index], self.radius_a[index], self.radius_b[index])
+        return BodyCapsules(
+            tuple(self.names[i] for i in keep),
+            self.joint_a[index],
+            self.joint_b[index],
+            self.offset_a[index],
+            self.offset_b[index],
+            self.radius_a[index],
+            self.radius_b[index],
+        )
 
-    def at(self, joints: torch.Tensor, root_rotation: torch.Tensor
-           ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    def at(
+        self, joints: torch.Tensor, root_rotation: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """Capsules for one posed skeleton. joints: 24×3, root_rotation: 3×3 →
         (a C×3, b C×3, radius_a C, radius_b C)."""
-        return (joints[self.joint_a] + self.offset_a @ root_rotation.T,
-                joints[self.joint_b] + self.offset_b @ root_rotation.T, self.radius_a, self.radius_b)
+        return (
+            joints[self.joint_a] + self.offset_a @ root_rotation.T,
+            joints[self.joint_b] + self.offset_b @ root_rotation.T,
+            self.radius_a,
+            self.radius_b,
+        )
 
 
-def inscribed_taper(a: torch.Tensor, b: torch.Tensor, surface: "BodySurface", gap: float, samples: int = 41
-                    ) -> tuple[float, float]:
+def inscribed_taper(
+    a: torch.Tensor, b: torch.Tensor, surface: "BodySurface", gap: float, samples: int = 41
+) -> tuple[float, float]:
     """Radii of the largest tapered capsule on axis a→b that stays ``gap`` inside a closed mesh.
 
     The capsule is the union of spheres along the axis, so it is inside when at every axis point
@@ -701,14 +771,21 @@ def fit_body_capsules(body: BodyModel, gap: float = 0.002) -> BodyCapsules:
         ja.append(JOINT_INDEX["pelvis"]), jb.append(JOINT_INDEX["pelvis"])
         oa.append(rotation.T @ (a - pelvis)), ob.append(rotation.T @ (b - pelvis))
         ra.append(radius_a), rb.append(radius_b)
-    return BodyCapsules(names=tuple(names), joint_a=torch.tensor(ja), joint_b=torch.tensor(jb),
-                        offset_a=torch.stack(oa), offset_b=torch.stack(ob),
-                        radius_a=torch.tensor(ra), radius_b=torch.tensor(rb))
+    return BodyCapsules(
+        names=tuple(names),
+        joint_a=torch.tensor(ja),
+        joint_b=torch.tensor(jb),
+        offset_a=torch.stack(oa),
+        offset_b=torch.stack(ob),
+        radius_a=torch.tensor(ra),
+        radius_b=torch.tensor(rb),
+    )
 
 
 # ----------------------------------------------------------------------------------------------
 # Hanging tube garments
 # ----------------------------------------------------------------------------------------------
+
 
 def hull_polar_radius(points: np.ndarray, angles: np.ndarray) -> np.ndarray:
     """Distance from the origin to the boundary of the 2-D convex hull of ``points`` along each
@@ -732,8 +809,9 @@ def triangle_frames(corners: torch.Tensor) -> torch.Tensor:
     return torch.stack([ab, ac, normal], -1)
 
 
-def closest_on_mesh_brute(points: torch.Tensor, vertices: torch.Tensor, faces: torch.Tensor
-                          ) -> tuple[torch.Tensor, torch.Tensor]:
+def closest_on_mesh_brute(
+    points: torch.Tensor, vertices: torch.Tensor, faces: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Closest triangle of a (small) mesh for a few points, by testing all triangles.
     points: N×3, vertices V×3, faces F×3 → (face ids N, barycentrics N×3)."""
     tri = vertices[faces]  # F×3×3
@@ -786,10 +864,23 @@ class HangingTube:
 
     @classmethod
     @single_threaded
-    def build(cls, body: BodyModel, *, name: str = "skirt", waist_height: float = 0.15, length: float = 0.55,
-              flare: float = 1.6, segments: int = 64, rings: int = 40, clearance: float = 0.01,
-              waist_clearance: float = 0.004, density: float = 0.2, stretch_compliance: float = 0.0,
-              bend_compliance: float = 0.5, damping: float = 1.0) -> "HangingTube":
+    def build(
+        cls,
+        body: BodyModel,
+        *,
+        name: str = "skirt",
+        waist_height: float = 0.15,
+        length: float = 0.55,
+        flare: float = 1.6,
+        segments: int = 64,
+        rings: int = 40,
+        clearance: float = 0.01,
+        waist_clearance: float = 0.004,
+        density: float = 0.2,
+        stretch_compliance: float = 0.0,
+        bend_compliance: float = 0.5,
+        damping: float = 1.0,
+    ) -> "HangingTube":
         """Make a tube for ``body``.
 
         Args:
@@ -804,8 +895,12 @@ class HangingTube:
         posed = body.pose(*standing_pose())
         vertices, joints = posed.vertices[0], posed.joints[0]
         parts = vertex_parts(body)
-        trunk = torch.isin(parts, torch.tensor([BODY_PARTS.index(p) for p in (
-            "torso", "thigh.L", "thigh.R", "shin.L", "shin.R", "foot.L", "foot.R")]))
+        trunk = torch.isin(
+            parts,
+            torch.tensor(
+                [BODY_PARTS.index(p) for p in ("torso", "thigh.L", "thigh.R", "shin.L", "shin.R", "foot.L", "foot.R")]
+            ),
+        )
         trunk_xyz = vertices[trunk].numpy()
         top = float(joints[JOINT_INDEX["pelvis"], 2]) + waist_height
         heights = top - np.linspace(0.0, length, rings)
@@ -824,16 +919,18 @@ class HangingTube:
         # A skirt falls from the widest part of the hips; it never tucks back in below.
         radius = np.maximum.accumulate(radius, axis=0)
         xy = centre + radius[..., None] * np.stack([np.cos(angles), np.sin(angles)], -1)
-        rest = torch.tensor(np.concatenate([xy, np.broadcast_to(heights[:, None, None], (rings, segments, 1))], -1),
-                            dtype=torch.float32).reshape(-1, 3)
+        rest = torch.tensor(
+            np.concatenate([xy, np.broadcast_to(heights[:, None, None], (rings, segments, 1))], -1), dtype=torch.float32
+        ).reshape(-1, 3)
 
         faces = grid_faces(rings, segments, wrap=True)
         inv_mass = 1.0 / (density * vertex_areas(rest, faces))
         inv_mass[:segments] = 0.0
 
         # Glue the top ring to the nearest trunk triangles (Anny's pelvis belongs to the thighs).
-        gluable = torch.nonzero(torch.isin(body.face_parts, torch.tensor(
-            [BODY_PARTS.index(p) for p in ("torso", "thigh.L", "thigh.R")]))).flatten()
+        gluable = torch.nonzero(
+            torch.isin(body.face_parts, torch.tensor([BODY_PARTS.index(p) for p in ("torso", "thigh.L", "thigh.R")]))
+        ).flatten()
         pin_local, pin_bary = closest_on_mesh_brute(rest[:segments], vertices, body.faces[gluable])
         pin_faces = gluable[pin_local]
         corners = vertices[body.faces[pin_faces]]
@@ -848,12 +945,25 @@ class HangingTube:
         columns = torch.arange(segments + 1) % segments
         render_index = (torch.arange(rings)[:, None] * segments + columns).flatten()
         material_uv = torch.stack([arc, path[:, columns]], -1).reshape(-1, 2)
-        return cls(name=name, rings=rings, segments=segments, rest_positions=rest, faces=faces, inv_mass=inv_mass,
-                   pin_faces=pin_faces, pin_barycentrics=pin_bary, pin_offsets=pin_offsets,
-                   tether_length=path.flatten(), render_index=render_index,
-                   render_faces=grid_faces(rings, segments + 1, wrap=False), material_uv=material_uv,
-                   stretch_compliance=stretch_compliance, bend_compliance=bend_compliance, damping=damping,
-                   rest_root_rotation=posed.root_rotation[0])
+        return cls(
+            name=name,
+            rings=rings,
+            segments=segments,
+            rest_positions=rest,
+            faces=faces,
+            inv_mass=inv_mass,
+            pin_faces=pin_faces,
+            pin_barycentrics=pin_bary,
+            pin_offsets=pin_offsets,
+            tether_length=path.flatten(),
+            render_index=render_index,
+            render_faces=grid_faces(rings, segments + 1, wrap=False),
+            material_uv=material_uv,
+            stretch_compliance=stretch_compliance,
+            bend_compliance=bend_compliance,
+            damping=damping,
+            rest_root_rotation=posed.root_rotation[0],
+        )
 
     def pin_targets(self, vertices: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
         """Where the top ring is on a posed body. vertices: V×3, faces: the body's F×3 → S×3."""
@@ -874,9 +984,20 @@ def skirt(body: BodyModel, **overrides) -> HangingTube:
 
 def jacket_hem(body: BodyModel, **overrides) -> HangingTube:
     """The loose lower part of a blazer: waist to 0.25 m below, slight flare, stiffer cloth."""
-    return HangingTube.build(body, **{"name": "jacket_hem", "waist_height": 0.15, "length": 0.25, "flare": 1.1,
-                                      "rings": 16, "density": 0.35, "bend_compliance": 0.01, "damping": 2.0,
-                                      **overrides})
+    return HangingTube.build(
+        body,
+        **{
+            "name": "jacket_hem",
+            "waist_height": 0.15,
+            "length": 0.25,
+            "flare": 1.1,
+            "rings": 16,
+            "density": 0.35,
+            "bend_compliance": 0.01,
+            "damping": 2.0,
+            **overrides,
+        },
+    )
 
 
 # ----------------------------------------------------------------------------------------------
@@ -892,10 +1013,12 @@ def garment_colliders(body: BodyModel, tube: "HangingTube", reach: float = 0.3) 
     below its hem in the standing pose (a knee-length skirt never meets the feet), always the arms."""
     posed = body.pose(*standing_pose())
     top = torch.full((len(BODY_PARTS),), -math.inf).scatter_reduce_(
-        0, vertex_parts(body), posed.vertices[0, :, 2], "amax")
+        0, vertex_parts(body), posed.vertices[0, :, 2], "amax"
+    )
     hem = float(tube.rest_positions[:, 2].min())
-    return tuple(p for i, p in enumerate(BODY_PARTS)
-                 if p != "head" and (p in ONE_SIDED_PARTS or float(top[i]) > hem - reach))
+    return tuple(
+        p for i, p in enumerate(BODY_PARTS) if p != "head" and (p in ONE_SIDED_PARTS or float(top[i]) > hem - reach)
+    )
 
 
 @dataclass
@@ -951,22 +1074,34 @@ class ClothSim:
             synchronisation, which on a busy CPU costs milliseconds per operation).
     """
 
-    def __init__(self, body: BodyModel, tube: HangingTube, fps: float = 30.0, substeps: int = SUBSTEPS,
-                 iterations: int = 1, floor: float | None = 0.0, capsule_margin: float = 0.004,
-                 surface_margin: float = 0.005, contact_radius: float = 0.02,
-                 colliders: tuple[str, ...] | None = None, threads: int = 1):
+    def __init__(
+        self,
+        body: BodyModel,
+        tube: HangingTube,
+        fps: float = 30.0,
+        substeps: int = SUBSTEPS,
+        iterations: int = 1,
+        floor: float | None = 0.0,
+        capsule_margin: float = 0.004,
+        surface_margin: float = 0.005,
+        contact_radius: float = 0.02,
+        colliders: tuple[str, ...] | None = None,
+        threads: int = 1,
+    ):
         self.body, self.tube, self.fps = body, tube, float(fps)
         self.substeps, self.iterations, self.threads = substeps, iterations, threads
         self.floor, self.capsule_margin, self.surface_margin = floor, capsule_margin, surface_margin
         self.contact_radius = contact_radius
         colliders = garment_colliders(body, tube) if colliders is None else tuple(colliders)
         self.capsules = fit_body_capsules(body).select(
-            colliders + tuple(n for n, _ in TRUNK_SLABS if "torso" in colliders))
+            colliders + tuple(n for n, _ in TRUNK_SLABS if "torso" in colliders)
+        )
         arms = torch.tensor([BODY_PARTS.index(p) for p in colliders if p in ONE_SIDED_PARTS], dtype=torch.long)
         rest = torch.tensor([BODY_PARTS.index(p) for p in colliders if p not in ONE_SIDED_PARTS], dtype=torch.long)
         self.surface = BodySurface(body.faces[torch.isin(body.face_parts, rest)], body.num_vertices, k=3)
-        self.arm_surface = (BodySurface(body.faces[torch.isin(body.face_parts, arms)], body.num_vertices, k=3)
-                            if len(arms) else None)
+        self.arm_surface = (
+            BodySurface(body.faces[torch.isin(body.face_parts, arms)], body.num_vertices, k=3) if len(arms) else None
+        )
         self.cloth: XPBDCloth | None = None
         self.state: BodyState | None = None
         self.contacts: Contacts | None = None
@@ -977,12 +1112,19 @@ class ClothSim:
         rotation = posed.root_rotation[index]
         a, b, _, _ = self.capsules.at(posed.joints[index], rotation)
         vertices = posed.vertices[index]
-        return BodyState(self.tube.pin_targets(vertices, self.body.faces), a, b, vertices,
-                         posed.joints[index, JOINT_INDEX["pelvis"]], rotation[:, 2])
+        return BodyState(
+            self.tube.pin_targets(vertices, self.body.faces),
+            a,
+            b,
+            vertices,
+            posed.joints[index, JOINT_INDEX["pelvis"]],
+            rotation[:, 2],
+        )
 
     @torch.no_grad()
-    def reset(self, pose: torch.Tensor, trans: torch.Tensor, settle_frames: int = 30,
-              transition_frames: int = 15) -> None:
+    def reset(
+        self, pose: torch.Tensor, trans: torch.Tensor, settle_frames: int = 30, transition_frames: int = 15
+    ) -> None:
         """Start a sequence at ``pose`` (24×3) and ``trans`` (3).
 
         The tube is placed on the body in the standing pose carried to the first frame's root
@@ -999,10 +1141,18 @@ class ClothSim:
             rotation = posed.root_rotation[0] @ self.tube.rest_root_rotation.T
             origin = standing_pose()[1][0]
             start = (self.tube.rest_positions - origin) @ rotation.T + trans
-            self.cloth = XPBDCloth(start, self.tube.faces, self.tube.inv_mass, rest_positions=self.tube.rest_positions,
-                                   stretch_compliance=self.tube.stretch_compliance,
-                                   bend_compliance=self.tube.bend_compliance, dt=1.0 / (self.fps * self.substeps),
-                                   iterations=self.iterations, damping=self.tube.damping, tethers=self.tube.tethers())
+            self.cloth = XPBDCloth(
+                start,
+                self.tube.faces,
+                self.tube.inv_mass,
+                rest_positions=self.tube.rest_positions,
+                stretch_compliance=self.tube.stretch_compliance,
+                bend_compliance=self.tube.bend_compliance,
+                dt=1.0 / (self.fps * self.substeps),
+                iterations=self.iterations,
+                damping=self.tube.damping,
+                tethers=self.tube.tethers(),
+            )
             self.state = self.body_state(posed, 0)
             self.cloth.x[self.cloth.pinned] = self.state.pins
             self._update_surfaces(self.state.vertices)
@@ -1031,8 +1181,12 @@ class ClothSim:
             pairs = self._capsule_pairs(start, target)
             for k in range(1, self.substeps + 1):
                 s = k / self.substeps
-                capsules = (torch.lerp(start.capsule_a, target.capsule_a, s),
-                            torch.lerp(start.capsule_b, target.capsule_b, s), radius_a, radius_b)
+                capsules = (
+                    torch.lerp(start.capsule_a, target.capsule_a, s),
+                    torch.lerp(start.capsule_b, target.capsule_b, s),
+                    radius_a,
+                    radius_b,
+                )
                 planes = plane_at(s)
 
                 def collide(x, capsules=capsules, planes=planes):
@@ -1051,8 +1205,10 @@ class ClothSim:
         frame = 1.0 / self.fps
         cloth = self.cloth
         travel = 1.5 * torch.linalg.vector_norm(cloth.v, dim=1) * frame + 0.5 * GRAVITY * frame**2
-        capsule_travel = torch.maximum(torch.linalg.vector_norm(target.capsule_a - start.capsule_a, dim=1),
-                                       torch.linalg.vector_norm(target.capsule_b - start.capsule_b, dim=1))
+        capsule_travel = torch.maximum(
+            torch.linalg.vector_norm(target.capsule_a - start.capsule_a, dim=1),
+            torch.linalg.vector_norm(target.capsule_b - start.capsule_b, dim=1),
+        )
         reach = travel + self.capsule_margin + 0.01
         radius = torch.maximum(self.capsules.radius_a, self.capsules.radius_b) + capsule_travel
         particles, capsules = capsule_pairs(cloth.x, reach, start.capsule_a, start.capsule_b, radius)
@@ -1076,8 +1232,11 @@ class ClothSim:
 
         def at(s: float):
             normal = torch.lerp(hits.normal, normal_end, s)
-            return contacts.particles, torch.lerp(begin, end, s), normal / torch.linalg.vector_norm(
-                normal, dim=1, keepdim=True).clamp_min(1e-12)
+            return (
+                contacts.particles,
+                torch.lerp(begin, end, s),
+                normal / torch.linalg.vector_norm(normal, dim=1, keepdim=True).clamp_min(1e-12),
+            )
 
         return at
 
@@ -1160,9 +1319,19 @@ class ClothSim:
         return self.vertices, self.tube.render_faces, self.tube.material_uv
 
 
-def simulate_sequence(body: BodyModel, tube: HangingTube, poses, trans, fps: float, substeps: int = SUBSTEPS,
-                      iterations: int = 1, settle_frames: int = 30, transition_frames: int = 15, chunk: int = 32,
-                      **options) -> Iterator[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
+def simulate_sequence(
+    body: BodyModel,
+    tube: HangingTube,
+    poses,
+    trans,
+    fps: float,
+    substeps: int = SUBSTEPS,
+    iterations: int = 1,
+    settle_frames: int = 30,
+    transition_frames: int = 15,
+    chunk: int = 32,
+    **options,
+) -> Iterator[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
     """Simulate a tube through a motion; yields per frame (vertices, faces, material_uv).
 
     Args:
@@ -1178,7 +1347,7 @@ def simulate_sequence(body: BodyModel, tube: HangingTube, poses, trans, fps: flo
         sim.reset(poses[0], trans[0], settle_frames=settle_frames, transition_frames=transition_frames)
         yield sim.mesh()
         for begin in range(0, len(poses), chunk):
-            posed = body.pose(poses[begin:begin + chunk], trans[begin:begin + chunk])
+            posed = body.pose(poses[begin : begin + chunk], trans[begin : begin + chunk])
             for i in range(len(posed.vertices)):
                 if begin + i == 0:
                     continue

@@ -106,8 +106,9 @@ def plane_section(vertices: np.ndarray, edges: np.ndarray, z: float) -> np.ndarr
     return a + t[:, None] * (b - a)
 
 
-def natural_waist_height(vertices: np.ndarray, faces: np.ndarray, low: float, high: float,
-                         half_width: float = 0.22, step: float = 0.005) -> float:
+def natural_waist_height(
+    vertices: np.ndarray, faces: np.ndarray, low: float, high: float, half_width: float = 0.22, step: float = 0.005
+) -> float:
     """Height of the smallest horizontal girth of the trunk between ``low`` and ``high``.
 
     Args:
@@ -136,12 +137,18 @@ def canonical_body(body: BodyModel) -> CanonicalBody:
     surface = body.faces[~body.internal_face_mask]
     pelvis_z, spine3_z = float(joints[_J["pelvis"], 2]), float(joints[_J["spine3"], 2])
     canon = CanonicalBody(
-        vertices=vertices, normals=vertex_normals(vertices, surface), joints=joints,
+        vertices=vertices,
+        normals=vertex_normals(vertices, surface),
+        joints=joints,
         root_rotation=posed.root_rotation[0].float(),
-        faces=body.faces, face_parts=body.face_parts, internal=body.internal_face_mask,
+        faces=body.faces,
+        face_parts=body.face_parts,
+        internal=body.internal_face_mask,
         waist_z=natural_waist_height(vertices.numpy(), surface.numpy(), pelvis_z + 0.05, spine3_z - 0.03),
-        ankle_z=float(joints[_J["left_ankle"], 2]), knee_z=float(joints[_J["left_knee"], 2]),
-        hip_z=float(joints[_J["left_hip"], 2]), neck_z=float(joints[_J["neck"], 2]),
+        ankle_z=float(joints[_J["left_ankle"], 2]),
+        knee_z=float(joints[_J["left_knee"], 2]),
+        hip_z=float(joints[_J["left_hip"], 2]),
+        neck_z=float(joints[_J["neck"], 2]),
     )
     _CANONICAL[body] = canon
     return canon
@@ -174,7 +181,7 @@ def unit(v: torch.Tensor) -> torch.Tensor:
 
 def gaussian_bump(points: torch.Tensor, centre: torch.Tensor, sigma: float) -> torch.Tensor:
     """exp(−|p − c|² / 2σ²). N×3 → N."""
-    return torch.exp(-((points - centre) ** 2).sum(-1) / (2 * sigma ** 2))
+    return torch.exp(-((points - centre) ** 2).sum(-1) / (2 * sigma**2))
 
 
 # --------------------------------------------------------------------------------------------
@@ -204,8 +211,9 @@ def orthonormal_frame(axis: torch.Tensor, reference: torch.Tensor) -> tuple[torc
     return a, e1, torch.linalg.cross(a, e1)
 
 
-def cylindrical_coordinates(points: torch.Tensor, origin: torch.Tensor, axis: torch.Tensor,
-                            reference: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def cylindrical_coordinates(
+    points: torch.Tensor, origin: torch.Tensor, axis: torch.Tensor, reference: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Coordinates around a line.
 
     Args:
@@ -243,11 +251,17 @@ def neckline_drop(points: torch.Tensor, canon: CanonicalBody, front: float, side
     neck = canon.joint("neck")
     bearing_cos = -(points[:, 1] - neck[1]) / (points[:, :2] - neck[:2]).norm(dim=-1).clamp_min(1e-6)
     forward, backward = bearing_cos.clamp_min(0), (-bearing_cos).clamp_min(0)
-    return side + (front - side) * forward ** 1.5 + (back - side) * backward
+    return side + (front - side) * forward**1.5 + (back - side) * backward
 
 
-def round_neck_hole(points: torch.Tensor, canon: CanonicalBody, front: float = 0.07, side: float = 0.025,
-                    back: float = 0.015, max_radius: float = 0.12) -> torch.Tensor:
+def round_neck_hole(
+    points: torch.Tensor,
+    canon: CanonicalBody,
+    front: float = 0.07,
+    side: float = 0.025,
+    back: float = 0.015,
+    max_radius: float = 0.12,
+) -> torch.Tensor:
     """N bool: points inside a round (crew or scoop) neck opening, left uncovered.
 
     Args:
@@ -275,8 +289,13 @@ def v_neck_hole(points: torch.Tensor, canon: CanonicalBody, depth: float = 0.23,
     return v_cut | round_neck_hole(points, canon, front=0.05, side=0.03, back=0.02)
 
 
-def tshirt_cut(points: torch.Tensor, parts: torch.Tensor, canon: CanonicalBody, sleeve_end: float = 0.4,
-               hem_below_hips: float = 0.03) -> torch.Tensor:
+def tshirt_cut(
+    points: torch.Tensor,
+    parts: torch.Tensor,
+    canon: CanonicalBody,
+    sleeve_end: float = 0.4,
+    hem_below_hips: float = 0.03,
+) -> torch.Tensor:
     """N bool, points under a T-shirt: the trunk from the hips up, the shoulders, the upper arms to
     ``sleeve_end`` of the way to the elbows, and a crew neck leaving the neck and the top of the
     chest bare.
@@ -291,8 +310,9 @@ def tshirt_cut(points: torch.Tensor, parts: torch.Tensor, canon: CanonicalBody, 
     return ~bare_parts & sleeve_ok & above_hem & ~round_neck_hole(points, canon)
 
 
-def jacket_cut(points: torch.Tensor, parts: torch.Tensor, canon: CanonicalBody, cuff: float = 0.93,
-               hem_above_hips: float = 0.0) -> torch.Tensor:
+def jacket_cut(
+    points: torch.Tensor, parts: torch.Tensor, canon: CanonicalBody, cuff: float = 0.93, hem_above_hips: float = 0.0
+) -> torch.Tensor:
     """N bool, points under a jacket top: the trunk down to the hip line, full sleeves to just
     above the wrists (``cuff`` of the way from elbow to wrist), a V neckline."""
     bare_parts = part_mask(parts, ("head", "hand", "shin", "foot"))
@@ -302,8 +322,9 @@ def jacket_cut(points: torch.Tensor, parts: torch.Tensor, canon: CanonicalBody, 
     return ~bare_parts & sleeve_ok & above_hem & ~v_neck_hole(points, canon)
 
 
-def trousers_cut(points: torch.Tensor, parts: torch.Tensor, canon: CanonicalBody,
-                 cuff_above_ankle: float = 0.05) -> torch.Tensor:
+def trousers_cut(
+    points: torch.Tensor, parts: torch.Tensor, canon: CanonicalBody, cuff_above_ankle: float = 0.05
+) -> torch.Tensor:
     """N bool, points under long trousers: from the natural waist down over hips, thighs and
     shins to just above the ankles."""
     legs = part_mask(parts, ("torso", "thigh", "shin"))
@@ -311,8 +332,9 @@ def trousers_cut(points: torch.Tensor, parts: torch.Tensor, canon: CanonicalBody
     return legs & (z < canon.waist_z) & (z > canon.ankle_z + cuff_above_ankle)
 
 
-def fitted_top_cut(points: torch.Tensor, parts: torch.Tensor, canon: CanonicalBody,
-                   hem_below_waist: float = 0.0) -> torch.Tensor:
+def fitted_top_cut(
+    points: torch.Tensor, parts: torch.Tensor, canon: CanonicalBody, hem_below_waist: float = 0.0
+) -> torch.Tensor:
     """N bool, points under a sleeveless fitted top: a body whose top edge runs from a scoop
     neck (lower in front than behind) down into the armholes, two straps over the shoulders, and
     the hem at the natural waist (where a skirt's waistband starts)."""
@@ -405,8 +427,9 @@ def fine_vertex_keys(ids: np.ndarray, weights: np.ndarray, num_vertices: int) ->
     return (packed[:, 0] << (2 * pair_bits)) | (packed[:, 1] << pair_bits) | packed[:, 2]
 
 
-def refine_faces(faces: torch.Tensor, face_ids: torch.Tensor, num_vertices: int,
-                 levels: int = REFINE_LEVELS) -> RefinedSurface:
+def refine_faces(
+    faces: torch.Tensor, face_ids: torch.Tensor, num_vertices: int, levels: int = REFINE_LEVELS
+) -> RefinedSurface:
     """Refine body faces ``faces[face_ids]`` into a shared-vertex lattice mesh.
 
     Args:
@@ -414,7 +437,7 @@ def refine_faces(faces: torch.Tensor, face_ids: torch.Tensor, num_vertices: int,
     Returns:
         :class:`RefinedSurface` with M0·4**levels faces; vertices on shared body edges are shared.
     """
-    n = 2 ** levels
+    n = 2**levels
     lattice_points, lattice_tris = triangle_lattice(n)
     corners = faces[face_ids].numpy()  # M0×3
     ids = np.broadcast_to(corners[:, None, :], (len(corners), len(lattice_points), 3)).reshape(-1, 3)
@@ -497,9 +520,13 @@ def body_lattice(body: BodyModel, canon: CanonicalBody, levels: int = REFINE_LEV
         return cached[levels]
     surface = refine_faces(body.faces, (~body.internal_face_mask).nonzero()[:, 0], body.num_vertices, levels)
     points = surface.interpolate(canon.vertices)
-    lattice = BodyLattice(surface=surface, parts=body.face_parts[surface.coarse_face],
-                          centroids=points[surface.faces].mean(1), points=points,
-                          normals=unit(surface.interpolate(canon.normals)))
+    lattice = BodyLattice(
+        surface=surface,
+        parts=body.face_parts[surface.coarse_face],
+        centroids=points[surface.faces].mean(1),
+        points=points,
+        normals=unit(surface.interpolate(canon.normals)),
+    )
     cached[levels] = lattice
     return lattice
 
@@ -566,8 +593,13 @@ def sub_surface(surface: RefinedSurface, face_ids: torch.Tensor) -> tuple[Refine
         (the surface with its own vertex numbering, N long lattice vertex id of each vertex).
     """
     used, faces = torch.unique(surface.faces[face_ids], return_inverse=True)
-    return RefinedSurface(corner_ids=surface.corner_ids[used], corner_weights=surface.corner_weights[used],
-                          faces=faces, coarse_face=surface.coarse_face[face_ids], keys=surface.keys[used]), used
+    return RefinedSurface(
+        corner_ids=surface.corner_ids[used],
+        corner_weights=surface.corner_weights[used],
+        faces=faces,
+        coarse_face=surface.coarse_face[face_ids],
+        keys=surface.keys[used],
+    ), used
 
 
 # --------------------------------------------------------------------------------------------
@@ -621,8 +653,9 @@ def mean_radius_profile(axial: torch.Tensor, radius: torch.Tensor, bin_size: flo
     return torch.from_numpy(np.interp(axial.numpy(), centres.numpy(), profile)).float()
 
 
-def chart_coordinates(points: torch.Tensor, chart: CylinderChart | PlaneChart
-                      ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def chart_coordinates(
+    points: torch.Tensor, chart: CylinderChart | PlaneChart
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Raw coordinates of points on one chart.
 
     Returns:
@@ -652,8 +685,9 @@ class ChartedMesh:
     material_uv: torch.Tensor
 
 
-def chart_material_coordinates(points: torch.Tensor, faces: torch.Tensor, face_chart: torch.Tensor,
-                               charts: list) -> ChartedMesh:
+def chart_material_coordinates(
+    points: torch.Tensor, faces: torch.Tensor, face_chart: torch.Tensor, charts: list
+) -> ChartedMesh:
     """Split a mesh along chart borders and cylinder seams and give every copy its coordinates.
 
     Args:
@@ -682,7 +716,8 @@ def chart_material_coordinates(points: torch.Tensor, faces: torch.Tensor, face_c
     copy_key = (corner_vertex * len(charts) + corner_chart) * 2 + wrapped.long()
     unique_keys, inverse = torch.unique(copy_key, return_inverse=True)
     first = torch.full((len(unique_keys),), len(copy_key), dtype=torch.long).scatter_reduce(
-        0, inverse, torch.arange(len(copy_key)), reduce="amin")
+        0, inverse, torch.arange(len(copy_key)), reduce="amin"
+    )
     uv = torch.stack([a[first] * scale[first], b[first]], dim=-1)
     return ChartedMesh(source=corner_vertex[first], faces=inverse.reshape(-1, 3), material_uv=uv)
 
@@ -695,8 +730,9 @@ def trunk_centre(canon: CanonicalBody) -> torch.Tensor:
     return torch.tensor([0.0, float((lo[1] + hi[1]) / 2), canon.waist_z])
 
 
-def top_charts(canon: CanonicalBody, centroids: torch.Tensor, normals: torch.Tensor, armhole: float = 0.06
-               ) -> tuple[torch.Tensor, list]:
+def top_charts(
+    canon: CanonicalBody, centroids: torch.Tensor, normals: torch.Tensor, armhole: float = 0.06
+) -> tuple[torch.Tensor, list]:
     """Pattern pieces of a top: the body (one tube cut at the centre back), two sleeves (tubes
     around the arms, cut underneath) set in at ``armhole`` of the way from shoulder to elbow, and
     a flat yoke over the tops of the shoulders (where a tube's axial coordinate would barely
@@ -761,8 +797,11 @@ def back_weight(points: torch.Tensor, normals: torch.Tensor, canon: CanonicalBod
     stretch when they reach forward."""
     shoulder_z = float(canon.joint("left_shoulder")[2])
     z = points[:, 2]
-    return (smoothstep(0.1, 0.6, normals[:, 1]) * smoothstep(canon.waist_z + 0.03, canon.waist_z + 0.13, z)
-            * smoothstep(shoulder_z + 0.05, shoulder_z - 0.02, z))
+    return (
+        smoothstep(0.1, 0.6, normals[:, 1])
+        * smoothstep(canon.waist_z + 0.03, canon.waist_z + 0.13, z)
+        * smoothstep(shoulder_z + 0.05, shoulder_z - 0.02, z)
+    )
 
 
 def hem_weight(points: torch.Tensor, hem_z: float, rise: float) -> torch.Tensor:
@@ -774,9 +813,13 @@ def tshirt_rest_offsets(points: torch.Tensor, normals: torch.Tensor, canon: Cano
     """N metres: about 3 mm on the shoulders, 7 mm on chest and back, up to ~1.6 cm at the hem,
     under the arms and at the sleeve openings."""
     sleeve = smoothstep(0.1, 0.4, side_parameter(points, canon, "shoulder", "elbow"))
-    return (0.007 - 0.004 * shoulder_top_weight(points, normals, canon)
-            + 0.009 * hem_weight(points, canon.hip_z - 0.03, 0.15)
-            + 0.006 * armpit_weight(points, canon) + 0.005 * sleeve)
+    return (
+        0.007
+        - 0.004 * shoulder_top_weight(points, normals, canon)
+        + 0.009 * hem_weight(points, canon.hip_z - 0.03, 0.15)
+        + 0.006 * armpit_weight(points, canon)
+        + 0.005 * sleeve
+    )
 
 
 def jacket_rest_offsets(points: torch.Tensor, normals: torch.Tensor, canon: CanonicalBody) -> torch.Tensor:
@@ -784,8 +827,14 @@ def jacket_rest_offsets(points: torch.Tensor, normals: torch.Tensor, canon: Cano
     back, ~3.2 cm under the arms and at the cuffs, up to 4 cm at the hem."""
     cuff = smoothstep(0.2, 1.0, side_parameter(points, canon, "elbow", "wrist"))
     back = smoothstep(0.2, 0.8, normals[:, 1])
-    return (0.024 - 0.004 * shoulder_top_weight(points, normals, canon) + 0.006 * back
-            + 0.008 * armpit_weight(points, canon) + 0.008 * cuff + 0.010 * hem_weight(points, canon.hip_z, 0.2))
+    return (
+        0.024
+        - 0.004 * shoulder_top_weight(points, normals, canon)
+        + 0.006 * back
+        + 0.008 * armpit_weight(points, canon)
+        + 0.008 * cuff
+        + 0.010 * hem_weight(points, canon.hip_z, 0.2)
+    )
 
 
 def trousers_rest_offsets(points: torch.Tensor, normals: torch.Tensor, canon: CanonicalBody) -> torch.Tensor:
@@ -798,8 +847,12 @@ def trousers_rest_offsets(points: torch.Tensor, normals: torch.Tensor, canon: Ca
 
 def fitted_top_rest_offsets(points: torch.Tensor, normals: torch.Tensor, canon: CanonicalBody) -> torch.Tensor:
     """N metres: a close-fitting knit, 3 mm on the shoulders to about 8 mm at the hem."""
-    return (0.005 - 0.002 * shoulder_top_weight(points, normals, canon)
-            + 0.003 * hem_weight(points, canon.waist_z, 0.12) + 0.003 * armpit_weight(points, canon))
+    return (
+        0.005
+        - 0.002 * shoulder_top_weight(points, normals, canon)
+        + 0.003 * hem_weight(points, canon.waist_z, 0.12)
+        + 0.003 * armpit_weight(points, canon)
+    )
 
 
 # --------------------------------------------------------------------------------------------
@@ -888,8 +941,10 @@ def pose_features(joints: torch.Tensor, root_rotation: torch.Tensor, reference: 
             angle = max(0.0, angle - reference.rest_angles[name])
         flexion[name] = (angle, inside)
     forward = unit(torch.linalg.cross(J["left_shoulder"] - J["right_shoulder"], J["neck"] - J["spine1"]))
-    reach = {side: float((unit(J[f"{side}_elbow"] - J[f"{side}_shoulder"]) @ forward).clamp(0.0, 1.0))
-             for side in ("left", "right")}
+    reach = {
+        side: float((unit(J[f"{side}_elbow"] - J[f"{side}_shoulder"]) @ forward).clamp(0.0, 1.0))
+        for side in ("left", "right")
+    }
     return PoseFeatures(flexion=flexion, reach=reach)
 
 
@@ -938,8 +993,9 @@ def fold_shape(points: torch.Tensor, canon: CanonicalBody, spec: FoldSpec) -> to
     return fold_window(s, spec.behind, spec.ahead) * ring * own_side * near_axis
 
 
-def fold_offsets(shape: torch.Tensor, normals: torch.Tensor, angle: float, inside: torch.Tensor,
-                 amplitude: float) -> torch.Tensor:
+def fold_offsets(
+    shape: torch.Tensor, normals: torch.Tensor, angle: float, inside: torch.Tensor, amplitude: float
+) -> torch.Tensor:
     """Fold heights at one frame: amplitude grows linearly with the bend (capped at 135°), and
     the inside of the bend gathers more cloth than the stretched outside.
 
@@ -971,8 +1027,16 @@ def sag_offsets(normals: torch.Tensor, looseness: torch.Tensor, amplitude: float
     return amplitude * looseness * (-normals[:, 2]).clamp_min(0)
 
 
-def contact_caps(posed: torch.Tensor, canonical: torch.Tensor, query: torch.Tensor, neighbours: int = 24,
-                 reach: float = 0.1, share: float = 0.5, margin: float = 0.001, floor: float = 0.0015) -> torch.Tensor:
+def contact_caps(
+    posed: torch.Tensor,
+    canonical: torch.Tensor,
+    query: torch.Tensor,
+    neighbours: int = 24,
+    reach: float = 0.1,
+    share: float = 0.5,
+    margin: float = 0.001,
+    floor: float = 0.0015,
+) -> torch.Tensor:
     """The largest offsets that keep cloth out of body parts the pose has brought together.
 
     Two body points are *in contact* when the pose has brought them much closer than they are
@@ -1001,8 +1065,9 @@ def contact_caps(posed: torch.Tensor, canonical: torch.Tensor, query: torch.Tens
     return room.min(1).values.clamp(max=share * reach)
 
 
-def lipschitz_envelope(values: torch.Tensor, edges: torch.Tensor, lengths: torch.Tensor, slope: float,
-                       iterations: int) -> torch.Tensor:
+def lipschitz_envelope(
+    values: torch.Tensor, edges: torch.Tensor, lengths: torch.Tensor, slope: float, iterations: int
+) -> torch.Tensor:
     """Lower a field until it rises by at most ``slope`` per metre along mesh edges (the largest
     such field below it, after ``iterations`` relaxation sweeps): turns caps that drop
     abruptly into ramps.
@@ -1024,8 +1089,9 @@ def smooth_min(a: torch.Tensor, b: torch.Tensor, softness: float = 0.001) -> tor
     return b - softness * torch.nn.functional.softplus((b - a) / softness)
 
 
-def layer_above(outer: torch.Tensor, inner: torch.Tensor, gap: float = LAYER_GAP,
-                softness: float = 0.0015) -> torch.Tensor:
+def layer_above(
+    outer: torch.Tensor, inner: torch.Tensor, gap: float = LAYER_GAP, softness: float = 0.0015
+) -> torch.Tensor:
     """Outer offsets kept strictly above inner ones on shared vertices: a smooth maximum of
     ``outer`` and ``inner + gap`` (always above the latter, equal to ``outer`` when that is
     already well clear). K, K → K."""
@@ -1083,8 +1149,10 @@ class Checks:
     def __call__(self, uv: torch.Tensor) -> torch.Tensor:
         u, v = uv[:, 0], uv[:, 1]
         bands = 0.5 * (periodic_band(u, self.period, self.band_width) + periodic_band(v, self.period, self.band_width))
-        lines = torch.maximum(periodic_band(u - self.period / 2, self.period, self.line_width),
-                              periodic_band(v - self.period / 2, self.period, self.line_width))
+        lines = torch.maximum(
+            periodic_band(u - self.period / 2, self.period, self.line_width),
+            periodic_band(v - self.period / 2, self.period, self.line_width),
+        )
         twill = 1 + 0.04 * torch.sin(2 * math.pi * (u + v) / 0.006)
         colour = mix(rgb(*self.ground), rgb(*self.band), bands) * twill[:, None]
         return mix(colour, rgb(*self.line), 0.85 * lines).clamp(0, 1)
@@ -1103,14 +1171,22 @@ class Denim:
     def __call__(self, uv: torch.Tensor) -> torch.Tensor:
         u, v = uv[:, 0], uv[:, 1]
         twill = 0.88 + 0.12 * torch.sin(2 * math.pi * (u + v) / 0.005)
-        mottle = 1 + 0.14 * torch.sin(2 * math.pi * v / 0.17 + 1.3 * torch.sin(2 * math.pi * u / 0.11)) \
+        mottle = (
+            1
+            + 0.14 * torch.sin(2 * math.pi * v / 0.17 + 1.3 * torch.sin(2 * math.pi * u / 0.11))
             + 0.05 * torch.sin(2 * math.pi * (0.6 * u - v) / 0.045)
+        )
         colour = rgb(*self.indigo) * (twill * mottle)[:, None]
         seam = periodic_band(u, 1e3, self.seam_width, 0.0015)  # one band: the period is far wider than a leg
         colour = mix(colour, rgb(*self.indigo) * 0.6, seam)
         dashes = periodic_band(v, 0.006, 0.004, 0.0008)
-        stitch = torch.maximum(periodic_band(u - self.stitch_offset, 1e3, 0.0018, 0.0006),
-                               periodic_band(u + self.stitch_offset, 1e3, 0.0018, 0.0006)) * dashes
+        stitch = (
+            torch.maximum(
+                periodic_band(u - self.stitch_offset, 1e3, 0.0018, 0.0006),
+                periodic_band(u + self.stitch_offset, 1e3, 0.0018, 0.0006),
+            )
+            * dashes
+        )
         return mix(colour, rgb(*self.thread), stitch).clamp(0, 1)
 
 
@@ -1148,8 +1224,11 @@ class SkinAndHair:
     def __call__(self, uv: torch.Tensor) -> torch.Tensor:
         u, v = uv[:, 0], uv[:, 1]
         # Blotches rather than bands: both coordinates vary over every part of the body.
-        tone = 1 + 0.03 * torch.sin(2 * math.pi * u / 0.27 + 1.1) * torch.cos(2 * math.pi * v / 0.19) \
+        tone = (
+            1
+            + 0.03 * torch.sin(2 * math.pi * u / 0.27 + 1.1) * torch.cos(2 * math.pi * v / 0.19)
             + 0.012 * torch.sin(2 * math.pi * (0.8 * u + 0.6 * v) / 0.11 + 0.4)
+        )
         redness = 0.5 + 0.5 * torch.sin(2 * math.pi * u / 0.37 + 2 * math.pi * v / 0.23)
         skin = mix(rgb(*self.skin), rgb(*self.blush), 0.5 * redness) * tone[:, None]
         strands = 1 + 0.25 * torch.sin(2 * math.pi * u / 0.005 + 3 * torch.sin(2 * math.pi * v / 0.04))
@@ -1222,8 +1301,9 @@ class GarmentDesign:
     neckband_reach: float = 0.05
 
 
-def edge_taper(offsets: torch.Tensor, points: torch.Tensor, edge_points: torch.Tensor, edge_offset: float,
-               reach: float) -> torch.Tensor:
+def edge_taper(
+    offsets: torch.Tensor, points: torch.Tensor, edge_points: torch.Tensor, edge_offset: float, reach: float
+) -> torch.Tensor:
     """Offsets blended down to ``edge_offset`` at an edge of the cloth. N, N×3, K×3 → N.
 
     The blend follows the canonical distance to the nearest edge point (smoothstep over ``reach``).
@@ -1256,8 +1336,9 @@ class Garment:
         self.rest_offset = design.rest_offsets(points, normals, canon)
         if design.neckband is not None:
             neckline = max(boundary_loops(self.surface.faces), key=lambda loop: float(points[loop, 2].mean()))
-            self.rest_offset = edge_taper(self.rest_offset, points, points[neckline], design.neckband,
-                                          design.neckband_reach)
+            self.rest_offset = edge_taper(
+                self.rest_offset, points, points[neckline], design.neckband, design.neckband_reach
+            )
         faces = self.surface.faces
         face_chart, charts = design.charts(canon, points[faces].mean(1), unit(normals[faces].mean(1)))
         self.charted = chart_material_coordinates(points, faces, face_chart, charts)
@@ -1300,8 +1381,9 @@ class Garment:
 
     def piece(self, positions: torch.Tensor) -> SurfacePiece:
         """The garment's surface piece from its vertex positions N×3."""
-        return SurfacePiece(self.name, positions[self.charted.source], self.charted.faces,
-                            self.charted.material_uv, self.design.pattern)
+        return SurfacePiece(
+            self.name, positions[self.charted.source], self.charted.faces, self.charted.material_uv, self.design.pattern
+        )
 
     def hem_loop(self) -> torch.Tensor:
         """K long vertex ids of its lowest open edge loop (the hem), in winding order."""
@@ -1311,25 +1393,64 @@ class Garment:
 
 def shared_vertices(outer: Garment, inner: Garment) -> tuple[torch.Tensor, torch.Tensor]:
     """(K long into outer's vertices, K long into inner's): the lattice points both garments use."""
-    _, in_outer, in_inner = np.intersect1d(outer.lattice_vertices.numpy(), inner.lattice_vertices.numpy(),
-                                           assume_unique=True, return_indices=True)
+    _, in_outer, in_inner = np.intersect1d(
+        outer.lattice_vertices.numpy(), inner.lattice_vertices.numpy(), assume_unique=True, return_indices=True
+    )
     return torch.from_numpy(in_outer).long(), torch.from_numpy(in_inner).long()
 
 
-TSHIRT = GarmentDesign("tshirt", tshirt_cut, top_charts, tshirt_rest_offsets, Stripes(),
-                       min_offset=0.003, back_stretch=0.6, sag=0.003, neckband=0.003, neckband_reach=0.03)
+TSHIRT = GarmentDesign(
+    "tshirt",
+    tshirt_cut,
+    top_charts,
+    tshirt_rest_offsets,
+    Stripes(),
+    min_offset=0.003,
+    back_stretch=0.6,
+    sag=0.003,
+    neckband=0.003,
+    neckband_reach=0.03,
+)
 JACKET_TOP = GarmentDesign(
-    "jacket", jacket_cut, top_charts, jacket_rest_offsets, Checks(), min_offset=0.012,
+    "jacket",
+    jacket_cut,
+    top_charts,
+    jacket_rest_offsets,
+    Checks(),
+    min_offset=0.012,
     folds=(FoldSpec("left_elbow", 0.10, 0.10, 0.045, 0.016), FoldSpec("right_elbow", 0.10, 0.10, 0.045, 0.016)),
-    back_stretch=0.5, sag=0.006, neckband=0.008, neckband_reach=0.06)
+    back_stretch=0.5,
+    sag=0.006,
+    neckband=0.008,
+    neckband_reach=0.06,
+)
 TROUSERS = GarmentDesign(
-    "trousers", trousers_cut, trouser_charts, trousers_rest_offsets, Denim(), min_offset=0.003,
-    folds=(FoldSpec("left_knee", 0.09, 0.09, 0.04, 0.012), FoldSpec("right_knee", 0.09, 0.09, 0.04, 0.012),
-           FoldSpec("left_hip", 0.04, 0.13, 0.045, 0.010, reach=0.16),
-           FoldSpec("right_hip", 0.04, 0.13, 0.045, 0.010, reach=0.16)),
-    sag=0.003)
-FITTED_TOP = GarmentDesign("top", fitted_top_cut, top_charts, fitted_top_rest_offsets, PolkaDots(),
-                           min_offset=0.003, back_stretch=0.5, sag=0.002, neckband=0.003, neckband_reach=0.03)
+    "trousers",
+    trousers_cut,
+    trouser_charts,
+    trousers_rest_offsets,
+    Denim(),
+    min_offset=0.003,
+    folds=(
+        FoldSpec("left_knee", 0.09, 0.09, 0.04, 0.012),
+        FoldSpec("right_knee", 0.09, 0.09, 0.04, 0.012),
+        FoldSpec("left_hip", 0.04, 0.13, 0.045, 0.010, reach=0.16),
+        FoldSpec("right_hip", 0.04, 0.13, 0.045, 0.010, reach=0.16),
+    ),
+    sag=0.003,
+)
+FITTED_TOP = GarmentDesign(
+    "top",
+    fitted_top_cut,
+    top_charts,
+    fitted_top_rest_offsets,
+    PolkaDots(),
+    min_offset=0.003,
+    back_stretch=0.5,
+    sag=0.002,
+    neckband=0.003,
+    neckband_reach=0.03,
+)
 
 
 # --------------------------------------------------------------------------------------------
@@ -1354,8 +1475,11 @@ class TightOutfit(Outfit):
         self.canon = canonical_body(body)
         self.lattice = body_lattice(body, self.canon)
         self.garments = [Garment(self.lattice, self.canon, design) for design in self.designs]
-        layers = [(o, i, *shared_vertices(self.garments[o], self.garments[i]))
-                  for o in range(len(self.garments)) for i in range(o)]
+        layers = [
+            (o, i, *shared_vertices(self.garments[o], self.garments[i]))
+            for o in range(len(self.garments))
+            for i in range(o)
+        ]
         self.layers = [layer for layer in layers if len(layer[2])]
         self.skin_mask = uncovered_skin_faces(body.internal_face_mask, [g.coverage for g in self.garments])
         self.skin_fine_faces = bare_fine_faces(self.lattice, [g.fine_cover for g in self.garments], self.skin_mask)
@@ -1390,7 +1514,8 @@ class TightOutfit(Outfit):
             offsets.append(smooth_min(free, garment.surface.interpolate(cap)[:, 0]))
         for outer, inner, on_outer, on_inner in self.layers:
             offsets[outer] = offsets[outer].index_copy(
-                0, on_outer, layer_above(offsets[outer][on_outer], offsets[inner][on_inner]))
+                0, on_outer, layer_above(offsets[outer][on_outer], offsets[inner][on_inner])
+            )
         return [(b + n * o[:, None], o) for b, n, o in zip(bases, normals, offsets)]
 
     def skin_piece(self, vertices: torch.Tensor) -> SurfacePiece:

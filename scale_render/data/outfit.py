@@ -53,7 +53,7 @@ class Outfit(ABC):
     def __init__(self, body: BodyModel):
         self.body = body
 
-    def start_sequence(self, poses: torch.Tensor, trans: torch.Tensor, fps: float) -> None:
+    def start_sequence(self, poses: torch.Tensor, trans: torch.Tensor, fps: float) -> None:  # noqa: B027 (optional hook)
         """Called before the first frame of a sequence with all its frames (F×24×3, F×3):
         simulated garments settle here (and may look ahead to pre-roll the motion)."""
 
@@ -62,8 +62,9 @@ class Outfit(ABC):
         """The visible surfaces for frame ``frame`` of the current sequence (``posed`` holds one body)."""
 
 
-def sample_pieces(pieces: list[SurfacePiece], num_points: int, generator: torch.Generator | None = None
-                  ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+def sample_pieces(
+    pieces: list[SurfacePiece], num_points: int, generator: torch.Generator | None = None
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """Points uniformly distributed by area over all pieces.
 
     Returns:

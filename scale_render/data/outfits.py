@@ -10,7 +10,6 @@
 
 from __future__ import annotations
 
-
 import torch
 
 from scale_render.body.base import BodyModel, PosedBody
@@ -52,8 +51,9 @@ class BlazerLong(Outfit):
     def __init__(self, body: BodyModel):
         super().__init__(body)
         self.fitted = JacketTopLong(body)
-        tube = jacket_hem(body, waist_height=self.fitted.hem_attach_height,
-                          waist_clearance=self.fitted.hem_attach_offset)
+        tube = jacket_hem(
+            body, waist_height=self.fitted.hem_attach_height, waist_clearance=self.fitted.hem_attach_offset
+        )
         self.hem = SimulatedLayer(body, tube, Checks())
 
     def start_sequence(self, poses, trans, fps) -> None:
@@ -71,8 +71,9 @@ class Skirt(Outfit):
     def __init__(self, body: BodyModel):
         super().__init__(body)
         self.top = FittedTop(body)
-        self.skirt = SimulatedLayer(body, skirt(body), Stripes(ground=(0.16, 0.30, 0.22), stripe=(0.93, 0.85, 0.55),
-                                                               period=0.05, width=0.012))
+        self.skirt = SimulatedLayer(
+            body, skirt(body), Stripes(ground=(0.16, 0.30, 0.22), stripe=(0.93, 0.85, 0.55), period=0.05, width=0.012)
+        )
 
     def start_sequence(self, poses, trans, fps) -> None:
         self.skirt.start(poses, trans, fps)

@@ -65,7 +65,14 @@ def check_sample(sample: Sample, source: str = "sample") -> None:
     """Raise :class:`InputError` unless shapes, dtypes and ranges are what training expects."""
     r = sample.posmap.shape[0]
     n = sample.points.shape[0]
-    expected = {"posmap": (r, r, 3), "points": (n, 3), "normals": (n, 3), "colors": (n, 3), "pose": (24, 3), "trans": (3,)}
+    expected = {
+        "posmap": (r, r, 3),
+        "points": (n, 3),
+        "normals": (n, 3),
+        "colors": (n, 3),
+        "pose": (24, 3),
+        "trans": (3,),
+    }
     for key, shape in expected.items():
         value = getattr(sample, key)
         if value.shape != shape:
@@ -153,7 +160,9 @@ def split_sequences(sequences: list[str], test_fraction: float = 0.3, seed: int 
 
 def write_meta(root: Path, meta: dict) -> None:
     """``meta.json`` beside the splits, written atomically."""
-    atomic_write_text(Path(root) / "meta.json", json.dumps({"format_version": FORMAT_VERSION, **meta}, indent=2, sort_keys=True))
+    atomic_write_text(
+        Path(root) / "meta.json", json.dumps({"format_version": FORMAT_VERSION, **meta}, indent=2, sort_keys=True)
+    )
 
 
 def read_meta(root: str | Path) -> dict:

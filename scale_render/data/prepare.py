@@ -45,7 +45,14 @@ from pathlib import Path
 import numpy as np
 
 from scale_render.data.packed import (
-    SPLITS, Sample, read_meta, read_sample, sample_name, split_sequences, write_meta, write_sample,
+    SPLITS,
+    Sample,
+    read_meta,
+    read_sample,
+    sample_name,
+    split_sequences,
+    write_meta,
+    write_sample,
 )
 from scale_render.errors import InputError
 from scale_render.motion.motion import Motion
@@ -65,6 +72,7 @@ NO_COLOURS = "no colours in the file: grey"
 # --------------------------------------------------------------------------------------------
 # Writing PLY files
 # --------------------------------------------------------------------------------------------
+
 
 def _as_uint8_colors(colors, count: int, source: str) -> np.ndarray:
     """N×3 uint8 from uint8 values or floats in [0, 1]."""
@@ -108,9 +116,12 @@ def export_scan_ply(path: str | Path, points, normals=None, colors=None) -> None
         for i in range(3):
             table[next(names)] = column[:, i]
     ply_type = {"<f4": "float", "u1": "uchar"}
-    header = ("ply\nformat binary_little_endian 1.0\ncomment scale-render\n"
-              f"element vertex {points.shape[0]}\n"
-              + "".join(f"property {ply_type[t]} {name}\n" for name, t in fields) + "end_header\n")
+    header = (
+        "ply\nformat binary_little_endian 1.0\ncomment scale-render\n"
+        f"element vertex {points.shape[0]}\n"
+        + "".join(f"property {ply_type[t]} {name}\n" for name, t in fields)
+        + "end_header\n"
+    )
     _write_atomic(path, header.encode("ascii") + table.tobytes())
 
 
@@ -140,8 +151,15 @@ def export_mesh_ply(path: str | Path, vertices, faces, vertex_colors=None) -> No
     face_table = np.empty(faces.shape[0], dtype=np.dtype([("n", "u1"), ("v", "<i4", (3,))]))
     face_table["n"] = 3
     face_table["v"] = faces.astype(np.int32)
-    header = ["ply", "format binary_little_endian 1.0", "comment scale-render mesh",
-              f"element vertex {vertices.shape[0]}", "property float x", "property float y", "property float z"]
+    header = [
+        "ply",
+        "format binary_little_endian 1.0",
+        "comment scale-render mesh",
+        f"element vertex {vertices.shape[0]}",
+        "property float x",
+        "property float y",
+        "property float z",
+    ]
     if vertex_colors is not None:
         header += ["property uchar red", "property uchar green", "property uchar blue"]
     header += [f"element face {faces.shape[0]}", "property list uchar int vertex_indices", "end_header"]
@@ -151,6 +169,7 @@ def export_mesh_ply(path: str | Path, vertices, faces, vertex_colors=None) -> No
 # --------------------------------------------------------------------------------------------
 # Reading scans
 # --------------------------------------------------------------------------------------------
+
 
 @dataclass
 class ScanSamples:
@@ -169,9 +188,14 @@ def _natural_key(path: Path) -> list:
 
 def find_scans(folder: Path) -> list[Path]:
     """The scan files directly inside ``folder`` (hidden files skipped), in natural name order."""
-    return sorted((p for p in folder.iterdir()
-                   if p.is_file() and not p.name.startswith(".") and p.suffix.lower() in SCAN_EXTENSIONS),
-                  key=_natural_key)
+    return sorted(
+        (
+            p
+            for p in folder.iterdir()
+            if p.is_file() and not p.name.startswith(".") and p.suffix.lower() in SCAN_EXTENSIONS
+        ),
+        key=_natural_key,
+    )
 
 
 def _load_geometry(path: Path) -> list:
@@ -274,8 +298,11 @@ def _point_cloud_normals(cloud, path: Path) -> np.ndarray:
     raw = getattr(cloud, "metadata", {}).get("_ply_raw", {}).get("vertex", {}).get("data")
     names = getattr(getattr(raw, "dtype", None), "names", None) or ()
     if not {"nx", "ny", "nz"} <= set(names):
-        raise InputError(path, "is a point cloud without normals: training needs oriented points (a PLY with "
-                               "properties nx, ny, nz), or give the scan as a mesh")
+        raise InputError(
+            path,
+            "is a point cloud without normals: training needs oriented points (a PLY with "
+            "properties nx, ny, nz), or give the scan as a mesh",
+        )
     return np.stack([np.asarray(raw[k], dtype=np.float64).reshape(-1) for k in ("nx", "ny", "nz")], axis=1)
 
 
@@ -328,6 +355,7 @@ def read_scan(path: str | Path, num_points: int, rng: np.random.Generator) -> Sc
 # Checking a scan against the posed body
 # --------------------------------------------------------------------------------------------
 
+
 def alignment_problem(scan_points: np.ndarray, body_points: np.ndarray) -> str | None:
     """Why a scan does not line up with the posed body, or None when it does.
 
@@ -353,13 +381,16 @@ def alignment_problem(scan_points: np.ndarray, body_points: np.ndarray) -> str |
         cause = "it looks Y-up: turn it into the Z-up world with (x, y, z) → (x, −z, y)"
     else:
         cause = "the scan and the poses may be in different frames (Y-up vs Z-up, an offset) or units (mm vs m)"
-    return (f"the scan does not line up with the posed body (centroids {offset:.2f} m apart, height "
-            f"{scan_extent[2]:.3g} m vs the body's {body_extent[2]:.2f} m): {cause}; scans must be in the "
-            "poses' Z-up world, in metres")
+    return (
+        f"the scan does not line up with the posed body (centroids {offset:.2f} m apart, height "
+        f"{scan_extent[2]:.3g} m vs the body's {body_extent[2]:.2f} m): {cause}; scans must be in the "
+        "poses' Z-up world, in metres"
+    )
 
 
-def outward_fraction(points: np.ndarray, normals: np.ndarray, body_vertices: np.ndarray,
-                     body_normals: np.ndarray) -> float:
+def outward_fraction(
+    points: np.ndarray, normals: np.ndarray, body_vertices: np.ndarray, body_normals: np.ndarray
+) -> float:
     """Share of scan normals that point the way the nearest body vertex's normal points."""
     from scipy.spatial import cKDTree
 
@@ -370,6 +401,7 @@ def outward_fraction(points: np.ndarray, normals: np.ndarray, body_vertices: np.
 # --------------------------------------------------------------------------------------------
 # Planning: which scan is which frame of which sequence
 # --------------------------------------------------------------------------------------------
+
 
 @dataclass
 class SequencePlan:
@@ -385,8 +417,11 @@ def _motion_for(folder: Path, poses_dir: Path) -> Path:
     matches = [poses_dir / f"{folder.name}{ext}" for ext in MOTION_EXTENSIONS]
     matches = [path for path in matches if path.is_file()]
     if not matches:
-        raise InputError(poses_dir, f"no motion file for the scans in {folder}: expected {folder.name}.npz "
-                                    f"(or .pkl, .bvh) here, one per scan sub-folder")
+        raise InputError(
+            poses_dir,
+            f"no motion file for the scans in {folder}: expected {folder.name}.npz "
+            f"(or .pkl, .bvh) here, one per scan sub-folder",
+        )
     if len(matches) > 1:
         raise InputError(poses_dir, f"several motion files for {folder.name}: {', '.join(p.name for p in matches)}")
     return matches[0]
@@ -402,33 +437,48 @@ def plan_sequences(scans_dir: str | Path, poses_file: str | Path) -> list[Sequen
     if not poses.exists():
         raise InputError(poses, "no such file or folder")
     flat = find_scans(scans_dir)
-    folders = sorted((d for d in scans_dir.iterdir() if d.is_dir() and not d.name.startswith(".") and find_scans(d)),
-                     key=_natural_key)
+    folders = sorted(
+        (d for d in scans_dir.iterdir() if d.is_dir() and not d.name.startswith(".") and find_scans(d)),
+        key=_natural_key,
+    )
     if flat and folders:
-        raise InputError(scans_dir, f"holds both scans ({flat[0].name}, ...) and sub-folders of scans "
-                                    f"({folders[0].name}/, ...): use one layout, either one sequence of scans or "
-                                    "one sub-folder per sequence")
+        raise InputError(
+            scans_dir,
+            f"holds both scans ({flat[0].name}, ...) and sub-folders of scans "
+            f"({folders[0].name}/, ...): use one layout, either one sequence of scans or "
+            "one sub-folder per sequence",
+        )
     if not flat and not folders:
-        raise InputError(scans_dir, f"no scans found: expected {' or '.join(SCAN_EXTENSIONS)} files, "
-                                    "or sub-folders of them")
+        raise InputError(
+            scans_dir, f"no scans found: expected {' or '.join(SCAN_EXTENSIONS)} files, or sub-folders of them"
+        )
     if flat:
         if poses.is_dir():
-            raise InputError(poses, f"is a folder, but {scans_dir} holds one sequence of scans: give one motion file "
-                                    "with one frame per scan")
+            raise InputError(
+                poses,
+                f"is a folder, but {scans_dir} holds one sequence of scans: give one motion file "
+                "with one frame per scan",
+            )
         groups = [(poses.stem, flat, poses)]
     else:
         if not poses.is_dir():
-            raise InputError(poses, f"{scans_dir} holds one sub-folder of scans per sequence, so the poses must be a "
-                                    "folder with one motion file per sub-folder, named like it "
-                                    f"(e.g. {folders[0].name}.npz)")
+            raise InputError(
+                poses,
+                f"{scans_dir} holds one sub-folder of scans per sequence, so the poses must be a "
+                "folder with one motion file per sub-folder, named like it "
+                f"(e.g. {folders[0].name}.npz)",
+            )
         groups = [(folder.name, find_scans(folder), _motion_for(folder, poses)) for folder in folders]
     plans = []
     for name, scans, motion_path in groups:
         motion = load_motion(motion_path)
         if motion.num_frames != len(scans):
             where = scans[0].parent
-            raise InputError(motion_path, f"has {motion.num_frames} frames but {where} holds {len(scans)} scans: one "
-                                          "pose per scan is needed (scans in name order are frames in order)")
+            raise InputError(
+                motion_path,
+                f"has {motion.num_frames} frames but {where} holds {len(scans)} scans: one "
+                "pose per scan is needed (scans in name order are frames in order)",
+            )
         plans.append(SequencePlan(name, scans, motion_path, motion))
     return plans
 
@@ -436,6 +486,7 @@ def plan_sequences(scans_dir: str | Path, poses_file: str | Path) -> list[Sequen
 # --------------------------------------------------------------------------------------------
 # The whole job
 # --------------------------------------------------------------------------------------------
+
 
 def _existing(path: Path, resolution: int, sequence: str, frame: int) -> bool:
     """Whether ``path`` already holds this frame as a valid packed sample."""
@@ -456,8 +507,13 @@ def _settings_match(out: Path, uv_res: int, num_points: int, seed: int) -> bool:
         previous = read_meta(out)
     except InputError:
         return False
-    wanted = {"source": "prepare", "generator_version": PREPARE_VERSION, "uv_res": uv_res,
-              "num_points": num_points, "split_seed": seed}
+    wanted = {
+        "source": "prepare",
+        "generator_version": PREPARE_VERSION,
+        "uv_res": uv_res,
+        "num_points": num_points,
+        "split_seed": seed,
+    }
     return all(previous.get(key) == value for key, value in wanted.items())
 
 
@@ -466,9 +522,17 @@ def _scan_rng(seed: int, name: str) -> np.random.Generator:
     return np.random.default_rng([seed, zlib.crc32(name.encode("utf-8"))])
 
 
-def prepare_scans(scans_dir: str | Path, poses_file: str | Path, out_dir: str | Path, uv_res: int = 32,
-                  num_points: int = 40000, body=None, seed: int = 0, test_fraction: float = 0.3,
-                  progress: bool = True) -> dict:
+def prepare_scans(
+    scans_dir: str | Path,
+    poses_file: str | Path,
+    out_dir: str | Path,
+    uv_res: int = 32,
+    num_points: int = 40000,
+    body=None,
+    seed: int = 0,
+    test_fraction: float = 0.3,
+    progress: bool = True,
+) -> dict:
     """Turn scans plus their poses into a packed dataset (``out_dir/{train,test}``, ``meta.json``).
 
     Args:
@@ -515,11 +579,27 @@ def prepare_scans(scans_dir: str | Path, poses_file: str | Path, out_dir: str | 
         return state["body"], state["layout"], state["surface"], state["surface_vertices"]
 
     reuse = _settings_match(out, uv_res, num_points, seed)
-    meta = {"body_model": body.name if body is not None else "anny", "uv_res": uv_res, "outfit": outfit,
-            "source": "prepare", "split_seed": seed, "test_fraction": test_fraction, "num_points": num_points,
-            "generator_version": PREPARE_VERSION, "scans": str(scans_dir), "poses": str(poses_file),
-            "sequences": {p.name: {"split": split[p.name], "frames": len(p.scans), "motion": str(p.motion_path),
-                                   "scans": [s.name for s in p.scans]} for p in plans}}
+    meta = {
+        "body_model": body.name if body is not None else "anny",
+        "uv_res": uv_res,
+        "outfit": outfit,
+        "source": "prepare",
+        "split_seed": seed,
+        "test_fraction": test_fraction,
+        "num_points": num_points,
+        "generator_version": PREPARE_VERSION,
+        "scans": str(scans_dir),
+        "poses": str(poses_file),
+        "sequences": {
+            p.name: {
+                "split": split[p.name],
+                "frames": len(p.scans),
+                "motion": str(p.motion_path),
+                "scans": [s.name for s in p.scans],
+            }
+            for p in plans
+        },
+    }
     write_meta(out, {**meta, "complete": False})
     total = sum(len(p.scans) for p in plans)
     written = skipped = moved = 0
@@ -559,8 +639,16 @@ def prepare_scans(scans_dir: str | Path, poses_file: str | Path, out_dir: str | 
             bar.update(1)
     bar.close()
     counts = {s: sum(len(p.scans) for p in plans if split[p.name] == s) for s in SPLITS}
-    summary = {"out": str(out), "sequences": split, "frames": counts, "written": written, "skipped": skipped,
-               "moved": moved, "warnings": warnings, "seconds": round(time.perf_counter() - started, 2)}
+    summary = {
+        "out": str(out),
+        "sequences": split,
+        "frames": counts,
+        "written": written,
+        "skipped": skipped,
+        "moved": moved,
+        "warnings": warnings,
+        "seconds": round(time.perf_counter() - started, 2),
+    }
     if state.get("body") is not None:
         from scale_render.body.spec import BodySpec
 
@@ -569,13 +657,21 @@ def prepare_scans(scans_dir: str | Path, poses_file: str | Path, out_dir: str | 
         info = getattr(state["body"], "info", None)
         if callable(info):
             meta["body_info"] = info()
-    write_meta(out, {**meta, "complete": True, "counts": counts,
-                     "last_run": {k: v for k, v in summary.items() if k != "warnings"} | {"warnings": len(warnings)}})
+    write_meta(
+        out,
+        {
+            **meta,
+            "complete": True,
+            "counts": counts,
+            "last_run": {k: v for k, v in summary.items() if k != "warnings"} | {"warnings": len(warnings)},
+        },
+    )
     return summary
 
 
-def _prepare_one(scan_path: Path, plan: SequencePlan, frame: int, path: Path, num_points: int, seed: int,
-                 outfit: str, model, warn) -> None:
+def _prepare_one(
+    scan_path: Path, plan: SequencePlan, frame: int, path: Path, num_points: int, seed: int, outfit: str, model, warn
+) -> None:
     """Read, check and write one frame."""
     import torch
 
@@ -586,7 +682,7 @@ def _prepare_one(scan_path: Path, plan: SequencePlan, frame: int, path: Path, nu
     for note in samples.notes:
         warn(scan_path, note)
     body, layout, surface, surface_vertices = model()
-    pose, trans = plan.motion.poses[frame: frame + 1], plan.motion.trans[frame: frame + 1]
+    pose, trans = plan.motion.poses[frame : frame + 1], plan.motion.trans[frame : frame + 1]
     posed = body.pose_numpy(pose, trans)
     vertices = posed.vertices[0]
     problem = alignment_problem(samples.points, _body_surface_points(vertices, surface))
@@ -598,15 +694,29 @@ def _prepare_one(scan_path: Path, plan: SequencePlan, frame: int, path: Path, nu
         share = outward_fraction(samples.points, samples.normals, vertices[keep].numpy(), normals[keep].numpy())
         if share < 0.5:
             samples.normals = -samples.normals
-            warn(scan_path, f"{100 * (1 - share):.0f} % of the normals pointed into the body: flipped them all "
-                            "(the faces are wound inwards)")
+            warn(
+                scan_path,
+                f"{100 * (1 - share):.0f} % of the normals pointed into the body: flipped them all "
+                "(the faces are wound inwards)",
+            )
     with torch.no_grad():
         posmap = normalised_posmap(body, layout, posed)[0].numpy()
     normals = samples.normals / np.linalg.norm(samples.normals, axis=1, keepdims=True)
-    write_sample(path, Sample(posmap=posmap, body_verts=vertices.numpy(), points=samples.points.astype(np.float32),
-                              normals=normals.astype(np.float32), colors=samples.colors.astype(np.float32),
-                              pose=plan.motion.poses[frame], trans=plan.motion.trans[frame], outfit=outfit,
-                              sequence=plan.name, frame=frame))
+    write_sample(
+        path,
+        Sample(
+            posmap=posmap,
+            body_verts=vertices.numpy(),
+            points=samples.points.astype(np.float32),
+            normals=normals.astype(np.float32),
+            colors=samples.colors.astype(np.float32),
+            pose=plan.motion.poses[frame],
+            trans=plan.motion.trans[frame],
+            outfit=outfit,
+            sequence=plan.name,
+            frame=frame,
+        ),
+    )
 
 
 def _body_surface_points(vertices, surface, count: int = 20000) -> np.ndarray:
@@ -623,11 +733,13 @@ def _body_surface_points(vertices, surface, count: int = 20000) -> np.ndarray:
 # Command line
 # --------------------------------------------------------------------------------------------
 
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The ``prepare`` options (shared with ``scale-render prepare`` when the CLI wires it in)."""
     parser.add_argument("scans", help="folder of scans (.ply/.obj), or of one sub-folder of scans per sequence")
-    parser.add_argument("poses", help="motion file with one frame per scan, or a folder of them "
-                                      "named like the sub-folders")
+    parser.add_argument(
+        "poses", help="motion file with one frame per scan, or a folder of them named like the sub-folders"
+    )
     parser.add_argument("out", help="dataset folder to write (train/, test/, meta.json)")
     parser.add_argument("--uv-res", type=int, default=32, help="positional map resolution (default 32)")
     parser.add_argument("--points", type=int, default=40000, help="ground-truth points per frame (default 40000)")
@@ -638,17 +750,29 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``prepare`` from parsed arguments and print a summary; 0 on success."""
-    summary = prepare_scans(args.scans, args.poses, args.out, uv_res=args.uv_res, num_points=args.points,
-                            seed=args.seed, test_fraction=args.test_fraction, progress=not args.quiet)
-    print(f"prepared {args.out}: {summary['frames']['train']} train / {summary['frames']['test']} test frames "
-          f"in {len(summary['sequences'])} sequence(s); {summary['written']} written, {summary['skipped']} already "
-          f"there, {summary['moved']} moved between splits, {len(summary['warnings'])} warning(s)")
+    summary = prepare_scans(
+        args.scans,
+        args.poses,
+        args.out,
+        uv_res=args.uv_res,
+        num_points=args.points,
+        seed=args.seed,
+        test_fraction=args.test_fraction,
+        progress=not args.quiet,
+    )
+    print(
+        f"prepared {args.out}: {summary['frames']['train']} train / {summary['frames']['test']} test frames "
+        f"in {len(summary['sequences'])} sequence(s); {summary['written']} written, {summary['skipped']} already "
+        f"there, {summary['moved']} moved between splits, {len(summary['warnings'])} warning(s)"
+    )
     return 0
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m scale_render.data.prepare",
-                                     description="Your scans and their poses → the packed SCALE training format.")
+    parser = argparse.ArgumentParser(
+        prog="python -m scale_render.data.prepare",
+        description="Your scans and their poses → the packed SCALE training format.",
+    )
     add_arguments(parser)
     args = parser.parse_args(argv)
     try:

@@ -68,7 +68,8 @@ def _mirror_range(axes):
 
 
 JOINT_LIMITS_DEG: dict[str, tuple[tuple[float, float], tuple[float, float], tuple[float, float]]] = {
-    **_CENTRAL_LIMITS, **_LEFT_LIMITS,
+    **_CENTRAL_LIMITS,
+    **_LEFT_LIMITS,
     **{name.replace("left_", "right_"): _mirror_range(axes) for name, axes in _LEFT_LIMITS.items()},
 }
 """SMPL joint → ((x_min, x_max), (y_min, y_max), (z_min, z_max)) of its axis-angle, degrees."""
@@ -93,30 +94,52 @@ MIRROR = np.array([1.0, -1.0, -1.0])
 # The fixed skeleton that puts the feet on the floor
 # --------------------------------------------------------------------------------------------
 
-REST_JOINTS = np.array([
-    [0.0, 0.0, 0.0], [0.1019, -0.0115, -0.0029], [-0.1019, -0.0115, -0.0029], [0.0, 0.0673, -0.0331],
-    [0.1351, -0.4005, 0.0294], [-0.1351, -0.4005, 0.0294], [0.0, 0.2107, -0.0185],
-    [0.1766, -0.7990, -0.0070], [-0.1766, -0.7990, -0.0070], [0.0, 0.3434, -0.0427],
-    [0.1903, -0.8461, 0.1289], [-0.1903, -0.8461, 0.1289], [0.0, 0.5093, -0.0033],
-    [0.0220, 0.4425, 0.0147], [-0.0220, 0.4425, 0.0147], [0.0, 0.6063, 0.0311],
-    [0.1616, 0.4171, 0.0063], [-0.1616, 0.4171, 0.0063], [0.4141, 0.4171, 0.0063],
-    [-0.4141, 0.4171, 0.0063], [0.6412, 0.4171, 0.0063], [-0.6412, 0.4171, 0.0063],
-    [0.7415, 0.4115, 0.0163], [-0.7415, 0.4115, 0.0163],
-])
+REST_JOINTS = np.array(
+    [
+        [0.0, 0.0, 0.0],
+        [0.1019, -0.0115, -0.0029],
+        [-0.1019, -0.0115, -0.0029],
+        [0.0, 0.0673, -0.0331],
+        [0.1351, -0.4005, 0.0294],
+        [-0.1351, -0.4005, 0.0294],
+        [0.0, 0.2107, -0.0185],
+        [0.1766, -0.7990, -0.0070],
+        [-0.1766, -0.7990, -0.0070],
+        [0.0, 0.3434, -0.0427],
+        [0.1903, -0.8461, 0.1289],
+        [-0.1903, -0.8461, 0.1289],
+        [0.0, 0.5093, -0.0033],
+        [0.0220, 0.4425, 0.0147],
+        [-0.0220, 0.4425, 0.0147],
+        [0.0, 0.6063, 0.0311],
+        [0.1616, 0.4171, 0.0063],
+        [-0.1616, 0.4171, 0.0063],
+        [0.4141, 0.4171, 0.0063],
+        [-0.4141, 0.4171, 0.0063],
+        [0.6412, 0.4171, 0.0063],
+        [-0.6412, 0.4171, 0.0063],
+        [0.7415, 0.4115, 0.0163],
+        [-0.7415, 0.4115, 0.0163],
+    ]
+)
 """24×3 SMPL joint positions of Anny's neutral body in the T-pose, SMPL rest frame, pelvis at 0 (m)."""
 
 _LEFT_SOLE = (
     # (joint, offset from that joint in the rest frame): heel back, heel sides, ball sides on
     # the ankle; toe tip and toe side on the toe joint. The lowest sole vertex of the rest body
     # is 0.870 m below the pelvis.
-    ("left_ankle", (0.003, -0.063, -0.048)), ("left_ankle", (-0.017, -0.071, -0.018)),
-    ("left_ankle", (0.023, -0.071, -0.018)), ("left_ankle", (-0.032, -0.071, 0.102)),
-    ("left_ankle", (0.045, -0.069, 0.082)), ("left_foot", (-0.030, -0.023, 0.049)),
+    ("left_ankle", (0.003, -0.063, -0.048)),
+    ("left_ankle", (-0.017, -0.071, -0.018)),
+    ("left_ankle", (0.023, -0.071, -0.018)),
+    ("left_ankle", (-0.032, -0.071, 0.102)),
+    ("left_ankle", (0.045, -0.069, 0.082)),
+    ("left_foot", (-0.030, -0.023, 0.049)),
     ("left_foot", (0.015, -0.021, 0.026)),
 )
 FOOT_CONTACTS: tuple[tuple[int, tuple[float, float, float]], ...] = tuple(
     [(JOINT_INDEX[j], off) for j, off in _LEFT_SOLE]
-    + [(JOINT_INDEX[j.replace("left_", "right_")], (-off[0], off[1], off[2])) for j, off in _LEFT_SOLE])
+    + [(JOINT_INDEX[j.replace("left_", "right_")], (-off[0], off[1], off[2])) for j, off in _LEFT_SOLE]
+)
 """(joint index, offset in the rest frame) of the sole points, left foot then right foot."""
 
 STANDING_ROOT = np.array([np.pi / 2, 0.0, 0.0])
@@ -174,6 +197,7 @@ def ground_on_body(motion: Motion, body, batch: int = 64) -> Motion:
 # Building blocks
 # --------------------------------------------------------------------------------------------
 
+
 def _rng(seed) -> np.random.Generator:
     return np.random.default_rng(seed)
 
@@ -186,15 +210,21 @@ def _frame_times(num_frames: int, fps: float) -> np.ndarray:
     return np.arange(num_frames) / float(fps)
 
 
-def root_rotvec(heading: np.ndarray, lean: np.ndarray | float = 0.0, twist: np.ndarray | float = 0.0,
-                roll: np.ndarray | float = 0.0) -> np.ndarray:
+def root_rotvec(
+    heading: np.ndarray, lean: np.ndarray | float = 0.0, twist: np.ndarray | float = 0.0, roll: np.ndarray | float = 0.0
+) -> np.ndarray:
     """F×3 root axis-angle: heading about world Z (radians; 0 faces −Y), then the standing
     rotation, then a body-frame lean (+ forward), twist about the body's up axis and roll."""
     heading = np.atleast_1d(np.asarray(heading, dtype=np.float64))
-    body = np.stack([np.broadcast_to(np.asarray(a, dtype=np.float64), heading.shape).reshape(-1)
-                     for a in (lean, twist, roll)], axis=-1)
-    rot = (Rotation.from_euler("z", heading.reshape(-1, 1)) * Rotation.from_rotvec(STANDING_ROOT)
-           * Rotation.from_euler("XYZ", body))
+    body = np.stack(
+        [np.broadcast_to(np.asarray(a, dtype=np.float64), heading.shape).reshape(-1) for a in (lean, twist, roll)],
+        axis=-1,
+    )
+    rot = (
+        Rotation.from_euler("z", heading.reshape(-1, 1))
+        * Rotation.from_rotvec(STANDING_ROOT)
+        * Rotation.from_euler("XYZ", body)
+    )
     return rot.as_rotvec().reshape(*heading.shape, 3)
 
 
@@ -353,6 +383,7 @@ def random_pose_trajectory(num_frames: int, fps: float, seed=0) -> Motion:
 # Walking
 # --------------------------------------------------------------------------------------------
 
+
 @dataclass(frozen=True)
 class WalkParams:
     """The random choices of one walk (angles in degrees, lengths in metres).
@@ -405,14 +436,22 @@ def walk_parameters(seed=0) -> WalkParams:
     rng = _rng(seed)
     speed = rng.uniform(1.0, 1.5)
     return WalkParams(
-        speed=float(speed), cadence=float(1.45 + 0.37 * speed + rng.uniform(-0.08, 0.08)),
-        heading=float(rng.uniform(0, 2 * np.pi)), start_phase=float(rng.uniform(0, 1)),
+        speed=float(speed),
+        cadence=float(1.45 + 0.37 * speed + rng.uniform(-0.08, 0.08)),
+        heading=float(rng.uniform(0, 2 * np.pi)),
+        start_phase=float(rng.uniform(0, 1)),
         start_xy=(float(rng.uniform(-0.5, 0.5)), float(rng.uniform(-0.5, 0.5))),
-        step_width=float(rng.uniform(0.16, 0.24)), toe_out=float(rng.uniform(2, 7)),
-        clearance=float(rng.uniform(0.07, 0.10)), strike_pitch=float(rng.uniform(15, 25)),
-        push_off=float(rng.uniform(50, 60)), arm_swing=float(rng.uniform(12, 28)),
-        arm_down=float(rng.uniform(72, 82)), elbow=float(rng.uniform(12, 30)),
-        pelvis_twist=float(rng.uniform(3, 7)), lean=float(rng.uniform(0, 5)), sway=float(rng.uniform(0.01, 0.025)),
+        step_width=float(rng.uniform(0.16, 0.24)),
+        toe_out=float(rng.uniform(2, 7)),
+        clearance=float(rng.uniform(0.07, 0.10)),
+        strike_pitch=float(rng.uniform(15, 25)),
+        push_off=float(rng.uniform(50, 60)),
+        arm_swing=float(rng.uniform(12, 28)),
+        arm_down=float(rng.uniform(72, 82)),
+        elbow=float(rng.uniform(12, 30)),
+        pelvis_twist=float(rng.uniform(3, 7)),
+        lean=float(rng.uniform(0, 5)),
+        sway=float(rng.uniform(0.01, 0.025)),
     )
 
 
@@ -432,7 +471,7 @@ TOE_EXTENSION = np.radians(48.0)  # the most the toes bend up at push-off
 def _min_jerk(s: np.ndarray) -> np.ndarray:
     """0 → 1 with zero velocity and acceleration at both ends."""
     s = np.clip(s, 0.0, 1.0)
-    return s ** 3 * (10 - 15 * s + 6 * s ** 2)
+    return s**3 * (10 - 15 * s + 6 * s**2)
 
 
 def _pitch_offset(offset: np.ndarray, pitch: np.ndarray) -> np.ndarray:
@@ -441,8 +480,9 @@ def _pitch_offset(offset: np.ndarray, pitch: np.ndarray) -> np.ndarray:
     return np.stack([offset[0] * c - offset[1] * s, offset[0] * s + offset[1] * c], axis=-1)
 
 
-def _foot_track(params: WalkParams, phase: np.ndarray, lag: float
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def _foot_track(
+    params: WalkParams, phase: np.ndarray, lag: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Where one foot is: ankle forward position, ankle height, foot pitch (toes up, radians).
 
     Args:
@@ -470,7 +510,7 @@ def _foot_track(params: WalkParams, phase: np.ndarray, lag: float
 
     # stance: heel rocker, flat, heel rise (speeding up until toe-off)
     pitch = np.where(u < HEEL_ROCKER, strike * (1 - _min_jerk(u / HEEL_ROCKER)), 0.0)
-    pitch = np.where(u > HEEL_RISE, -push * rise ** 2, pitch)
+    pitch = np.where(u > HEEL_RISE, -push * rise**2, pitch)
     forward, height = rolled(_HEEL_PIVOT, _HEEL_PIVOT_HEIGHT, pitch, flat_ankle)
     toe_forward, toe_height = rolled(_TOE_PIVOT, _TOE_PIVOT_HEIGHT, pitch, flat_ankle)
     forward = np.where(u > HEEL_RISE, toe_forward, forward)
@@ -484,8 +524,8 @@ def _foot_track(params: WalkParams, phase: np.ndarray, lag: float
     dpitch_dw = -push * 2.0 / (DUTY - HEEL_RISE) * (1 - DUTY)
     v_forward = (off[0] * np.sin(-push) + off[1] * np.cos(-push)) * dpitch_dw
     v_height = -(off[0] * np.cos(-push) - off[1] * np.sin(-push)) * dpitch_dw
-    h00, h10, h01 = 2 * w ** 3 - 3 * w ** 2 + 1, w ** 3 - 2 * w ** 2 + w, -2 * w ** 3 + 3 * w ** 2
-    lift = params.clearance * w ** 2 * (1 - w) ** 4.5 / (0.3077 ** 2 * 0.6923 ** 4.5)  # peak at 31 %
+    h00, h10, h01 = 2 * w**3 - 3 * w**2 + 1, w**3 - 2 * w**2 + w, -2 * w**3 + 3 * w**2
+    lift = params.clearance * w**2 * (1 - w) ** 4.5 / (0.3077**2 * 0.6923**4.5)  # peak at 31 %
     swing = u >= DUTY
     forward = np.where(swing, h00 * off_forward + h10 * v_forward + h01 * on_forward, forward)
     height = np.where(swing, h00 * off_height + h10 * v_height + h01 * on_height + lift, height)
@@ -520,8 +560,12 @@ def _leg_ik(target: np.ndarray, side: str) -> tuple[np.ndarray, np.ndarray]:
     return hip_rotvec, knee_rot.as_rotvec()
 
 
-def _walk_poses(params: WalkParams, phase: np.ndarray, pelvis_height: np.ndarray | None = None,
-                swing_ankles: dict[str, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _walk_poses(
+    params: WalkParams,
+    phase: np.ndarray,
+    pelvis_height: np.ndarray | None = None,
+    swing_ankles: dict[str, np.ndarray] | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The walk at left-leg phases ``phase``, heading 0 (facing −Y), pelvis forward at S·phase.
 
     Args:
@@ -555,7 +599,7 @@ def _walk_poses(params: WalkParams, phase: np.ndarray, pelvis_height: np.ndarray
         on_floor = (swing_share < 0) | (swing_share > 0.5)
         horizontal = np.linalg.norm((ankle - pelvis_xy - hip_world)[:, :2], axis=1)
         leg_length = np.linalg.norm(_leg_vector(side, _KNEE_AT_REACH))
-        top = ankle[:, 2] + np.sqrt(np.maximum(leg_length ** 2 - horizontal ** 2, 0.0)) - hip_world[:, 2]
+        top = ankle[:, 2] + np.sqrt(np.maximum(leg_length**2 - horizontal**2, 0.0)) - hip_world[:, 2]
         reach = np.where(on_floor, np.minimum(reach, top), reach)
         tracks[side] = (ankle, pitch, hip_world, swing_share)
     height = reach if pelvis_height is None else pelvis_height
@@ -567,8 +611,11 @@ def _walk_poses(params: WalkParams, phase: np.ndarray, pelvis_height: np.ndarray
         poses[:, JOINT_INDEX[f"{side}_hip"]] = hip_rotvec
         poses[:, JOINT_INDEX[f"{side}_knee"]] = knee_rotvec
         # the foot's world orientation (toes up by pitch, turned out) expressed under the shin
-        foot = (Rotation.from_rotvec(STANDING_ROOT) * Rotation.from_euler("Y", sign * rad(params.toe_out))
-                * Rotation.from_rotvec(np.stack([-pitch, np.zeros(num), np.zeros(num)], -1)))
+        foot = (
+            Rotation.from_rotvec(STANDING_ROOT)
+            * Rotation.from_euler("Y", sign * rad(params.toe_out))
+            * Rotation.from_rotvec(np.stack([-pitch, np.zeros(num), np.zeros(num)], -1))
+        )
         shin = root * Rotation.from_rotvec(hip_rotvec) * Rotation.from_rotvec(knee_rotvec)
         ankle_rotvec = (shin.inv() * foot).as_rotvec()
         toes = np.clip(pitch, -TOE_EXTENSION, 0.0)  # the toes stay on the floor while the heel rises
@@ -653,6 +700,7 @@ def walk_cycle(num_frames: int, fps: float, seed=0) -> Motion:
     xy = turn.apply(np.c_[pelvis[:, :2] - pelvis[0, :2], np.zeros(num_frames)])[:, :2] + np.asarray(params.start_xy)
     return _finish(poses, xy, fps, "procedural:walk")
 
+
 # --------------------------------------------------------------------------------------------
 # Arm gestures
 # --------------------------------------------------------------------------------------------
@@ -684,8 +732,11 @@ def _gesture_arm(rng: np.random.Generator, gesture: str, active: bool) -> tuple[
     if gesture == "wave":
         up = rad(rng.uniform(-5, 30))
         d = [np.cos(up), np.sin(up), rng.uniform(0.0, 0.4)]
-        return (np.array([0.0, 0.0, rad(rng.uniform(5, 15))]), left_arm_rotvec(d, -90.0),
-                np.array([0.0, -rad(rng.uniform(75, 100)), 0.0]))
+        return (
+            np.array([0.0, 0.0, rad(rng.uniform(5, 15))]),
+            left_arm_rotvec(d, -90.0),
+            np.array([0.0, -rad(rng.uniform(75, 100)), 0.0]),
+        )
     if gesture == "cross":
         down = rad(rng.uniform(40, 60))
         d = [0.25, -np.sin(down), np.cos(down)]

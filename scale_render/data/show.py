@@ -22,13 +22,25 @@ def normal_colors(normals: torch.Tensor, camera) -> torch.Tensor:
     return (n_cam + 1) / 2
 
 
-def render_points_view(points: torch.Tensor, colors: torch.Tensor | None = None, size=(240, 320),
-                       azimuth_degrees: float = 0.0, point_size: float = 2.0,
-                       normals: torch.Tensor | None = None) -> np.ndarray:
+def render_points_view(
+    points: torch.Tensor,
+    colors: torch.Tensor | None = None,
+    size=(240, 320),
+    azimuth_degrees: float = 0.0,
+    point_size: float = 2.0,
+    normals: torch.Tensor | None = None,
+) -> np.ndarray:
     """Points framed by their bounding box from one side, coloured by ``colors`` or, given
     ``normals``, by their camera-space normals. Returns H×W×3 uint8 on white."""
-    camera = frame_bounds(points.min(0).values, points.max(0).values, size[0], size[1],
-                          azimuth_degrees=azimuth_degrees, elevation_degrees=8.0, margin=1.05)
+    camera = frame_bounds(
+        points.min(0).values,
+        points.max(0).values,
+        size[0],
+        size[1],
+        azimuth_degrees=azimuth_degrees,
+        elevation_degrees=8.0,
+        margin=1.05,
+    )
     if normals is not None:
         colors = normal_colors(normals, camera)
     out = rasterise_points(points, colors, camera, point_size=point_size, background=(1.0, 1.0, 1.0))
@@ -46,14 +58,24 @@ def data_contact_sheet(root: str | Path, num_frames: int = 8, azimuth_degrees: f
     images, labels = [], []
     samples = [read_sample(p) for p in chosen]
     for sample in samples:
-        images.append(render_points_view(torch.from_numpy(sample.points), torch.from_numpy(sample.colors),
-                                         azimuth_degrees=azimuth_degrees))
+        images.append(
+            render_points_view(
+                torch.from_numpy(sample.points), torch.from_numpy(sample.colors), azimuth_degrees=azimuth_degrees
+            )
+        )
         labels.append(f"{sample.name}")
     for sample in samples:
-        images.append(render_points_view(torch.from_numpy(sample.points), normals=torch.from_numpy(sample.normals),
-                                         azimuth_degrees=azimuth_degrees))
+        images.append(
+            render_points_view(
+                torch.from_numpy(sample.points),
+                normals=torch.from_numpy(sample.normals),
+                azimuth_degrees=azimuth_degrees,
+            )
+        )
         labels.append(f"{sample.name} normals")
     columns = len(samples)
-    title = (f"{root.name}: outfit {meta.get('outfit', '?')}, {samples[0].points.shape[0]} points per frame, "
-             f"{len(paths)} frames")
+    title = (
+        f"{root.name}: outfit {meta.get('outfit', '?')}, {samples[0].points.shape[0]} points per frame, "
+        f"{len(paths)} frames"
+    )
     return contact_sheet(images, labels, columns=columns, title=title)

@@ -83,8 +83,9 @@ def plan_sequences(config: SynthConfig) -> list[SequenceSpec]:
         for piece in range(pieces):
             start = piece * length
             stop = min(start + length, motion.num_frames)
-            sequences.append(SequenceSpec(f"{stem}_{piece:03d}", str(path),
-                                          motion.poses[start:stop], motion.trans[start:stop]))
+            sequences.append(
+                SequenceSpec(f"{stem}_{piece:03d}", str(path), motion.poses[start:stop], motion.trans[start:stop])
+            )
     for i, motion in enumerate(procedural_motions(config.procedural, length, config.fps, config.seed)):
         kind = motion.source.split(":")[1] if ":" in motion.source else "proc"
         sequences.append(SequenceSpec(f"proc{i:03d}_{kind}", motion.source, motion.poses, motion.trans))
@@ -120,10 +121,19 @@ def generate(config: SynthConfig, progress: bool = True, stop_after: int | None 
     body = load_body("anny")
     layout = body_uv_layout(body, config.uv_res)
     outfit = make_outfit(config.outfit, body)
-    meta = {"body_model": "anny", "body": BodySpec.of(body).to_dict(), "uv_res": config.uv_res, "outfit": config.outfit, "split_seed": config.seed,
-            "generator_version": GENERATOR_VERSION, "config": asdict(config), "num_pixels": layout.num_pixels,
-            "sequences": {s.name: {"split": split[s.name], "frames": int(s.poses.shape[0]), "source": s.source}
-                          for s in sequences}}
+    meta = {
+        "body_model": "anny",
+        "body": BodySpec.of(body).to_dict(),
+        "uv_res": config.uv_res,
+        "outfit": config.outfit,
+        "split_seed": config.seed,
+        "generator_version": GENERATOR_VERSION,
+        "config": asdict(config),
+        "num_pixels": layout.num_pixels,
+        "sequences": {
+            s.name: {"split": split[s.name], "frames": int(s.poses.shape[0]), "source": s.source} for s in sequences
+        },
+    }
     write_meta(out, {**meta, "complete": False})
 
     def path_of(seq: SequenceSpec, frame: int) -> Path:
@@ -133,8 +143,9 @@ def generate(config: SynthConfig, progress: bool = True, stop_after: int | None 
     done = sum(path_of(s, f).exists() for s in sequences for f in range(s.poses.shape[0]))
     written = 0
     started = time.perf_counter()
-    bar = tqdm(total=total, initial=done, unit="frame", desc=f"synth {config.outfit}", disable=not progress,
-               dynamic_ncols=True)
+    bar = tqdm(
+        total=total, initial=done, unit="frame", desc=f"synth {config.outfit}", disable=not progress, dynamic_ncols=True
+    )
     for index, seq in enumerate(sequences):
         num_frames = seq.poses.shape[0]
         if all(path_of(seq, f).exists() for f in range(num_frames)):
@@ -145,18 +156,28 @@ def generate(config: SynthConfig, progress: bool = True, stop_after: int | None 
         with torch.no_grad():
             outfit.start_sequence(poses, trans, config.fps)
             for frame in range(num_frames):
-                posed = body.pose(poses[frame: frame + 1], trans[frame: frame + 1])
+                posed = body.pose(poses[frame : frame + 1], trans[frame : frame + 1])
                 pieces = outfit.dress(posed, frame)
                 # sampled even when the frame exists, so the generator stays where a clean run has it
                 points, normals, colors, _ = sample_pieces(pieces, config.points, generator)
                 path = path_of(seq, frame)
                 if path.exists():
                     continue
-                write_sample(path, Sample(
-                    posmap=normalised_posmap(body, layout, posed)[0].numpy(),
-                    body_verts=posed.vertices[0].numpy(), points=points.numpy(), normals=normals.numpy(),
-                    colors=colors.numpy(), pose=seq.poses[frame], trans=seq.trans[frame],
-                    outfit=config.outfit, sequence=seq.name, frame=frame))
+                write_sample(
+                    path,
+                    Sample(
+                        posmap=normalised_posmap(body, layout, posed)[0].numpy(),
+                        body_verts=posed.vertices[0].numpy(),
+                        points=points.numpy(),
+                        normals=normals.numpy(),
+                        colors=colors.numpy(),
+                        pose=seq.poses[frame],
+                        trans=seq.trans[frame],
+                        outfit=config.outfit,
+                        sequence=seq.name,
+                        frame=frame,
+                    ),
+                )
                 written += 1
                 bar.update(1)
                 if stop_after is not None and written >= stop_after:
@@ -164,7 +185,12 @@ def generate(config: SynthConfig, progress: bool = True, stop_after: int | None 
                     return {"written": written, "total": total, "complete": False}
     bar.close()
     seconds = time.perf_counter() - started
-    summary = {"written": written, "total": total, "seconds": round(seconds, 2),
-               "frames_per_second": round(written / seconds, 3) if written else None, "complete": True}
+    summary = {
+        "written": written,
+        "total": total,
+        "seconds": round(seconds, 2),
+        "frames_per_second": round(written / seconds, 3) if written else None,
+        "complete": True,
+    }
     write_meta(out, {**meta, "complete": True, "last_run": summary})
     return summary

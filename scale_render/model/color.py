@@ -25,7 +25,9 @@ from torch.nn import functional as F
 COLOR_MODELS = ("mlp", "fourier", "texture")
 
 
-def surface_uv(pixel_uv: torch.Tensor, patch_index: torch.Tensor, positions: torch.Tensor, resolution: int) -> torch.Tensor:
+def surface_uv(
+    pixel_uv: torch.Tensor, patch_index: torch.Tensor, positions: torch.Tensor, resolution: int
+) -> torch.Tensor:
     """The atlas coordinate of each point: u_k + (p − ½)/R.
 
     Args:

@@ -60,11 +60,15 @@ class ScaleModelConfig:
         if self.color not in COLOR_MODELS:
             raise InputError("model config", f"color: expected one of {', '.join(COLOR_MODELS)}, got '{self.color}'")
         if not 1 <= self.color_texels <= 64:
-            raise InputError("model config", f"color_texels: expected 1 to 64 texels per patch side, got {self.color_texels}")
+            raise InputError(
+                "model config", f"color_texels: expected 1 to 64 texels per patch side, got {self.color_texels}"
+            )
         if self.vert_offset:
             self.patch_points = 1
         side = math.isqrt(self.patch_points)
         if side * side != self.patch_points:
-            raise InputError("model config", f"patch_points must be a square number (√M×√M grid), got {self.patch_points}")
+            raise InputError(
+                "model config", f"patch_points must be a square number (√M×√M grid), got {self.patch_points}"
+            )
         if self.uv_res not in (16, 32, 64, 128):
             raise InputError("model config", f"uv_res: expected 16, 32, 64 or 128, got {self.uv_res}")

@@ -18,9 +18,13 @@ from torch import nn
 from torch.nn import functional as F
 
 from scale_render.model.decoder_kernel import (
-    decoder_forward, fused_norm_softplus_ready, norm_softplus, softplus, softplus_project, softplus_rows,
+    decoder_forward,
+    fused_norm_softplus_ready,
+    norm_softplus,
+    softplus,
+    softplus_project,
+    softplus_rows,
 )
-
 
 # Points per chunk of the folded inference path: larger chunks let the products run at the
 # measured matmul rate (1,024 was about 5 % slower here); 4,096 bounds the activations to 12 MB.
@@ -41,8 +45,13 @@ class PatchLinear(nn.Module):
         self.point = nn.Linear(point_features, out_features)
         self.patch = nn.Linear(patch_features, out_features, bias=False) if patch_features else None
 
-    def forward(self, patch_input: torch.Tensor | None, patch_index: torch.Tensor, point_input: torch.Tensor,
-                with_bias: bool = True) -> torch.Tensor:
+    def forward(
+        self,
+        patch_input: torch.Tensor | None,
+        patch_index: torch.Tensor,
+        point_input: torch.Tensor,
+        with_bias: bool = True,
+    ) -> torch.Tensor:
         """patch_input B×K×Cp (or None), patch_index P (the patch of each point), point_input
         B×P×Cq (or 1×P×Cq) → B×P×out (without the bias when ``with_bias`` is False)."""
         out = self.point(point_input) if with_bias else F.linear(point_input, self.point.weight)
@@ -116,8 +125,14 @@ class PatchDecoder(nn.Module):
         predict_normals, predict_colors: build those heads.
     """
 
-    def __init__(self, feature_dim: int = 64, width: int = 256, use_uv_coords: bool = True,
-                 predict_normals: bool = True, predict_colors: bool = True):
+    def __init__(
+        self,
+        feature_dim: int = 64,
+        width: int = 256,
+        use_uv_coords: bool = True,
+        predict_normals: bool = True,
+        predict_colors: bool = True,
+    ):
         super().__init__()
         self.use_uv_coords = use_uv_coords
         patch_in = feature_dim + (2 if use_uv_coords else 0)
@@ -130,8 +145,9 @@ class PatchDecoder(nn.Module):
         self.normal = Head(width) if predict_normals else None
         self.color = Head(width) if predict_colors else None
 
-    def forward(self, features: torch.Tensor, uv: torch.Tensor, patch_index: torch.Tensor,
-                positions: torch.Tensor) -> dict[str, torch.Tensor]:
+    def forward(
+        self, features: torch.Tensor, uv: torch.Tensor, patch_index: torch.Tensor, positions: torch.Tensor
+    ) -> dict[str, torch.Tensor]:
         """
         Args:
             features: B×K×C local pose features z_k. uv: K×2 patch UV coordinates u_k in [0, 1].
@@ -159,9 +175,14 @@ class PatchDecoder(nn.Module):
             out["colors"] = torch.sigmoid(self.color(h))
         return out
 
-
-    def _forward_folded(self, patch_input: torch.Tensor, patch_index: torch.Tensor, positions: torch.Tensor,
-                        chunk: int = INFERENCE_CHUNK, dtype: torch.dtype | None = None) -> dict[str, torch.Tensor]:
+    def _forward_folded(
+        self,
+        patch_input: torch.Tensor,
+        patch_index: torch.Tensor,
+        positions: torch.Tensor,
+        chunk: int = INFERENCE_CHUNK,
+        dtype: torch.dtype | None = None,
+    ) -> dict[str, torch.Tensor]:
         """Inference: the same function with each BatchNorm folded into its Linear, run over
         chunks of points so the activations stay in cache. Each Linear runs as a plain product; its
         bias and the per-patch and p parts are added by the decoder kernel in the same pass (see
@@ -170,8 +191,9 @@ class PatchDecoder(nn.Module):
         between layers; per-patch tables, biases, the p parts and the outputs stay float32."""
         if torch.is_autocast_enabled("cpu"):  # the bf16 path: the big products in that type
             with torch.autocast("cpu", enabled=False):
-                return self._forward_folded(patch_input.float(), patch_index, positions.float(), chunk,
-                                            torch.get_autocast_dtype("cpu"))
+                return self._forward_folded(
+                    patch_input.float(), patch_index, positions.float(), chunk, torch.get_autocast_dtype("cpu")
+                )
         folded = self._folded(dtype or patch_input.dtype)
         batch, patches, width = patch_input.shape[0], patch_input.shape[1], folded.b1.shape[0]
         activation = folded.w5.dtype  # of h between layers: the products' type
@@ -179,8 +201,11 @@ class PatchDecoder(nn.Module):
         patch_input, positions = patch_input.float(), positions.float()
         patch1 = (patch_input @ folded.w1_patch).reshape(-1, width) if folded.w1_patch is not None else None
         patch4 = (patch_input @ folded.w4_patch).reshape(-1, width) if folded.w4_patch is not None else None
-        out = self._forward_blocks(folded, patch1, patch4, patch_index, positions, batch, patches) \
-            if activation == torch.float32 else None
+        out = (
+            self._forward_blocks(folded, patch1, patch4, patch_index, positions, batch, patches)
+            if activation == torch.float32
+            else None
+        )
         if out is None:
             out = self._forward_chunks(folded, patch1, patch4, patch_index, positions, batch, patches, chunk)
         result = dict(zip(folded.head_names, out.unbind(0)))
@@ -191,20 +216,34 @@ class PatchDecoder(nn.Module):
         return result
 
     @staticmethod
-    def _forward_chunks(folded: "FoldedDecoder", patch1, patch4, patch_index: torch.Tensor, positions: torch.Tensor,
-                        batch: int, patches: int, chunk: int) -> torch.Tensor:
+    def _forward_chunks(
+        folded: "FoldedDecoder",
+        patch1,
+        patch4,
+        patch_index: torch.Tensor,
+        positions: torch.Tensor,
+        batch: int,
+        patches: int,
+        chunk: int,
+    ) -> torch.Tensor:
         """The folded decoder as torch products and kernel passes over chunks of points: heads×B×P×3."""
         width, total, heads = folded.b1.shape[0], patch_index.shape[0], len(folded.head_names)
         activation = folded.w5.dtype
         out = positions.new_empty(heads, batch, total, 3)
         for start in range(0, total, chunk):
-            index, p = patch_index[start:start + chunk], positions[start:start + chunk]
+            index, p = patch_index[start : start + chunk], positions[start : start + chunk]
             if batch > 1:  # rows are (body, point); each body has its own table rows
                 index = (index[None] + patches * torch.arange(batch, device=index.device)[:, None]).reshape(-1)
                 p = p.repeat(batch, 1)
             tables = (patch1, index) if patch1 is not None else (None, None)
-            h = softplus_rows(None, folded.b1, *tables, p, folded.w1_point,
-                              out=positions.new_empty(p.shape[0], width, dtype=activation))
+            h = softplus_rows(
+                None,
+                folded.b1,
+                *tables,
+                p,
+                folded.w1_point,
+                out=positions.new_empty(p.shape[0], width, dtype=activation),
+            )
             for w, b in folded.trunk:
                 z = h @ w
                 h = softplus_rows(z, b, out=z)
@@ -217,22 +256,44 @@ class PatchDecoder(nn.Module):
             h6 = softplus_rows(h6, folded.b6, out=h6)
             for i in range(heads):
                 # layer 7's activation and layer 8 in one pass
-                head = softplus_project(h6[:, i * width:(i + 1) * width] @ folded.w7[i], folded.b7[i],
-                                        folded.w8[i], folded.b8[i])
-                out[i, :, start:start + chunk] = head.view(batch, -1, 3)
+                head = softplus_project(
+                    h6[:, i * width : (i + 1) * width] @ folded.w7[i], folded.b7[i], folded.w8[i], folded.b8[i]
+                )
+                out[i, :, start : start + chunk] = head.view(batch, -1, 3)
         return out
 
     @staticmethod
-    def _forward_blocks(folded: "FoldedDecoder", patch1, patch4, patch_index: torch.Tensor,
-                        positions: torch.Tensor, batch: int, patches: int) -> torch.Tensor | None:
+    def _forward_blocks(
+        folded: "FoldedDecoder",
+        patch1,
+        patch4,
+        patch_index: torch.Tensor,
+        positions: torch.Tensor,
+        batch: int,
+        patches: int,
+    ) -> torch.Tensor | None:
         """Every point in one call of the C decoder (``decoder_kernel.decoder_forward``): heads×B×P×3, or
         None where it is not available."""
         width, total = folded.b1.shape[0], patch_index.shape[0]
-        rows = patch_index if batch == 1 else \
-            (patch_index[None] + patches * torch.arange(batch, device=patch_index.device)[:, None]).reshape(-1)
+        rows = (
+            patch_index
+            if batch == 1
+            else (patch_index[None] + patches * torch.arange(batch, device=patch_index.device)[:, None]).reshape(-1)
+        )
         p = positions.contiguous() if batch == 1 else positions.repeat(batch, 1)
-        weights = [folded.w1_point, folded.b1, *folded.trunk[0], *folded.trunk[1], folded.w4_point, folded.w4_trunk,
-                   folded.b4, folded.w5, folded.b5, folded.w6, folded.b6]
+        weights = [
+            folded.w1_point,
+            folded.b1,
+            *folded.trunk[0],
+            *folded.trunk[1],
+            folded.w4_point,
+            folded.w4_trunk,
+            folded.b4,
+            folded.w5,
+            folded.b5,
+            folded.w6,
+            folded.b6,
+        ]
         for i in range(len(folded.head_names)):
             weights += [folded.w7[i], folded.b7[i], folded.w8[i], folded.b8[i]]
         out = decoder_forward(weights, len(folded.head_names), width, patch1, patch4, rows.contiguous(), p)
@@ -280,8 +341,11 @@ def fold_decoder(decoder: PatchDecoder, dtype: torch.dtype = torch.float32) -> F
     w4, b4, w4_patch = fold_patch_linear(decoder.l4, decoder.n4)
     trunk = [fold_linear_norm(decoder.l2, decoder.n2), fold_linear_norm(decoder.l3, decoder.n3)]
     w5, b5 = fold_linear_norm(decoder.l5, decoder.n5)
-    heads = [(name, head) for name, head in (("residuals", decoder.residual), ("normals", decoder.normal),
-                                             ("colors", decoder.color)) if head is not None]
+    heads = [
+        (name, head)
+        for name, head in (("residuals", decoder.residual), ("normals", decoder.normal), ("colors", decoder.color))
+        if head is not None
+    ]
     layer6 = [fold_linear_norm(head.l6, head.n6) for _, head in heads]
     layer7 = [fold_linear_norm(head.l7, head.n7) for _, head in heads]
 
@@ -293,13 +357,24 @@ def fold_decoder(decoder: PatchDecoder, dtype: torch.dtype = torch.float32) -> F
 
     f32 = torch.float32
     return FoldedDecoder(
-        w1_point=t(w1_point, f32), w1_patch=t(w1_patch, f32), b1=b(b1),
+        w1_point=t(w1_point, f32),
+        w1_patch=t(w1_patch, f32),
+        b1=b(b1),
         trunk=[(t(w), b(bias)) for w, bias in trunk],
-        w4_point=t(w4[:, -2:], f32), w4_trunk=t(w4[:, :-2]), w4_patch=t(w4_patch, f32), b4=b(b4),
-        w5=t(w5), b5=b(b5), head_names=[name for name, _ in heads],
-        w6=t(torch.cat([w for w, _ in layer6])), b6=b(torch.cat([bias for _, bias in layer6])),
-        w7=[t(w) for w, _ in layer7], b7=[b(bias) for _, bias in layer7],
-        w8=[b(head.l8.weight) for _, head in heads], b8=[b(head.l8.bias) for _, head in heads])
+        w4_point=t(w4[:, -2:], f32),
+        w4_trunk=t(w4[:, :-2]),
+        w4_patch=t(w4_patch, f32),
+        b4=b(b4),
+        w5=t(w5),
+        b5=b(b5),
+        head_names=[name for name, _ in heads],
+        w6=t(torch.cat([w for w, _ in layer6])),
+        b6=b(torch.cat([bias for _, bias in layer6])),
+        w7=[t(w) for w, _ in layer7],
+        b7=[b(bias) for _, bias in layer7],
+        w8=[b(head.l8.weight) for _, head in heads],
+        b8=[b(head.l8.bias) for _, head in heads],
+    )
 
 
 def fold_linear_norm(linear: nn.Linear, norm: NormAct) -> tuple[torch.Tensor, torch.Tensor]:
@@ -320,7 +395,7 @@ def fold_patch_linear(layer: PatchLinear, norm: NormAct) -> tuple[torch.Tensor, 
 
 def patch_grid(points_per_patch: int) -> torch.Tensor:
     """The regular √M×√M grid of p inside a patch, cell centres in [0, 1]²: M×2 (M = 1 → the centre)."""
-    side = int(round(points_per_patch ** 0.5))
+    side = int(round(points_per_patch**0.5))
     ticks = (torch.arange(side, dtype=torch.float32) + 0.5) / side
     return torch.stack(torch.meshgrid(ticks, ticks, indexing="ij"), dim=-1).reshape(-1, 2)
 

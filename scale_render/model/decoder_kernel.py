@@ -62,7 +62,9 @@ def _cpu_signature() -> str:
     return platform.processor() or platform.machine()
 
 
-def _compile_command(compiler: str, openmp_dir: Path | None, target: Path, extra_flags: tuple[str, ...] = ()) -> list[str]:
+def _compile_command(
+    compiler: str, openmp_dir: Path | None, target: Path, extra_flags: tuple[str, ...] = ()
+) -> list[str]:
     command = [compiler, *_FLAGS, *extra_flags, str(SOURCE), "-o", str(target)]
     if openmp_dir is not None:
         # linking torch's own libgomp (same soname, already loaded) makes the kernel use torch's thread pool
@@ -88,15 +90,17 @@ def build_kernel(folder: Path, extra_flags: tuple[str, ...] = ()) -> ctypes.CDLL
         return None
     openmp_dir = _torch_openmp_dir()
     command = _compile_command(compiler, openmp_dir, Path("x"), extra_flags)
-    key = hashlib.sha256("\n".join([SOURCE.read_text(), " ".join(command), _cpu_signature(),
-                                    torch.__version__]).encode()).hexdigest()[:16]
+    key = hashlib.sha256(
+        "\n".join([SOURCE.read_text(), " ".join(command), _cpu_signature(), torch.__version__]).encode()
+    ).hexdigest()[:16]
     target = Path(folder) / f"decoder_kernel-{key}.so"
     if not target.exists():
         from smplpix.runs import atomic_write
 
         def compile_to(tmp: Path) -> None:
-            result = subprocess.run(_compile_command(compiler, openmp_dir, tmp, extra_flags), capture_output=True,
-                                    text=True)
+            result = subprocess.run(
+                _compile_command(compiler, openmp_dir, tmp, extra_flags), capture_output=True, text=True
+            )
             if result.returncode != 0:
                 last = result.stderr.strip().splitlines()[-1] if result.stderr.strip() else result.returncode
                 raise _BuildFailed(f"{compiler} failed: {last}")
@@ -136,9 +140,17 @@ def build_kernel(folder: Path, extra_flags: tuple[str, ...] = ()) -> ctypes.CDLL
     lib.has_blas = blas is not None
     if blas is not None:
         lib.decoder_set_blas(*blas)
-    for name in ("softplus_rows", "softplus_project", "softplus_backward", "column_moments", "norm_softplus",
-                 "norm_softplus_backward_sums", "norm_softplus_backward_input", "softplus_rows_bf16",
-                 "softplus_project_bf16"):
+    for name in (
+        "softplus_rows",
+        "softplus_project",
+        "softplus_backward",
+        "column_moments",
+        "norm_softplus",
+        "norm_softplus_backward_sums",
+        "norm_softplus_backward_input",
+        "softplus_rows_bf16",
+        "softplus_project_bf16",
+    ):
         getattr(lib, name).restype = None
     return lib
 
@@ -155,8 +167,15 @@ def _torch_blas() -> tuple[int, int] | None:
     return ctypes.cast(sgemm, ctypes.c_void_p).value, ctypes.cast(set_threads, ctypes.c_void_p).value
 
 
-def decoder_forward(weights: list[torch.Tensor], heads: int, width: int, table1: torch.Tensor | None,
-                    table4: torch.Tensor | None, table_rows: torch.Tensor, p: torch.Tensor) -> torch.Tensor | None:
+def decoder_forward(
+    weights: list[torch.Tensor],
+    heads: int,
+    width: int,
+    table1: torch.Tensor | None,
+    table4: torch.Tensor | None,
+    table_rows: torch.Tensor,
+    p: torch.Tensor,
+) -> torch.Tensor | None:
     """The whole folded float32 decoder in one call (``decoder_forward`` in decoder_kernel.c), or None
     when the kernel or torch's MKL is not there. ``weights`` in the C function's order, all
     contiguous float32; tables (B·K)×W; table_rows N long; p N×2 → heads×N×3."""
@@ -165,8 +184,20 @@ def decoder_forward(weights: list[torch.Tensor], heads: int, width: int, table1:
         return None
     pointers = (ctypes.c_void_p * len(weights))(*[w.data_ptr() for w in weights])
     out = torch.empty(heads, p.shape[0], 3)
-    if lib.decoder_forward(pointers, heads, width, _ptr(table1), _ptr(table4), table_rows.data_ptr(),
-                           p.data_ptr(), out.data_ptr(), p.shape[0]) != 0:
+    if (
+        lib.decoder_forward(
+            pointers,
+            heads,
+            width,
+            _ptr(table1),
+            _ptr(table4),
+            table_rows.data_ptr(),
+            p.data_ptr(),
+            out.data_ptr(),
+            p.shape[0],
+        )
+        != 0
+    ):
         return None
     return out
 
@@ -204,9 +235,11 @@ def _kernel_for(*tensors: torch.Tensor | None) -> ctypes.CDLL | None:
     """The kernel when the first tensor is float32 (or bfloat16, for the functions with a bf16
     variant) and every other one float32 or int64, all contiguous on the CPU."""
     present = [t for t in tensors if t is not None]
-    if present[0].dtype in (torch.float32, torch.bfloat16) and \
-            all(t.dtype in (torch.float32, torch.int64) for t in present[1:]) and \
-            all(t.device.type == "cpu" and t.is_contiguous() for t in present):
+    if (
+        present[0].dtype in (torch.float32, torch.bfloat16)
+        and all(t.dtype in (torch.float32, torch.int64) for t in present[1:])
+        and all(t.device.type == "cpu" and t.is_contiguous() for t in present)
+    ):
         return load_kernel()
     return None
 
@@ -215,9 +248,15 @@ def _ptr(t: torch.Tensor | None) -> int | None:
     return None if t is None else t.data_ptr()
 
 
-def softplus_rows(x: torch.Tensor | None, bias: torch.Tensor | None = None, table: torch.Tensor | None = None,
-                  table_rows: torch.Tensor | None = None, p: torch.Tensor | None = None,
-                  w_p: torch.Tensor | None = None, out: torch.Tensor | None = None) -> torch.Tensor:
+def softplus_rows(
+    x: torch.Tensor | None,
+    bias: torch.Tensor | None = None,
+    table: torch.Tensor | None = None,
+    table_rows: torch.Tensor | None = None,
+    p: torch.Tensor | None = None,
+    w_p: torch.Tensor | None = None,
+    out: torch.Tensor | None = None,
+) -> torch.Tensor:
     """One decoder layer's activation, no autograd: softplus(x + table[table_rows] + p @ w_p + bias).
 
     Args:
@@ -250,8 +289,9 @@ def softplus_rows(x: torch.Tensor | None, bias: torch.Tensor | None = None, tabl
     return out
 
 
-def softplus_project(x: torch.Tensor, bias: torch.Tensor | None, weight: torch.Tensor,
-                     weight_bias: torch.Tensor | None) -> torch.Tensor:
+def softplus_project(
+    x: torch.Tensor, bias: torch.Tensor | None, weight: torch.Tensor, weight_bias: torch.Tensor | None
+) -> torch.Tensor:
     """softplus(x + bias) followed by a small Linear, no autograd: x N×C (float32 or bfloat16),
     bias C, weight O×C (a Linear's weight), weight_bias O → N×O float32. The N×C activations are
     never stored."""
@@ -260,8 +300,16 @@ def softplus_project(x: torch.Tensor, bias: torch.Tensor | None, weight: torch.T
         return F.linear(F.softplus(x.float() + bias if bias is not None else x.float()), weight.float(), weight_bias)
     out = torch.empty(x.shape[0], weight.shape[0])
     run = lib.softplus_project_bf16 if x.dtype == torch.bfloat16 else lib.softplus_project
-    run(x.data_ptr(), _ptr(bias), weight.data_ptr(), _ptr(weight_bias), out.data_ptr(), x.shape[0], x.shape[1],
-        weight.shape[0])
+    run(
+        x.data_ptr(),
+        _ptr(bias),
+        weight.data_ptr(),
+        _ptr(weight_bias),
+        out.data_ptr(),
+        x.shape[0],
+        x.shape[1],
+        weight.shape[0],
+    )
     return out
 
 
@@ -321,14 +369,33 @@ class _NormSoftplus(torch.autograd.Function):
         rows, cols = x.shape
         grad_y = grad_y.contiguous()
         sums = torch.empty(2, cols, dtype=torch.float64)
-        lib.norm_softplus_backward_sums(grad_y.data_ptr(), y.data_ptr(), x.data_ptr(), mean.data_ptr(),
-                                        invstd.data_ptr(), rows, cols, sums[0].data_ptr(), sums[1].data_ptr())
+        lib.norm_softplus_backward_sums(
+            grad_y.data_ptr(),
+            y.data_ptr(),
+            x.data_ptr(),
+            mean.data_ptr(),
+            invstd.data_ptr(),
+            rows,
+            cols,
+            sums[0].data_ptr(),
+            sums[1].data_ptr(),
+        )
         means = (sums / rows).float().contiguous()
         gamma32 = gamma.detach().float().contiguous()
         grad_x = torch.empty_like(x)
-        lib.norm_softplus_backward_input(grad_y.data_ptr(), y.data_ptr(), x.data_ptr(), mean.data_ptr(),
-                                         invstd.data_ptr(), gamma32.data_ptr(), means[0].data_ptr(),
-                                         means[1].data_ptr(), grad_x.data_ptr(), rows, cols)
+        lib.norm_softplus_backward_input(
+            grad_y.data_ptr(),
+            y.data_ptr(),
+            x.data_ptr(),
+            mean.data_ptr(),
+            invstd.data_ptr(),
+            gamma32.data_ptr(),
+            means[0].data_ptr(),
+            means[1].data_ptr(),
+            grad_x.data_ptr(),
+            rows,
+            cols,
+        )
         grad_gamma, grad_beta = sums[1].to(gamma.dtype), sums[0].to(gamma.dtype)
         # the Linear's bias only moves the running mean: its gradient is exactly zero
         grad_linear_bias = torch.zeros_like(grad_beta) if ctx.has_linear_bias else None
@@ -337,9 +404,19 @@ class _NormSoftplus(torch.autograd.Function):
 
 def fused_norm_softplus_ready(norm: torch.nn.BatchNorm1d, x: torch.Tensor) -> bool:
     """Whether :func:`norm_softplus` can serve this BatchNorm on x (N×C, training, float32 CPU, kernel built)."""
-    return (norm.training and norm.track_running_stats and norm.momentum is not None and norm.affine
-            and type(norm) is torch.nn.BatchNorm1d and x.dim() == 2 and x.shape[0] > 1 and x.shape[1] <= 4096
-            and x.dtype == torch.float32 and x.device.type == "cpu" and load_kernel() is not None)
+    return (
+        norm.training
+        and norm.track_running_stats
+        and norm.momentum is not None
+        and norm.affine
+        and type(norm) is torch.nn.BatchNorm1d
+        and x.dim() == 2
+        and x.shape[0] > 1
+        and x.shape[1] <= 4096
+        and x.dtype == torch.float32
+        and x.device.type == "cpu"
+        and load_kernel() is not None
+    )
 
 
 def norm_softplus(x: torch.Tensor, norm: torch.nn.BatchNorm1d, linear_bias: torch.Tensor | None) -> torch.Tensor:
@@ -349,5 +426,13 @@ def norm_softplus(x: torch.Tensor, norm: torch.nn.BatchNorm1d, linear_bias: torc
     statistics as the three separate modules, in four passes over x instead of eight.
     """
     norm.num_batches_tracked.add_(1)
-    return _NormSoftplus.apply(x.contiguous(), norm.weight, norm.bias, linear_bias, norm.running_mean,
-                               norm.running_var, norm.momentum, norm.eps)
+    return _NormSoftplus.apply(
+        x.contiguous(),
+        norm.weight,
+        norm.bias,
+        linear_bias,
+        norm.running_mean,
+        norm.running_var,
+        norm.momentum,
+        norm.eps,
+    )

@@ -1,4 +1,5 @@
-"""SCALE's losses (the paper's training objective): Chamfer, normal, colour, residual; nearest neighbours without gradient.
+"""SCALE's losses (the paper's training objective): Chamfer, normal, colour, residual; nearest
+neighbours without gradient.
 
 Nearest neighbours come from a KD-tree on CPU (scipy's cKDTree) or chunked ``torch.cdist`` on
 GPU; only indices are searched, the points are then gathered in torch so gradients flow through
@@ -29,7 +30,7 @@ def nearest_indices(queries: torch.Tensor, targets: torch.Tensor, chunk: int = 4
             return torch.from_numpy(np.asarray(index, dtype=np.int64))
         out = []
         for start in range(0, queries.shape[0], chunk):
-            out.append(torch.cdist(queries[start:start + chunk].float(), targets.float()).argmin(dim=1))
+            out.append(torch.cdist(queries[start : start + chunk].float(), targets.float()).argmin(dim=1))
         return torch.cat(out)
 
 
@@ -43,8 +44,14 @@ class LossWeights:
     color: float = 0.0
 
 
-def frame_errors(pred_points: torch.Tensor, pred_normals: torch.Tensor | None, pred_colors: torch.Tensor | None,
-                 gt_points: torch.Tensor, gt_normals: torch.Tensor, gt_colors: torch.Tensor) -> dict[str, torch.Tensor]:
+def frame_errors(
+    pred_points: torch.Tensor,
+    pred_normals: torch.Tensor | None,
+    pred_colors: torch.Tensor | None,
+    gt_points: torch.Tensor,
+    gt_normals: torch.Tensor,
+    gt_colors: torch.Tensor,
+) -> dict[str, torch.Tensor]:
     """Chamfer, normal and colour errors of one frame (shared by the losses and the evaluation).
 
     Args:
@@ -53,10 +60,12 @@ def frame_errors(pred_points: torch.Tensor, pred_normals: torch.Tensor | None, p
         ``chamfer`` (m², both directions summed), and when predicted ``normal`` (L1 of unit
         normals to the nearest ground truth's) and ``color`` (L1 over RGB, summed over channels).
     """
-    to_gt = nearest_indices(pred_points, gt_points)      # P
-    to_pred = nearest_indices(gt_points, pred_points)    # N
-    errors = {"chamfer": (pred_points - gt_points[to_gt]).pow(2).sum(-1).mean()
-              + (gt_points - pred_points[to_pred]).pow(2).sum(-1).mean()}
+    to_gt = nearest_indices(pred_points, gt_points)  # P
+    to_pred = nearest_indices(gt_points, pred_points)  # N
+    errors = {
+        "chamfer": (pred_points - gt_points[to_gt]).pow(2).sum(-1).mean()
+        + (gt_points - pred_points[to_pred]).pow(2).sum(-1).mean()
+    }
     if pred_normals is not None:
         errors["normal"] = (pred_normals - gt_normals[to_gt]).abs().sum(-1).mean()
     if pred_colors is not None:
@@ -64,9 +73,16 @@ def frame_errors(pred_points: torch.Tensor, pred_normals: torch.Tensor | None, p
     return errors
 
 
-def scale_losses(pred_points: torch.Tensor, pred_normals: torch.Tensor | None, pred_colors: torch.Tensor | None,
-                 residuals: torch.Tensor, gt_points: torch.Tensor, gt_normals: torch.Tensor,
-                 gt_colors: torch.Tensor, weights: LossWeights) -> dict[str, torch.Tensor]:
+def scale_losses(
+    pred_points: torch.Tensor,
+    pred_normals: torch.Tensor | None,
+    pred_colors: torch.Tensor | None,
+    residuals: torch.Tensor,
+    gt_points: torch.Tensor,
+    gt_normals: torch.Tensor,
+    gt_colors: torch.Tensor,
+    weights: LossWeights,
+) -> dict[str, torch.Tensor]:
     """The loss terms of a batch, each a mean over the batch.
 
     Args:
@@ -76,13 +92,27 @@ def scale_losses(pred_points: torch.Tensor, pred_normals: torch.Tensor | None, p
         dict ``chamfer`` (m², both directions summed), ``normal`` (L1), ``color`` (L1),
         ``residual`` (mean squared norm), ``total`` (weighted sum).
     """
-    frames = [frame_errors(pred_points[b], None if pred_normals is None else pred_normals[b],
-                           None if pred_colors is None else pred_colors[b], gt_points[b], gt_normals[b], gt_colors[b])
-              for b in range(pred_points.shape[0])]
+    frames = [
+        frame_errors(
+            pred_points[b],
+            None if pred_normals is None else pred_normals[b],
+            None if pred_colors is None else pred_colors[b],
+            gt_points[b],
+            gt_normals[b],
+            gt_colors[b],
+        )
+        for b in range(pred_points.shape[0])
+    ]
     zero = pred_points.new_zeros(())
-    terms = {key: torch.stack([f[key] for f in frames]).mean() if key in frames[0] else zero
-             for key in ("chamfer", "normal", "color")}
+    terms = {
+        key: torch.stack([f[key] for f in frames]).mean() if key in frames[0] else zero
+        for key in ("chamfer", "normal", "color")
+    }
     terms["residual"] = residuals.pow(2).sum(-1).mean()
-    terms["total"] = (weights.chamfer * terms["chamfer"] + weights.residual * terms["residual"]
-                      + weights.normal * terms["normal"] + weights.color * terms["color"])
+    terms["total"] = (
+        weights.chamfer * terms["chamfer"]
+        + weights.residual * terms["residual"]
+        + weights.normal * terms["normal"]
+        + weights.color * terms["color"]
+    )
     return terms

@@ -18,7 +18,13 @@ from scale_render.model.config import ScaleModelConfig
 from scale_render.model.decoder import PatchDecoder, grid_pairs, patch_grid
 from scale_render.model.unet import GlobalPoseEncoder, PointNetEncoder, PosmapUNet
 from scale_render.uv.posmap import (
-    UVLayout, body_points, gather_pixels, local_frames, normalise_by_root, normalise_frames, posmap_image,
+    UVLayout,
+    body_points,
+    gather_pixels,
+    local_frames,
+    normalise_by_root,
+    normalise_frames,
+    posmap_image,
 )
 
 
@@ -35,8 +41,14 @@ class BodyInputs:
     frames: torch.Tensor
 
 
-def body_inputs(vertices: torch.Tensor, faces: torch.Tensor, layout: UVLayout, root_rotation: torch.Tensor,
-                root_position: torch.Tensor, frame_mode: str = "paper") -> BodyInputs:
+def body_inputs(
+    vertices: torch.Tensor,
+    faces: torch.Tensor,
+    layout: UVLayout,
+    root_rotation: torch.Tensor,
+    root_position: torch.Tensor,
+    frame_mode: str = "paper",
+) -> BodyInputs:
     """Posmap, body points and local frames of posed bodies, root-normalised.
 
     Args:
@@ -64,6 +76,7 @@ class ScaleOutput:
 
     def flat(self) -> "ScaleOutput":
         """The same with the patch and point axes merged: B×(K·M)×3."""
+
         def f(x):
             return None if x is None else x.reshape(x.shape[0], -1, 3)
 
@@ -71,6 +84,7 @@ class ScaleOutput:
 
     def float(self) -> "ScaleOutput":
         """The same fields in float32 (after a bfloat16 forward)."""
+
         def f(x):
             return None if x is None else x.float()
 

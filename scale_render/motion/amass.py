@@ -82,8 +82,11 @@ def get_array(data: Mapping[str, Any], key: str, path: str) -> np.ndarray:
     except (ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:
         raise InputError(path, f"key {key!r}: unreadable array header ({exc})") from None
     if size is not None and size > MAX_ARRAY_BYTES:
-        raise InputError(path, f"key {key!r}: declares {size / 2**30:.1f} GiB, more than any motion needs "
-                               f"({MAX_ARRAY_BYTES >> 30} GiB at most)")
+        raise InputError(
+            path,
+            f"key {key!r}: declares {size / 2**30:.1f} GiB, more than any motion needs "
+            f"({MAX_ARRAY_BYTES >> 30} GiB at most)",
+        )
     try:
         value = data[key]
     except KeyError:
@@ -135,8 +138,11 @@ def canonical_poses(poses: np.ndarray, path: str, key: str = "poses") -> tuple[n
         poses = poses.reshape(poses.shape[0], -1)
     model = _POSE_WIDTHS.get(poses.shape[1]) if poses.ndim == 2 else None
     if model is None:
-        raise InputError(path, f"key {key!r}: expected F×72 (SMPL), F×156 (SMPL-H) or F×165 (SMPL-X) "
-                               f"axis-angle values, got {_shape(poses)}")
+        raise InputError(
+            path,
+            f"key {key!r}: expected F×72 (SMPL), F×156 (SMPL-H) or F×165 (SMPL-X) "
+            f"axis-angle values, got {_shape(poses)}",
+        )
     poses = _numeric(poses, key, path).reshape(poses.shape[0], -1, 3)
     if model != "SMPL":
         hands = np.zeros((poses.shape[0], NUM_JOINTS - _BODY_JOINTS, 3))
@@ -161,21 +167,25 @@ def split_pose_to_canonical(global_orient: np.ndarray, body_pose: np.ndarray, pa
     go, bp = _numeric(go, "global_orient", path), _numeric(bp, "body_pose", path)
     poses = np.zeros((go.shape[0], NUM_JOINTS, 3))
     poses[:, 0] = go
-    poses[:, 1:1 + bp.shape[1] // 3] = bp.reshape(bp.shape[0], -1, 3)
+    poses[:, 1 : 1 + bp.shape[1] // 3] = bp.reshape(bp.shape[0], -1, 3)
     return poses, "SMPL" if bp.shape[1] == 69 else "SMPL-X"
 
 
 def _translation(data: Mapping[str, Any], keys: tuple[str, ...], num_frames: int, path: str) -> np.ndarray:
     key = next((k for k in keys if k in data), None)
     if key is None:
-        raise InputError(path, f"missing root translation: expected key {' or '.join(map(repr, keys))} "
-                               f"(keys found: {', '.join(sorted(data)) or 'none'})")
+        raise InputError(
+            path,
+            f"missing root translation: expected key {' or '.join(map(repr, keys))} "
+            f"(keys found: {', '.join(sorted(data)) or 'none'})",
+        )
     trans = get_array(data, key, path)
     if trans.ndim == 1 and trans.shape == (3,):
         trans = trans[None]
     if trans.shape != (num_frames, 3):
-        raise InputError(path, f"key {key!r}: expected {num_frames}×3 (one position per pose frame), "
-                               f"got {_shape(trans)}")
+        raise InputError(
+            path, f"key {key!r}: expected {num_frames}×3 (one position per pose frame), got {_shape(trans)}"
+        )
     return _numeric(trans, key, path)
 
 
@@ -199,13 +209,17 @@ def motion_from_amass(data: Mapping[str, Any], path: str) -> Motion:
 def motion_from_smpl_params(data: Mapping[str, Any], path: str, kind: str = "smpl") -> Motion:
     """Canonical Motion from SMPL parameters (``poses`` or ``global_orient`` + ``body_pose``, ``transl``)."""
     if "global_orient" in data or "body_pose" in data:
-        poses, model = split_pose_to_canonical(get_array(data, "global_orient", path),
-                                               get_array(data, "body_pose", path), path)
+        poses, model = split_pose_to_canonical(
+            get_array(data, "global_orient", path), get_array(data, "body_pose", path), path
+        )
     elif "poses" in data:
         poses, model = canonical_poses(get_array(data, "poses", path), path)
     else:
-        raise InputError(path, "no pose: expected key 'poses' (F×72) or 'global_orient' + 'body_pose' "
-                               f"(keys found: {', '.join(sorted(map(str, data))) or 'none'})")
+        raise InputError(
+            path,
+            "no pose: expected key 'poses' (F×72) or 'global_orient' + 'body_pose' "
+            f"(keys found: {', '.join(sorted(map(str, data))) or 'none'})",
+        )
     trans = _translation(data, ("transl", "trans"), poses.shape[0], path) + SMPL_REST_PELVIS
     fps = _fps(data, FPS_KEYS, path)
     notes = [] if model == "SMPL" else [model]
@@ -219,8 +233,9 @@ def motion_from_project(data: Mapping[str, Any], path: str) -> Motion:
     """Canonical Motion from the project's own arrays (``poses`` F×24×3, ``trans``, ``fps``, ``format_version``)."""
     version = _scalar(data, "format_version", path)
     if version != PROJECT_FORMAT_VERSION:
-        raise InputError(path, f"format_version {version:g} is not supported (this version reads "
-                               f"{PROJECT_FORMAT_VERSION})")
+        raise InputError(
+            path, f"format_version {version:g} is not supported (this version reads {PROJECT_FORMAT_VERSION})"
+        )
     poses = get_array(data, "poses", path)
     if poses.ndim != 3 or poses.shape[1:] != (NUM_JOINTS, 3):
         raise InputError(path, f"key 'poses': expected F×{NUM_JOINTS}×3, got {_shape(poses)}")
@@ -255,10 +270,13 @@ def load_npz_motion(path: str | Path) -> Motion:
             return motion_from_amass(data, path)
         if is_smpl_params_layout(keys):
             return motion_from_smpl_params(data, path)
-        raise InputError(path, "unknown .npz layout: expected AMASS (poses, trans, mocap_framerate), "
-                               "SMPL parameters (poses or global_orient + body_pose, transl) or the project "
-                               "format (poses, trans, fps, format_version); keys found: "
-                               f"{', '.join(sorted(keys)) or 'none'}")
+        raise InputError(
+            path,
+            "unknown .npz layout: expected AMASS (poses, trans, mocap_framerate), "
+            "SMPL parameters (poses or global_orient + body_pose, transl) or the project "
+            "format (poses, trans, fps, format_version); keys found: "
+            f"{', '.join(sorted(keys)) or 'none'}",
+        )
 
 
 def load_pkl_motion(path: str | Path) -> Motion:
@@ -271,8 +289,11 @@ def load_pkl_motion(path: str | Path) -> Motion:
         raise InputError(path, f"expected a dict of SMPL parameters, got a pickled {type(data).__name__}")
     data = {str(k): v for k, v in data.items()}
     if not is_smpl_params_layout(set(data)):
-        raise InputError(path, "expected SMPL parameters: key 'poses' (F×72) or 'global_orient' + "
-                               f"'body_pose', with 'transl'; keys found: {', '.join(sorted(data)) or 'none'}")
+        raise InputError(
+            path,
+            "expected SMPL parameters: key 'poses' (F×72) or 'global_orient' + "
+            f"'body_pose', with 'transl'; keys found: {', '.join(sorted(data)) or 'none'}",
+        )
     return motion_from_smpl_params(data, path)
 
 
@@ -291,7 +312,12 @@ def save_motion(path: str | Path, motion: Motion) -> None:
 
     def write(tmp: Path) -> None:
         with open(tmp, "wb") as f:
-            np.savez(f, poses=motion.poses.astype(np.float32), trans=motion.trans.astype(np.float32),
-                     fps=np.float64(motion.fps), format_version=np.int64(PROJECT_FORMAT_VERSION))
+            np.savez(
+                f,
+                poses=motion.poses.astype(np.float32),
+                trans=motion.trans.astype(np.float32),
+                fps=np.float64(motion.fps),
+                format_version=np.int64(PROJECT_FORMAT_VERSION),
+            )
 
     atomic_write(path, write)

@@ -53,46 +53,104 @@ from scale_render.motion.skeleton import JOINT_INDEX, NUM_JOINTS, SMPL_JOINTS, S
 
 BVH_JOINT_MAP: dict[str, str] = {
     # pelvis
-    "hips": "pelvis", "hip": "pelvis", "pelvis": "pelvis",
+    "hips": "pelvis",
+    "hip": "pelvis",
+    "pelvis": "pelvis",
     # legs: CMU Motionbuilder release and Mixamo
-    "leftupleg": "left_hip", "leftleg": "left_knee", "leftfoot": "left_ankle", "lefttoebase": "left_foot",
-    "rightupleg": "right_hip", "rightleg": "right_knee", "rightfoot": "right_ankle", "righttoebase": "right_foot",
+    "leftupleg": "left_hip",
+    "leftleg": "left_knee",
+    "leftfoot": "left_ankle",
+    "lefttoebase": "left_foot",
+    "rightupleg": "right_hip",
+    "rightleg": "right_knee",
+    "rightfoot": "right_ankle",
+    "righttoebase": "right_foot",
     # legs: CMU 3dsMax release
-    "lefthip": "left_hip", "leftknee": "left_knee", "leftankle": "left_ankle", "lefttoe": "left_foot",
-    "righthip": "right_hip", "rightknee": "right_knee", "rightankle": "right_ankle", "righttoe": "right_foot",
+    "lefthip": "left_hip",
+    "leftknee": "left_knee",
+    "leftankle": "left_ankle",
+    "lefttoe": "left_foot",
+    "righthip": "right_hip",
+    "rightknee": "right_knee",
+    "rightankle": "right_ankle",
+    "righttoe": "right_foot",
     # spine and head: CMU 3dsMax release (the Motionbuilder and Mixamo spines are conventions below)
-    "lowerback": "spine1", "chest": "spine2", "chest2": "spine3", "lowerneck": "neck",
-    "neck": "neck", "head": "head",
+    "lowerback": "spine1",
+    "chest": "spine2",
+    "chest2": "spine3",
+    "lowerneck": "neck",
+    "neck": "neck",
+    "head": "head",
     # arms: names with one meaning everywhere (LeftShoulder is settled per file)
-    "leftcollar": "left_collar", "leftarm": "left_shoulder", "leftforearm": "left_elbow",
-    "leftelbow": "left_elbow", "lefthand": "left_wrist", "leftwrist": "left_wrist",
-    "rightcollar": "right_collar", "rightarm": "right_shoulder", "rightforearm": "right_elbow",
-    "rightelbow": "right_elbow", "righthand": "right_wrist", "rightwrist": "right_wrist",
+    "leftcollar": "left_collar",
+    "leftarm": "left_shoulder",
+    "leftforearm": "left_elbow",
+    "leftelbow": "left_elbow",
+    "lefthand": "left_wrist",
+    "leftwrist": "left_wrist",
+    "rightcollar": "right_collar",
+    "rightarm": "right_shoulder",
+    "rightforearm": "right_elbow",
+    "rightelbow": "right_elbow",
+    "righthand": "right_wrist",
+    "rightwrist": "right_wrist",
     # hand segments below the wrist: CMU Motionbuilder (LeftFingerBase) and 3dsMax (lhand)
-    "leftfingerbase": "left_hand", "lhand": "left_hand",
-    "rightfingerbase": "right_hand", "rhand": "right_hand",
+    "leftfingerbase": "left_hand",
+    "lhand": "left_hand",
+    "rightfingerbase": "right_hand",
+    "rhand": "right_hand",
     # Unreal mannequin
-    "thigh_l": "left_hip", "calf_l": "left_knee", "foot_l": "left_ankle", "ball_l": "left_foot",
-    "thigh_r": "right_hip", "calf_r": "right_knee", "foot_r": "right_ankle", "ball_r": "right_foot",
-    "spine_01": "spine1", "spine_02": "spine2", "spine_03": "spine3", "neck_01": "neck",
-    "clavicle_l": "left_collar", "upperarm_l": "left_shoulder", "lowerarm_l": "left_elbow", "hand_l": "left_wrist",
-    "clavicle_r": "right_collar", "upperarm_r": "right_shoulder", "lowerarm_r": "right_elbow", "hand_r": "right_wrist",
+    "thigh_l": "left_hip",
+    "calf_l": "left_knee",
+    "foot_l": "left_ankle",
+    "ball_l": "left_foot",
+    "thigh_r": "right_hip",
+    "calf_r": "right_knee",
+    "foot_r": "right_ankle",
+    "ball_r": "right_foot",
+    "spine_01": "spine1",
+    "spine_02": "spine2",
+    "spine_03": "spine3",
+    "neck_01": "neck",
+    "clavicle_l": "left_collar",
+    "upperarm_l": "left_shoulder",
+    "lowerarm_l": "left_elbow",
+    "hand_l": "left_wrist",
+    "clavicle_r": "right_collar",
+    "upperarm_r": "right_shoulder",
+    "lowerarm_r": "right_elbow",
+    "hand_r": "right_wrist",
 }
 """Lower-case source joint name (namespace stripped) → SMPL joint name."""
 
 BVH_NAMING_CONVENTIONS: list[tuple[str, tuple[str, ...], dict[str, str]]] = [
     # (group, trigger names, overrides): per group, the first entry with a trigger joint in the
     # file applies its overrides on top of BVH_JOINT_MAP.
-    ("arms", ("leftarm", "rightarm"),  # CMU Motionbuilder release, Mixamo
-     {"leftshoulder": "left_collar", "rightshoulder": "right_collar"}),
-    ("arms", ("leftcollar", "rightcollar", "leftelbow", "rightelbow"),  # CMU 3dsMax release
-     {"leftshoulder": "left_shoulder", "rightshoulder": "right_shoulder"}),
-    ("spine", ("lowerback",),  # CMU: LowerBack, Spine, Spine1
-     {"spine": "spine2", "spine1": "spine3"}),
-    ("spine", ("spine2",),  # Mixamo: Spine, Spine1, Spine2
-     {"spine": "spine1", "spine1": "spine2", "spine2": "spine3"}),
-    ("spine", ("spine",),  # a lone Spine (+ Chest): the lowest spine joint
-     {"spine": "spine1"}),
+    (
+        "arms",
+        ("leftarm", "rightarm"),  # CMU Motionbuilder release, Mixamo
+        {"leftshoulder": "left_collar", "rightshoulder": "right_collar"},
+    ),
+    (
+        "arms",
+        ("leftcollar", "rightcollar", "leftelbow", "rightelbow"),  # CMU 3dsMax release
+        {"leftshoulder": "left_shoulder", "rightshoulder": "right_shoulder"},
+    ),
+    (
+        "spine",
+        ("lowerback",),  # CMU: LowerBack, Spine, Spine1
+        {"spine": "spine2", "spine1": "spine3"},
+    ),
+    (
+        "spine",
+        ("spine2",),  # Mixamo: Spine, Spine1, Spine2
+        {"spine": "spine1", "spine1": "spine2", "spine2": "spine3"},
+    ),
+    (
+        "spine",
+        ("spine",),  # a lone Spine (+ Chest): the lowest spine joint
+        {"spine": "spine1"},
+    ),
 ]
 """Names whose SMPL joint depends on which other joints the file has."""
 
@@ -191,10 +249,11 @@ def _parse_hierarchy(path: str, lines: list[str]) -> tuple[list[BvhJoint], int]:
     if first is None:
         raise InputError(path, "file is empty, expected a BVH file (HIERARCHY ... MOTION ...)")
     if lines[first].split()[0] != "HIERARCHY":
-        raise InputError(path, f"line {first + 1}: expected 'HIERARCHY' at the start of a BVH file, "
-                               f"got {lines[first].strip()[:40]!r}")
-    motion_line = next((i for i in range(first + 1, len(lines))
-                        if lines[i].split()[:1] == ["MOTION"]), None)
+        raise InputError(
+            path,
+            f"line {first + 1}: expected 'HIERARCHY' at the start of a BVH file, got {lines[first].strip()[:40]!r}",
+        )
+    motion_line = next((i for i in range(first + 1, len(lines)) if lines[i].split()[:1] == ["MOTION"]), None)
     if motion_line is None:
         raise InputError(path, "no MOTION section (the file may be truncated)")
     toks = _tokens(lines, first + 1, motion_line)
@@ -208,8 +267,7 @@ def _parse_hierarchy(path: str, lines: list[str]) -> tuple[list[BvhJoint], int]:
         nonlocal pos
         if pos >= len(toks):
             where = f"line {toks[-1][1]}" if toks else f"line {motion_line + 1}"
-            raise InputError(path, f"{where}: HIERARCHY ends early" +
-                             (f", expected {expected!r}" if expected else ""))
+            raise InputError(path, f"{where}: HIERARCHY ends early" + (f", expected {expected!r}" if expected else ""))
         tok = toks[pos]
         pos += 1
         if expected is not None and tok[0] != expected:
@@ -221,8 +279,11 @@ def _parse_hierarchy(path: str, lines: list[str]) -> tuple[list[BvhJoint], int]:
         word, line = tok
         if word in ("ROOT", "JOINT"):
             if (word == "ROOT") != (not joints):
-                raise InputError(path, f"line {line}: " + (
-                    "JOINT before the ROOT" if word == "JOINT" else "a second ROOT: only one is supported"))
+                raise InputError(
+                    path,
+                    f"line {line}: "
+                    + ("JOINT before the ROOT" if word == "JOINT" else "a second ROOT: only one is supported"),
+                )
             # Names may contain spaces ("Bip01 L Thigh"): the rest of the line, up to a '{'.
             name_toks = []
             while pos < len(toks) and toks[pos][1] == line and toks[pos][0] != "{":
@@ -248,13 +309,17 @@ def _parse_hierarchy(path: str, lines: list[str]) -> tuple[list[BvhJoint], int]:
                 raise InputError(path, f"line {line}: unexpected CHANNELS")
             count_tok = take()
             if not _is_small_uint(count_tok[0]) or int(count_tok[0]) > 6:
-                raise InputError(path, f"line {count_tok[1]}: CHANNELS: expected a count from 0 to 6, "
-                                       f"got {count_tok[0][:40]!r}")
+                raise InputError(
+                    path, f"line {count_tok[1]}: CHANNELS: expected a count from 0 to 6, got {count_tok[0][:40]!r}"
+                )
             names = [take() for _ in range(int(count_tok[0]))]
             for name, name_line in names:
                 if name.lower() not in _CHANNEL_NAMES:
-                    raise InputError(path, f"line {name_line}: unknown channel {name[:40]!r}, expected "
-                                           "Xposition/Yposition/Zposition/Xrotation/Yrotation/Zrotation")
+                    raise InputError(
+                        path,
+                        f"line {name_line}: unknown channel {name[:40]!r}, expected "
+                        "Xposition/Yposition/Zposition/Xrotation/Yrotation/Zrotation",
+                    )
             joint.channels = tuple(_CHANNEL_NAMES[n.lower()] for n, _ in names)
             joint.first_channel = num_channels
             num_channels += len(joint.channels)
@@ -273,23 +338,24 @@ def _parse_hierarchy(path: str, lines: list[str]) -> tuple[list[BvhJoint], int]:
     return joints, motion_line
 
 
-def _open_joint(path: str, joints: list[BvhJoint], stack: list[int], name: str, line: int,
-                is_end_site: bool) -> None:
+def _open_joint(path: str, joints: list[BvhJoint], stack: list[int], name: str, line: int, is_end_site: bool) -> None:
     if len(joints) >= MAX_JOINTS:
         raise InputError(path, f"line {line}: more than {MAX_JOINTS} joints")
     joints.append(BvhJoint(name, stack[-1] if stack else -1, np.zeros(3), (), 0, is_end_site, line))
     stack.append(len(joints) - 1)
 
 
-def _parse_motion(path: str, lines: list[str], motion_line: int, num_channels: int
-                  ) -> tuple[float, float, np.ndarray]:
+def _parse_motion(path: str, lines: list[str], motion_line: int, num_channels: int) -> tuple[float, float, np.ndarray]:
     """(frame time, fps, F×C values) from the MOTION section starting at ``lines[motion_line]``."""
     if lines[motion_line].split() != ["MOTION"]:
         raise InputError(path, f"line {motion_line + 1}: expected 'MOTION' alone on its line")
     rest = [i for i in range(motion_line + 1, len(lines)) if lines[i].strip()]
     if len(rest) < 2:
-        raise InputError(path, f"line {motion_line + 1}: MOTION must be followed by 'Frames:' and "
-                               "'Frame Time:' lines (the file may be truncated)")
+        raise InputError(
+            path,
+            f"line {motion_line + 1}: MOTION must be followed by 'Frames:' and "
+            "'Frame Time:' lines (the file may be truncated)",
+        )
     frames_i, time_i, rows = rest[0], rest[1], rest[2:]
     declared = _header_value(path, lines, frames_i, "Frames:")
     if not _is_small_uint(declared):
@@ -298,17 +364,21 @@ def _parse_motion(path: str, lines: list[str], motion_line: int, num_channels: i
     frame_time_text = _header_value(path, lines, time_i, "Frame Time:")
     frame_time = _parse_number(path, (frame_time_text, time_i + 1), "Frame Time")
     if not 1e-5 <= frame_time <= 10.0:
-        raise InputError(path, f"line {time_i + 1}: Frame Time: expected seconds per frame between "
-                               f"1e-5 and 10, got {frame_time_text}")
+        raise InputError(
+            path,
+            f"line {time_i + 1}: Frame Time: expected seconds per frame between 1e-5 and 10, got {frame_time_text}",
+        )
     # Row widths first: a file cut inside a row is best reported at that row.
     values = _parse_rows(path, lines, rows, num_channels)
     # The declared count is checked against the rows actually present, never used to allocate.
     if len(rows) != num_declared:
         if len(rows) < num_declared:
-            raise InputError(path, f"line {frames_i + 1}: 'Frames: {num_declared}' but only {len(rows)} "
-                                   "frame rows follow (the file may be truncated)")
-        raise InputError(path, f"line {rows[num_declared] + 1}: more frame rows than "
-                               f"'Frames: {num_declared}' declares")
+            raise InputError(
+                path,
+                f"line {frames_i + 1}: 'Frames: {num_declared}' but only {len(rows)} "
+                "frame rows follow (the file may be truncated)",
+            )
+        raise InputError(path, f"line {rows[num_declared] + 1}: more frame rows than 'Frames: {num_declared}' declares")
     if num_declared == 0:
         raise InputError(path, f"line {frames_i + 1}: the motion has no frames")
     return frame_time, frame_time_to_fps(frame_time_text), values
@@ -334,20 +404,24 @@ def _parse_rows(path: str, lines: list[str], rows: list[int], num_channels: int)
     for i, toks in zip(rows, split_rows):
         if len(toks) != num_channels:
             hint = " (the file may be truncated)" if i == rows[-1] and len(toks) < num_channels else ""
-            raise InputError(path, f"line {i + 1}: expected {num_channels} values (the channels declared "
-                                   f"in HIERARCHY), got {len(toks)}{hint}")
+            raise InputError(
+                path,
+                f"line {i + 1}: expected {num_channels} values (the channels declared "
+                f"in HIERARCHY), got {len(toks)}{hint}",
+            )
     flat = [tok for toks in split_rows for tok in toks]
     try:
         values = np.array(flat, dtype=np.float64).reshape(len(rows), num_channels)
     except ValueError:
         # Slow path, only to find and name the bad token's line.
-        values = np.array([[_parse_number(path, (tok, i + 1), "frame values") for tok in toks]
-                           for i, toks in zip(rows, split_rows)], dtype=np.float64).reshape(len(rows), num_channels)
+        values = np.array(
+            [[_parse_number(path, (tok, i + 1), "frame values") for tok in toks] for i, toks in zip(rows, split_rows)],
+            dtype=np.float64,
+        ).reshape(len(rows), num_channels)
     bad = ~(np.isfinite(values) & (np.abs(values) <= MAX_ABS_VALUE))
     if bad.any():
         r, c = np.argwhere(bad)[0]
-        raise InputError(path, f"line {rows[r] + 1}: value {c + 1} ({split_rows[r][c][:40]!r}) is not a "
-                               "usable number")
+        raise InputError(path, f"line {rows[r] + 1}: value {c + 1} ({split_rows[r][c][:40]!r}) is not a usable number")
     return values
 
 
@@ -362,7 +436,7 @@ def frame_time_to_fps(frame_time_text: str) -> float:
     try:
         value = Decimal(frame_time_text.strip())
         exponent = value.as_tuple().exponent
-        half_ulp = 0.5 * 10.0 ** exponent if isinstance(exponent, int) else 0.0
+        half_ulp = 0.5 * 10.0**exponent if isinstance(exponent, int) else 0.0
     except (InvalidOperation, OverflowError):
         half_ulp = 0.0
     nearest = round(fps)
@@ -375,6 +449,7 @@ def frame_time_to_fps(frame_time_text: str) -> float:
 
 # ---------------------------------------------------------------------------------------------
 # Joint mapping, units, rest alignment
+
 
 @dataclass
 class JointMapping:
@@ -422,8 +497,11 @@ def rest_positions(joints: list[BvhJoint]) -> np.ndarray:
 
 
 UNIT_SCALES: tuple[tuple[float, str], ...] = (
-    (1.0, "metres"), (0.01, "centimetres"), (0.0254, "inches"),
-    (0.0254 / 0.45, "CMU ASF units"), (0.001, "millimetres"),
+    (1.0, "metres"),
+    (0.01, "centimetres"),
+    (0.0254, "inches"),
+    (0.0254 / 0.45, "CMU ASF units"),
+    (0.001, "millimetres"),
 )
 """Candidate file units: (metres per unit, name)."""
 
@@ -443,8 +521,11 @@ def detect_unit_scale(path: str, joints: list[BvhJoint], mapping: JointMapping) 
     # Accept what a leg of 0.5–1.3 m allows (the same proportion of the target for heights).
     ratio = length * scale / target
     if not 0.5 / TYPICAL_LEG_LENGTH_M <= ratio <= 1.3 / TYPICAL_LEG_LENGTH_M:
-        raise InputError(path, f"cannot tell the length unit: the rest {what} is {length:.4g} file units, "
-                               "which is no adult size in metres, cm, inches, CMU ASF units or mm")
+        raise InputError(
+            path,
+            f"cannot tell the length unit: the rest {what} is {length:.4g} file units, "
+            "which is no adult size in metres, cm, inches, CMU ASF units or mm",
+        )
     return scale, name
 
 
@@ -481,16 +562,31 @@ def _first_distant_descendant(joints: list[BvhJoint], pos: np.ndarray, i: int) -
 # SMPL rest (T-pose) direction of the bone that starts at each limb joint, in SMPL's frame
 # (+X the character's left, +Y up, +Z forward). Joints not listed inherit their parent's alignment.
 SMPL_LIMB_REST_DIRECTIONS: dict[str, tuple[float, float, float]] = {
-    "left_hip": (0, -1, 0), "left_knee": (0, -1, 0),
-    "right_hip": (0, -1, 0), "right_knee": (0, -1, 0),
-    "left_shoulder": (1, 0, 0), "left_elbow": (1, 0, 0), "left_wrist": (1, 0, 0), "left_hand": (1, 0, 0),
-    "right_shoulder": (-1, 0, 0), "right_elbow": (-1, 0, 0), "right_wrist": (-1, 0, 0), "right_hand": (-1, 0, 0),
+    "left_hip": (0, -1, 0),
+    "left_knee": (0, -1, 0),
+    "right_hip": (0, -1, 0),
+    "right_knee": (0, -1, 0),
+    "left_shoulder": (1, 0, 0),
+    "left_elbow": (1, 0, 0),
+    "left_wrist": (1, 0, 0),
+    "left_hand": (1, 0, 0),
+    "right_shoulder": (-1, 0, 0),
+    "right_elbow": (-1, 0, 0),
+    "right_wrist": (-1, 0, 0),
+    "right_hand": (-1, 0, 0),
 }
 
 _SMPL_LIMB_CHILD = {
-    "left_hip": "left_knee", "left_knee": "left_ankle", "right_hip": "right_knee", "right_knee": "right_ankle",
-    "left_shoulder": "left_elbow", "left_elbow": "left_wrist", "left_wrist": "left_hand",
-    "right_shoulder": "right_elbow", "right_elbow": "right_wrist", "right_wrist": "right_hand",
+    "left_hip": "left_knee",
+    "left_knee": "left_ankle",
+    "right_hip": "right_knee",
+    "right_knee": "right_ankle",
+    "left_shoulder": "left_elbow",
+    "left_elbow": "left_wrist",
+    "left_wrist": "left_hand",
+    "right_shoulder": "right_elbow",
+    "right_elbow": "right_wrist",
+    "right_wrist": "right_hand",
 }
 
 
@@ -599,8 +695,9 @@ def forward_kinematics_rotations(local: dict[int, np.ndarray], parents: list[int
     return glob
 
 
-def smpl_global_rotations(bvh_global: dict[int, np.ndarray], mapping: JointMapping, align: np.ndarray,
-                          num_frames: int) -> np.ndarray:
+def smpl_global_rotations(
+    bvh_global: dict[int, np.ndarray], mapping: JointMapping, align: np.ndarray, num_frames: int
+) -> np.ndarray:
     """F×24×3×3 SMPL global rotations in the BVH frame: G_b · C_s where mapped, the SMPL parent's where not."""
     out = np.empty((num_frames, NUM_JOINTS, 3, 3))
     for s in range(NUM_JOINTS):
@@ -631,6 +728,7 @@ def rotmat_to_axis_angle(R: np.ndarray) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------
 # Translation
 
+
 def pelvis_positions(clip: BvhClip, bvh_global: dict[int, np.ndarray], pelvis: int) -> np.ndarray:
     """F×3 position of BVH joint ``pelvis`` in file units and the BVH frame.
 
@@ -656,21 +754,24 @@ def pelvis_positions(clip: BvhClip, bvh_global: dict[int, np.ndarray], pelvis: i
 # ---------------------------------------------------------------------------------------------
 # Putting it together
 
+
 def bvh_to_motion(clip: BvhClip) -> Motion:
     """Retarget a parsed BVH clip onto SMPL: the canonical :class:`Motion` (see the module docstring)."""
     mapping = resolve_joint_map(clip.joints)
     pelvis = int(mapping.smpl_to_bvh[0])
     if pelvis < 0:
         names = ", ".join(j.name for j in clip.joints if not j.is_end_site)
-        raise InputError(clip.path, "no joint maps to the SMPL pelvis: expected one named Hips, Hip or "
-                                    f"Pelvis (joints in the file: {names[:300]})")
+        raise InputError(
+            clip.path,
+            "no joint maps to the SMPL pelvis: expected one named Hips, Hip or "
+            f"Pelvis (joints in the file: {names[:300]})",
+        )
     scale, unit = detect_unit_scale(clip.path, clip.joints, mapping)
     parents = [j.parent for j in clip.joints]
     needed = _with_ancestors(parents, mapping.smpl_to_bvh[mapping.smpl_to_bvh >= 0].tolist())
     with np.errstate(all="ignore"):  # overflow turns into inf, caught by the check below
         bvh_global = forward_kinematics_rotations(joint_local_rotations(clip, needed), parents)
-        smpl_global = smpl_global_rotations(bvh_global, mapping, rest_alignment(clip.joints, mapping),
-                                            clip.num_frames)
+        smpl_global = smpl_global_rotations(bvh_global, mapping, rest_alignment(clip.joints, mapping), clip.num_frames)
         poses = rotmat_to_axis_angle(global_to_local_smpl(smpl_global, Y_UP_TO_Z_UP))
         trans = (pelvis_positions(clip, bvh_global, pelvis) * scale) @ Y_UP_TO_Z_UP.T
     if not (np.isfinite(poses).all() and np.isfinite(trans).all() and np.abs(trans).max() < 1e7):

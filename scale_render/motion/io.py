@@ -23,8 +23,12 @@ MOTION_SUFFIXES = tuple(_LOADERS)
 """File extensions :func:`load_motion` reads."""
 
 # What a file's first bytes say it is, for an error message when the extension disagrees.
-_MAGIC = ((b"PK\x03\x04", "a zip/.npz archive"), (b"\x93NUMPY", "a .npy array"),
-          (b"\x80", "a Python pickle"), (b"HIERARCHY", "a BVH file"))
+_MAGIC = (
+    (b"PK\x03\x04", "a zip/.npz archive"),
+    (b"\x93NUMPY", "a .npy array"),
+    (b"\x80", "a Python pickle"),
+    (b"HIERARCHY", "a BVH file"),
+)
 
 
 def load_motion(path: str | Path, fps: float | None = None) -> Motion:
@@ -42,8 +46,11 @@ def load_motion(path: str | Path, fps: float | None = None) -> Motion:
         raise InputError(path, "is a directory, expected a motion file (.bvh, .npz or .pkl)")
     loader = _LOADERS.get(path.suffix.lower())
     if loader is None:
-        raise InputError(path, f"unknown motion file extension {path.suffix or '(none)'!r}: expected .bvh "
-                               "(BVH), .npz (AMASS, SMPL parameters or project format) or .pkl (SMPL parameters)")
+        raise InputError(
+            path,
+            f"unknown motion file extension {path.suffix or '(none)'!r}: expected .bvh "
+            "(BVH), .npz (AMASS, SMPL parameters or project format) or .pkl (SMPL parameters)",
+        )
     try:
         with open(path, "rb") as f:
             head = f.read(16)
@@ -83,8 +90,10 @@ def describe_motion(motion: Motion) -> str:
             lines.append(f"SMPL joints without a source (follow their parent): {', '.join(idle)}")
     else:
         lines.append(f"mapped joints: all {len(SMPL_JOINTS)} SMPL joints (the file stores SMPL poses)")
-    lines.append(f"unmapped joints ({len(motion.unmapped_joints)}): "
-                 f"{', '.join(motion.unmapped_joints) if motion.unmapped_joints else 'none'}")
+    lines.append(
+        f"unmapped joints ({len(motion.unmapped_joints)}): "
+        f"{', '.join(motion.unmapped_joints) if motion.unmapped_joints else 'none'}"
+    )
     return "\n".join(lines)
 
 

@@ -60,14 +60,20 @@ class Motion:
 
     def slice(self, start: int, stop: int) -> "Motion":
         """Frames ``start:stop`` as a new Motion."""
-        return Motion(self.poses[start:stop], self.trans[start:stop], self.fps, self.source,
-                      self.format, dict(self.mapped_joints), list(self.unmapped_joints))
+        return Motion(
+            self.poses[start:stop],
+            self.trans[start:stop],
+            self.fps,
+            self.source,
+            self.format,
+            dict(self.mapped_joints),
+            list(self.unmapped_joints),
+        )
 
     def resample(self, fps: float) -> "Motion":
         """The same motion at ``fps`` frames per second (slerp on rotations, linear on translation)."""
         poses, trans = resample_poses(self.poses, self.trans, self.fps, fps)
-        return Motion(poses, trans, fps, self.source, self.format,
-                      dict(self.mapped_joints), list(self.unmapped_joints))
+        return Motion(poses, trans, fps, self.source, self.format, dict(self.mapped_joints), list(self.unmapped_joints))
 
 
 def check_motion_arrays(poses: np.ndarray, trans: np.ndarray, fps: float, source: str = "") -> None:
@@ -86,8 +92,9 @@ def check_motion_arrays(poses: np.ndarray, trans: np.ndarray, fps: float, source
         raise InputError(source, f"fps: expected a positive number, got {fps}")
 
 
-def resample_poses(poses: np.ndarray, trans: np.ndarray, fps_in: float, fps_out: float
-                   ) -> tuple[np.ndarray, np.ndarray]:
+def resample_poses(
+    poses: np.ndarray, trans: np.ndarray, fps_in: float, fps_out: float
+) -> tuple[np.ndarray, np.ndarray]:
     """Resample a clip in time.
 
     Args:

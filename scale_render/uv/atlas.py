@@ -30,6 +30,7 @@ every chart lying (width ≥ height). Rotations are by 90° (no mirroring)."""
 # Charts
 # --------------------------------------------------------------------------------------------
 
+
 def _keep_mask(num_faces: int, face_mask) -> np.ndarray:
     return np.ones(num_faces, dtype=bool) if face_mask is None else _as_numpy(face_mask, np.bool_)
 
@@ -78,8 +79,7 @@ def split_uv_vertices(face_uv_indices, face_group) -> tuple[np.ndarray, np.ndarr
     face_uv_indices = _as_numpy(face_uv_indices, np.int64)
     face_group = _as_numpy(face_group, np.int64)
     if face_group.shape != (face_uv_indices.shape[0],):
-        raise InputError("UV atlas", f"face_group: expected {face_uv_indices.shape[0]} entries, "
-                                     f"got {face_group.shape}")
+        raise InputError("UV atlas", f"face_group: expected {face_uv_indices.shape[0]} entries, got {face_group.shape}")
     group = np.unique(face_group, return_inverse=True)[1].reshape(-1)
     num_groups = int(group.max()) + 1 if group.size else 1
     key = face_uv_indices * num_groups + group[:, None]
@@ -114,12 +114,10 @@ def chart_areas(area_3d: np.ndarray, area_uv: np.ndarray, chart: np.ndarray) -> 
     """
     keep = chart >= 0
     C = int(chart.max()) + 1 if keep.any() else 0
-    return (np.bincount(chart[keep], area_3d[keep], minlength=C),
-            np.bincount(chart[keep], area_uv[keep], minlength=C))
+    return (np.bincount(chart[keep], area_3d[keep], minlength=C), np.bincount(chart[keep], area_uv[keep], minlength=C))
 
 
-def chart_boxes(uvs: np.ndarray, face_uv_indices: np.ndarray, chart: np.ndarray
-                ) -> tuple[np.ndarray, np.ndarray]:
+def chart_boxes(uvs: np.ndarray, face_uv_indices: np.ndarray, chart: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Axis-aligned UV bounding box of each chart.
 
     Args:
@@ -132,7 +130,7 @@ def chart_boxes(uvs: np.ndarray, face_uv_indices: np.ndarray, chart: np.ndarray
     """
     keep = chart >= 0
     C = int(chart.max()) + 1 if keep.any() else 0
-    tri = uvs[face_uv_indices[keep]]                                         # F'×3×2
+    tri = uvs[face_uv_indices[keep]]  # F'×3×2
     lo = np.full((C, 2), np.inf)
     hi = np.full((C, 2), -np.inf)
     np.minimum.at(lo, chart[keep], tri.min(axis=1))
@@ -173,14 +171,14 @@ def chart_texel_density(vertices, faces, uvs, face_uv_indices, face_mask=None) -
     uvs = _as_numpy(uvs, np.float64)
     face_uv_indices = _as_numpy(face_uv_indices, np.int64)
     chart = find_uv_charts(face_uv_indices, face_mask)
-    a3, auv = chart_areas(triangle_areas_3d(vertices, faces),
-                          np.abs(signed_area_2d(uvs[face_uv_indices])), chart)
+    a3, auv = chart_areas(triangle_areas_3d(vertices, faces), np.abs(signed_area_2d(uvs[face_uv_indices])), chart)
     return (auv / a3) / (auv.sum() / a3.sum())
 
 
 # --------------------------------------------------------------------------------------------
 # Packing: first-fit decreasing-height shelves, global scale by bisection
 # --------------------------------------------------------------------------------------------
+
 
 def shelf_pack(sizes: np.ndarray, padding: float) -> np.ndarray | None:
     """Pack boxes into the unit square on shelves (first fit, decreasing height).
@@ -198,7 +196,7 @@ def shelf_pack(sizes: np.ndarray, padding: float) -> np.ndarray | None:
     boxes = sizes + padding
     order = sorted(range(boxes.shape[0]), key=lambda c: (-boxes[c, 1], c))
     corners = np.zeros_like(boxes)
-    shelves: list[list[float]] = []                                          # [y, height, x_used]
+    shelves: list[list[float]] = []  # [y, height, x_used]
     for c in order:
         w, h = boxes[c]
         if w > 1.0:
@@ -215,8 +213,7 @@ def shelf_pack(sizes: np.ndarray, padding: float) -> np.ndarray | None:
     return corners
 
 
-def largest_packing_scale(sizes: np.ndarray, padding: float, iterations: int = 60
-                          ) -> tuple[float, np.ndarray]:
+def largest_packing_scale(sizes: np.ndarray, padding: float, iterations: int = 60) -> tuple[float, np.ndarray]:
     """The largest global scale g at which the boxes g·sizes still shelf-pack into the unit square.
 
     Args:
@@ -275,6 +272,7 @@ def rotation_choice(sizes: np.ndarray, strategy: str) -> np.ndarray:
 # Balancing
 # --------------------------------------------------------------------------------------------
 
+
 @dataclass(eq=False)
 class BalancedAtlas:
     """A UV layout with one texel density for every chart.
@@ -306,8 +304,16 @@ class BalancedAtlas:
         return int(self.chart_scale.shape[0])
 
 
-def balance_atlas(vertices, faces, uvs, face_uv_indices, face_mask=None, padding: float = 1.0 / 64,
-                  allow_rotation: bool = True, face_group=None) -> BalancedAtlas:
+def balance_atlas(
+    vertices,
+    faces,
+    uvs,
+    face_uv_indices,
+    face_mask=None,
+    padding: float = 1.0 / 64,
+    allow_rotation: bool = True,
+    face_group=None,
+) -> BalancedAtlas:
     """Rescale every UV chart to the same texel density and repack them into the unit square.
 
     Args:
@@ -335,8 +341,7 @@ def balance_atlas(vertices, faces, uvs, face_uv_indices, face_mask=None, padding
     face_mask = None if face_mask is None else _as_numpy(face_mask, np.bool_)
     check_uv_inputs(uvs, face_uv_indices, face_mask)
     if faces.shape != face_uv_indices.shape:
-        raise InputError("UV atlas",
-                         f"faces {faces.shape} and face_uv_indices {face_uv_indices.shape} differ")
+        raise InputError("UV atlas", f"faces {faces.shape} and face_uv_indices {face_uv_indices.shape} differ")
 
     if face_group is not None:
         face_uv_indices, source = split_uv_vertices(face_uv_indices, face_group)
@@ -365,19 +370,31 @@ def balance_atlas(vertices, faces, uvs, face_uv_indices, face_mask=None, padding
             best = (g, corners, rotated, oriented)
     g, corners, rotated, oriented = best
 
-    new_uvs = place_charts(uvs, face_uv_indices, chart, centre, chart_scale * g, rotated,
-                           corners + 0.5 * padding + 0.5 * g * oriented)
+    new_uvs = place_charts(
+        uvs, face_uv_indices, chart, centre, chart_scale * g, rotated, corners + 0.5 * padding + 0.5 * g * oriented
+    )
     new_indices = face_uv_indices.copy()
     new_indices[chart < 0] = new_uvs.shape[0] - 1
     return BalancedAtlas(
-        uvs=new_uvs, face_uv_indices=new_indices, chart=chart, chart_scale=chart_scale,
-        rotated=rotated, packing_scale=float(g),
+        uvs=new_uvs,
+        face_uv_indices=new_indices,
+        chart=chart,
+        chart_scale=chart_scale,
+        rotated=rotated,
+        packing_scale=float(g),
         coverage=uv_coverage(new_uvs, new_indices, chart >= 0),
     )
 
 
-def place_charts(uvs: np.ndarray, face_uv_indices: np.ndarray, chart: np.ndarray, centre: np.ndarray,
-                 scale: np.ndarray, rotated: np.ndarray, target: np.ndarray) -> np.ndarray:
+def place_charts(
+    uvs: np.ndarray,
+    face_uv_indices: np.ndarray,
+    chart: np.ndarray,
+    centre: np.ndarray,
+    scale: np.ndarray,
+    rotated: np.ndarray,
+    target: np.ndarray,
+) -> np.ndarray:
     """Move every chart's UV vertices: scale about its centre, optionally turn, then translate.
 
     Args:
@@ -407,6 +424,7 @@ def place_charts(uvs: np.ndarray, face_uv_indices: np.ndarray, chart: np.ndarray
 # --------------------------------------------------------------------------------------------
 # Statistics
 # --------------------------------------------------------------------------------------------
+
 
 def atlas_stats(layout: UVLayout, face_part, part_names) -> dict[str, int]:
     """Valid pixels per body part.

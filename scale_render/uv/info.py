@@ -27,9 +27,14 @@ def body_uv(body: BodyModel, atlas: str = "native") -> tuple[np.ndarray, np.ndar
     if atlas == "native":
         return body.uvs.numpy(), body.face_uv_indices.numpy()
     if atlas == "balanced":
-        balanced = balance_atlas(body.rest_vertices.numpy(), body.faces.numpy(), body.uvs.numpy(),
-                                 body.face_uv_indices.numpy(), face_mask=~body.internal_face_mask.numpy(),
-                                 face_group=body.face_parts.numpy())
+        balanced = balance_atlas(
+            body.rest_vertices.numpy(),
+            body.faces.numpy(),
+            body.uvs.numpy(),
+            body.face_uv_indices.numpy(),
+            face_mask=~body.internal_face_mask.numpy(),
+            face_group=body.face_parts.numpy(),
+        )
         return balanced.uvs, balanced.face_uv_indices
     raise InputError("--atlas", f"unknown atlas '{atlas}': expected one of {', '.join(ATLASES)}")
 
@@ -44,8 +49,11 @@ def part_table(body: BodyModel, resolutions=(32, 64)) -> str:
     """Markdown table: pixels per body part, native vs balanced, with each part's share of the area."""
     areas = face_areas(body.rest_vertices, body.faces).numpy() * (~body.internal_face_mask.numpy())
     part_area = np.bincount(body.face_parts.numpy(), weights=areas, minlength=len(BODY_PARTS))
-    counts = {(r, a): atlas_stats(body_uv_layout(body, r, a), body.face_parts, BODY_PARTS)
-              for r in resolutions for a in ATLASES}
+    counts = {
+        (r, a): atlas_stats(body_uv_layout(body, r, a), body.face_parts, BODY_PARTS)
+        for r in resolutions
+        for a in ATLASES
+    }
     header = "| part | area share | " + " | ".join(f"native {r}² | balanced {r}²" for r in resolutions) + " |"
     lines = [header, "|" + "---|" * (2 + 2 * len(resolutions))]
     for i, part in enumerate(BODY_PARTS):
@@ -84,5 +92,7 @@ def normalised_posmap(body: BodyModel, layout: UVLayout, posed) -> torch.Tensor:
     """
     from scale_render.uv.posmap import body_points, normalise_by_root, posmap_image
 
-    points = normalise_by_root(body_points(posed.vertices, body.faces, layout), posed.root_rotation, posed.root_position)
+    points = normalise_by_root(
+        body_points(posed.vertices, body.faces, layout), posed.root_rotation, posed.root_position
+    )
     return posmap_image(points, layout).permute(0, 2, 3, 1)

@@ -57,6 +57,7 @@ FRAME_MODES = ("paper", "official")
 # The layout
 # --------------------------------------------------------------------------------------------
 
+
 @dataclass(eq=False)
 class UVLayout:
     """The valid pixels of a UV layout rasterised at R×R.
@@ -135,8 +136,7 @@ class UVLayout:
     @classmethod
     def load(cls, path: str | Path) -> "UVLayout":
         """Read a layout written by :meth:`save`; :class:`InputError` if the file is not one."""
-        keys = ("format_version", "resolution", "pixel_index", "face_ids", "barycentrics",
-                "valid_mask", "uv")
+        keys = ("format_version", "resolution", "pixel_index", "face_ids", "barycentrics", "valid_mask", "uv")
         try:
             with np.load(path, allow_pickle=False) as data:
                 missing = [k for k in keys if k not in data.files]
@@ -170,7 +170,10 @@ def check_layout_arrays(layout: UVLayout, source: str | Path | None) -> None:
     if R < 1:
         raise InputError(source, f"resolution must be ≥ 1, got {R}")
     expected = {
-        "face_ids": (K,), "pixel_index": (K, 2), "barycentrics": (K, 3), "uv": (K, 2),
+        "face_ids": (K,),
+        "pixel_index": (K, 2),
+        "barycentrics": (K, 3),
+        "uv": (K, 2),
         "valid_mask": (R, R),
     }
     for name, shape in expected.items():
@@ -179,14 +182,16 @@ def check_layout_arrays(layout: UVLayout, source: str | Path | None) -> None:
             raise InputError(source, f"{name}: expected {'×'.join(map(str, shape))}, got {_shape(array)}")
     if K and (layout.pixel_index.min() < 0 or layout.pixel_index.max() >= R):
         raise InputError(source, f"pixel_index: values must lie in [0, {R})")
-    if int(layout.valid_mask.sum()) != K or (K and not layout.valid_mask[
-            layout.pixel_index[:, 0], layout.pixel_index[:, 1]].all()):
+    if int(layout.valid_mask.sum()) != K or (
+        K and not layout.valid_mask[layout.pixel_index[:, 0], layout.pixel_index[:, 1]].all()
+    ):
         raise InputError(source, "valid_mask does not match pixel_index")
 
 
 # --------------------------------------------------------------------------------------------
 # Rasterisation (numpy, float64, vectorised over all triangle × bounding-box-pixel pairs)
 # --------------------------------------------------------------------------------------------
+
 
 def pixel_centre_uv(pixel_index: np.ndarray, resolution: int) -> np.ndarray:
     """UV of pixel centres.
@@ -216,8 +221,7 @@ def uv_to_pixel_coords(uv: np.ndarray, resolution: int) -> np.ndarray:
     return np.stack([uv[..., 0] * resolution - 0.5, (1.0 - uv[..., 1]) * resolution - 0.5], axis=-1)
 
 
-def triangle_pixel_boxes(tri_px: np.ndarray, resolution: int
-                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def triangle_pixel_boxes(tri_px: np.ndarray, resolution: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The pixel-centre bounding box of each triangle, clipped to the image.
 
     Args:
@@ -236,8 +240,9 @@ def triangle_pixel_boxes(tri_px: np.ndarray, resolution: int
     return lo[:, 0], lo[:, 1], size[:, 0], size[:, 1]
 
 
-def expand_box_pixels(col0: np.ndarray, row0: np.ndarray, width: np.ndarray, height: np.ndarray
-                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def expand_box_pixels(
+    col0: np.ndarray, row0: np.ndarray, width: np.ndarray, height: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Every (triangle, pixel) pair with the pixel centre in the triangle's box.
 
     Args:
@@ -301,8 +306,9 @@ def first_face_per_pixel(pixel: np.ndarray, face: np.ndarray) -> np.ndarray:
     return order[first]
 
 
-def check_uv_inputs(uvs: np.ndarray, face_uv_indices: np.ndarray, face_mask: np.ndarray | None,
-                    source: str = "UV layout") -> None:
+def check_uv_inputs(
+    uvs: np.ndarray, face_uv_indices: np.ndarray, face_mask: np.ndarray | None, source: str = "UV layout"
+) -> None:
     """Raise :class:`InputError` unless uvs is finite T×2, face_uv_indices F×3 in range, face_mask F."""
     if uvs.ndim != 2 or uvs.shape[1] != 2:
         raise InputError(source, f"uvs: expected T×2, got {_shape(uvs)}")
@@ -313,8 +319,7 @@ def check_uv_inputs(uvs: np.ndarray, face_uv_indices: np.ndarray, face_mask: np.
     if face_uv_indices.size and (face_uv_indices.min() < 0 or face_uv_indices.max() >= uvs.shape[0]):
         raise InputError(source, f"face_uv_indices: values must lie in [0, {uvs.shape[0]})")
     if face_mask is not None and face_mask.shape != (face_uv_indices.shape[0],):
-        raise InputError(source, f"face_mask: expected {face_uv_indices.shape[0]} entries, "
-                                 f"got {_shape(face_mask)}")
+        raise InputError(source, f"face_mask: expected {face_uv_indices.shape[0]} entries, got {_shape(face_mask)}")
 
 
 def _as_numpy(array, dtype) -> np.ndarray:
@@ -344,7 +349,7 @@ def rasterise_uv_layout(uvs, face_uv_indices, resolution: int, face_mask=None) -
     if resolution < 1:
         raise InputError("UV layout", f"resolution must be ≥ 1, got {resolution}")
 
-    tri_px = uv_to_pixel_coords(uvs[face_uv_indices], resolution)        # F×3×2
+    tri_px = uv_to_pixel_coords(uvs[face_uv_indices], resolution)  # F×3×2
     keep = np.abs(signed_area_2d(tri_px)) > 1e-12
     if face_mask is not None:
         keep &= face_mask
@@ -415,6 +420,7 @@ def clamp_barycentrics(bary: np.ndarray) -> np.ndarray:
 # Body points and local frames (torch, differentiable, any leading batch dimensions)
 # --------------------------------------------------------------------------------------------
 
+
 def _faces_tensor(faces, device: torch.device) -> torch.Tensor:
     if isinstance(faces, torch.Tensor):
         return faces.to(device=device, dtype=torch.long)
@@ -433,7 +439,7 @@ def pixel_triangles(vertices: torch.Tensor, faces, layout: UVLayout) -> torch.Te
         B×K×3×3 triangle corners: ``[..., k, c, :]`` is corner c of pixel k's face.
     """
     face_ids = layout.torch_buffers(vertices.device, vertices.dtype)["face_ids"]
-    corner_ids = _faces_tensor(faces, vertices.device)[face_ids]            # K×3
+    corner_ids = _faces_tensor(faces, vertices.device)[face_ids]  # K×3
     return vertices[..., corner_ids, :]
 
 
@@ -507,7 +513,7 @@ def official_frames(e1: torch.Tensor, e2: torch.Tensor) -> torch.Tensor:
     Returns:
         B×K×3×3 with columns e1, e2, unit(e1 × e2) · (mean_k |e1| + mean_k |e2|) / 2.
     """
-    scale = 0.5 * (e1.norm(dim=-1).mean(dim=-1) + e2.norm(dim=-1).mean(dim=-1))   # B
+    scale = 0.5 * (e1.norm(dim=-1).mean(dim=-1) + e2.norm(dim=-1).mean(dim=-1))  # B
     e3 = F.normalize(torch.linalg.cross(e1, e2, dim=-1), dim=-1) * scale[..., None, None]
     return torch.stack([e1, e2, e3], dim=-1)
 
@@ -534,6 +540,7 @@ def local_frames(vertices: torch.Tensor, faces, layout: UVLayout, mode: str = "p
 # --------------------------------------------------------------------------------------------
 # Images
 # --------------------------------------------------------------------------------------------
+
 
 def posmap_image(points: torch.Tensor, layout: UVLayout) -> torch.Tensor:
     """Scatter per-pixel values into the R×R image (zeros at invalid pixels).
@@ -571,8 +578,8 @@ def gather_pixels(image: torch.Tensor, layout: UVLayout) -> torch.Tensor:
 # Root normalisation (the pose input is invariant to global orientation and translation)
 # --------------------------------------------------------------------------------------------
 
-def normalise_by_root(points: torch.Tensor, root_rotation: torch.Tensor,
-                      root_position: torch.Tensor) -> torch.Tensor:
+
+def normalise_by_root(points: torch.Tensor, root_rotation: torch.Tensor, root_position: torch.Tensor) -> torch.Tensor:
     """Express points in the root joint's frame: R_rootᵀ (x − p_root).
 
     Args:
@@ -587,8 +594,7 @@ def normalise_by_root(points: torch.Tensor, root_rotation: torch.Tensor,
     return (points - root_position[..., None, :]) @ root_rotation
 
 
-def denormalise_by_root(points: torch.Tensor, root_rotation: torch.Tensor,
-                        root_position: torch.Tensor) -> torch.Tensor:
+def denormalise_by_root(points: torch.Tensor, root_rotation: torch.Tensor, root_position: torch.Tensor) -> torch.Tensor:
     """Inverse of :func:`normalise_by_root`: R_root y + p_root.
 
     Args:
@@ -632,6 +638,7 @@ def denormalise_frames(frames: torch.Tensor, root_rotation: torch.Tensor) -> tor
 # Patch areas (for adaptive upsampling at inference)
 # --------------------------------------------------------------------------------------------
 
+
 def patch_areas(points: torch.Tensor) -> torch.Tensor:
     """Area of each patch, from its points on a regular √M×√M grid (paper appendix).
 
@@ -647,8 +654,7 @@ def patch_areas(points: torch.Tensor) -> torch.Tensor:
     """
     s = int(round(points.shape[-2] ** 0.5))
     if s * s != points.shape[-2] or s < 2:
-        raise InputError("patch points",
-                         f"expected a square grid of ≥ 4 points per patch, got M={points.shape[-2]}")
+        raise InputError("patch points", f"expected a square grid of ≥ 4 points per patch, got M={points.shape[-2]}")
     grid = points.reshape(*points.shape[:-2], s, s, 3)
     p00, p01 = grid[..., :-1, :-1, :], grid[..., :-1, 1:, :]
     p10, p11 = grid[..., 1:, :-1, :], grid[..., 1:, 1:, :]

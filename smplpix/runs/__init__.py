@@ -15,22 +15,62 @@ weights ``model.safetensors`` (+ ``model.json``) sit beside them.
 
 from smplpix.errors import RunError
 from smplpix.runs.checkpoints import (
-    CHECKPOINT_VERSION, check_run_folder, init_weights, load_checkpoint, load_weights, optimizer_tensors,
-    restore_optimizer, save_checkpoint,
+    CHECKPOINT_VERSION,
+    check_run_folder,
+    init_weights,
+    load_checkpoint,
+    load_weights,
+    optimizer_tensors,
+    restore_optimizer,
+    save_checkpoint,
 )
 from smplpix.runs.distributed import (
-    Distributed, init_distributed, keep_freed_memory, shutdown_distributed, start_process,
+    Distributed,
+    init_distributed,
+    keep_freed_memory,
+    shutdown_distributed,
+    start_process,
 )
 from smplpix.runs.files import (
-    RESUMABLE_CHANGES, atomic_write, atomic_write_text, load_config_dict, resumed_settings, save_config, save_image,
+    RESUMABLE_CHANGES,
+    atomic_write,
+    atomic_write_text,
+    load_config_dict,
+    resumed_settings,
+    save_config,
+    save_image,
 )
 from smplpix.runs.log import CSVLog
 from smplpix.runs.loop import LR_SCHEDULES, LoopState, epoch_order, lr_factor, run_epochs, start_run, steps_per_epoch
 
 __all__ = [
-    "CHECKPOINT_VERSION", "CSVLog", "RESUMABLE_CHANGES", "resumed_settings", "Distributed", "LR_SCHEDULES", "LoopState", "RunError", "atomic_write",
-    "atomic_write_text", "check_run_folder", "epoch_order", "init_distributed", "init_weights", "keep_freed_memory",
-    "load_checkpoint", "load_config_dict", "load_weights", "lr_factor", "optimizer_tensors", "restore_optimizer",
-    "run_epochs", "save_checkpoint", "save_config", "save_image", "shutdown_distributed", "start_process",
-    "start_run", "steps_per_epoch",
+    "CHECKPOINT_VERSION",
+    "CSVLog",
+    "RESUMABLE_CHANGES",
+    "resumed_settings",
+    "Distributed",
+    "LR_SCHEDULES",
+    "LoopState",
+    "RunError",
+    "atomic_write",
+    "atomic_write_text",
+    "check_run_folder",
+    "epoch_order",
+    "init_distributed",
+    "init_weights",
+    "keep_freed_memory",
+    "load_checkpoint",
+    "load_config_dict",
+    "load_weights",
+    "lr_factor",
+    "optimizer_tensors",
+    "restore_optimizer",
+    "run_epochs",
+    "save_checkpoint",
+    "save_config",
+    "save_image",
+    "shutdown_distributed",
+    "start_process",
+    "start_run",
+    "steps_per_epoch",
 ]

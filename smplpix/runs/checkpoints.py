@@ -40,8 +40,9 @@ def restore_optimizer(optimizer: torch.optim.Optimizer, tensors: dict[str, torch
     optimizer.load_state_dict({"state": state, "param_groups": meta["param_groups"]})
 
 
-def save_checkpoint(path: Path, model: torch.nn.Module, optimizer: torch.optim.Optimizer | None = None,
-                    meta: dict | None = None) -> None:
+def save_checkpoint(
+    path: Path, model: torch.nn.Module, optimizer: torch.optim.Optimizer | None = None, meta: dict | None = None
+) -> None:
     """Model (+ optimizer) tensors to ``path`` (.safetensors) and metadata to ``path`` with .json."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -55,8 +56,9 @@ def save_checkpoint(path: Path, model: torch.nn.Module, optimizer: torch.optim.O
     atomic_write(path, lambda tmp: save_file(tensors, str(tmp), metadata={"format": "scale-render"}))
 
 
-def load_checkpoint(path: Path, model: torch.nn.Module, optimizer: torch.optim.Optimizer | None = None,
-                    map_location: str = "cpu") -> dict:
+def load_checkpoint(
+    path: Path, model: torch.nn.Module, optimizer: torch.optim.Optimizer | None = None, map_location: str = "cpu"
+) -> dict:
     """Load what :func:`save_checkpoint` wrote; returns the metadata. A file that is missing,
     truncated, not safetensors, or whose tensors do not fit ``model`` raises :class:`RunError`."""
     from safetensors import SafetensorError
@@ -68,7 +70,7 @@ def load_checkpoint(path: Path, model: torch.nn.Module, optimizer: torch.optim.O
     except (SafetensorError, OSError, ValueError) as err:  # ValueError: JSONDecodeError and bad headers
         raise RunError(f"{path}: cannot read this checkpoint ({str(err).splitlines()[0][:200]})") from None
     try:
-        model.load_state_dict({k[len("model."):]: v for k, v in tensors.items() if k.startswith("model.")})
+        model.load_state_dict({k[len("model.") :]: v for k, v in tensors.items() if k.startswith("model.")})
     except RuntimeError as err:
         first = next((line.strip() for line in str(err).splitlines()[1:] if line.strip()), str(err))[:200]
         raise RunError(f"{path}: these weights do not fit the model its config describes ({first})") from None
@@ -88,7 +90,7 @@ def init_weights(model: torch.nn.Module, run: Path) -> str:
     weights = run / "model.safetensors"
     weights = weights if weights.exists() else run / "checkpoint.safetensors"
     try:
-        tensors = {k[len("model."):]: v for k, v in load_file(str(weights)).items() if k.startswith("model.")}
+        tensors = {k[len("model.") :]: v for k, v in load_file(str(weights)).items() if k.startswith("model.")}
     except (FileNotFoundError, SafetensorError, OSError) as err:
         raise RunError(f"{weights}: cannot read weights ({err})") from None
     own = model.state_dict()

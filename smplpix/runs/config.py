@@ -32,8 +32,11 @@ def _check(value: Any, kind: Any, name: str, where: str) -> Any:
         if not isinstance(value, (list, tuple)):
             raise RunError(f"{where}: {name}: expected a list, got {value!r}")
         inner = typing.get_args(kind)[0] if typing.get_args(kind) else Any
-        return type(value)(_check(v, inner, f"{name}[{i}]", where) for i, v in enumerate(value)) if inner is not Any \
+        return (
+            type(value)(_check(v, inner, f"{name}[{i}]", where) for i, v in enumerate(value))
+            if inner is not Any
             else value
+        )
     if kind is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
             raise RunError(f"{where}: {name}: expected a finite number, got {value!r}")
@@ -63,8 +66,14 @@ def from_dict(cls: type[T], values: Any, where: str = "config", prefix: str = ""
     return cls(**parsed)
 
 
-_LOOP_LIMITS = {"epochs": (1, None), "batch_size": (1, None), "micro_batches": (1, None), "threads": (0, 4096),
-                "max_minutes": (0, None), "checkpoint_minutes": (0, None)}
+_LOOP_LIMITS = {
+    "epochs": (1, None),
+    "batch_size": (1, None),
+    "micro_batches": (1, None),
+    "threads": (0, 4096),
+    "max_minutes": (0, None),
+    "checkpoint_minutes": (0, None),
+}
 
 
 def check_loop_values(config: Any, where: str) -> None:

@@ -9,7 +9,6 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-
 _UMASK = os.umask(0o022)
 os.umask(_UMASK)
 
@@ -89,7 +88,10 @@ def resumed_settings(run: Path, given: dict) -> dict:
                 print(f"resume: {key} {saved.get(key)!r} → {value!r}", flush=True)
                 saved[key] = value
         elif key in saved and saved[key] != (  # nested settings (``model``) are given in part
-                {**saved[key], **value} if isinstance(value, dict) and isinstance(saved[key], dict) else value):
-            raise RunError(f"{Path(run) / 'config.json'}: {key} is {saved[key]!r}, the command asks for {value!r}; "
-                           f"a resumed run keeps its settings (it may change: {', '.join(RESUMABLE_CHANGES)})")
+            {**saved[key], **value} if isinstance(value, dict) and isinstance(saved[key], dict) else value
+        ):
+            raise RunError(
+                f"{Path(run) / 'config.json'}: {key} is {saved[key]!r}, the command asks for {value!r}; "
+                f"a resumed run keeps its settings (it may change: {', '.join(RESUMABLE_CHANGES)})"
+            )
     return saved

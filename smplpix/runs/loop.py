@@ -54,8 +54,15 @@ def lr_factor(schedule: str, warmup: float):
     return factor
 
 
-def start_run(out: Path, config: Any, model: torch.nn.Module, optimizer: torch.optim.Optimizer, resume: bool,
-              dist_info: Distributed, device: str = "cpu") -> LoopState:
+def start_run(
+    out: Path,
+    config: Any,
+    model: torch.nn.Module,
+    optimizer: torch.optim.Optimizer,
+    resume: bool,
+    dist_info: Distributed,
+    device: str = "cpu",
+) -> LoopState:
     """Where a run starts: from its checkpoint (weights and optimizer restored) when resuming,
     else from zero with ``config.json`` written beside it (by the main process)."""
     if resume:
@@ -66,11 +73,29 @@ def start_run(out: Path, config: Any, model: torch.nn.Module, optimizer: torch.o
     return LoopState()
 
 
-def run_epochs(*, model: torch.nn.Module, optimizer: torch.optim.Optimizer, out: Path, config: Any, num_items: int,
-               epochs: int, batch_size: int, micro_batches: int, seed: int, checkpoint_minutes: float,
-               dist_info: Distributed, state: LoopState, step_losses, postfix, desc: str, progress: bool = True,
-               stop_after_steps: int | None = None, max_minutes: float = 0.0, lr_factor=None,
-               after_step=None) -> dict:
+def run_epochs(
+    *,
+    model: torch.nn.Module,
+    optimizer: torch.optim.Optimizer,
+    out: Path,
+    config: Any,
+    num_items: int,
+    epochs: int,
+    batch_size: int,
+    micro_batches: int,
+    seed: int,
+    checkpoint_minutes: float,
+    dist_info: Distributed,
+    state: LoopState,
+    step_losses,
+    postfix,
+    desc: str,
+    progress: bool = True,
+    stop_after_steps: int | None = None,
+    max_minutes: float = 0.0,
+    lr_factor=None,
+    after_step=None,
+) -> dict:
     """The training loop both trainers share: seeded epochs, global batches split over processes
     and micro-batches, a CSV log, a progress bar, atomic checkpoints (at each epoch end, every
     ``checkpoint_minutes`` and when stopping early) and the final ``model.safetensors``.
@@ -105,9 +130,18 @@ def run_epochs(*, model: torch.nn.Module, optimizer: torch.optim.Optimizer, out:
     steps_done = 0
     by_time = max_minutes > 0  # a budgeted run: the bar counts its seconds (it may end before, with its epochs)
     bar_options = dict(desc=desc, disable=not (progress and dist_info.is_main), dynamic_ncols=True)
-    bar = tqdm(total=round(60 * max_minutes), unit="s", bar_format="{l_bar}{bar}| {n:.0f}/{total_fmt} s of the budget "
-               "[{elapsed}<{remaining}{postfix}]", **bar_options) if by_time else \
-        tqdm(total=epochs * per_epoch, initial=state.epoch * per_epoch + state.step_in_epoch, unit="step", **bar_options)
+    bar = (
+        tqdm(
+            total=round(60 * max_minutes),
+            unit="s",
+            bar_format="{l_bar}{bar}| {n:.0f}/{total_fmt} s of the budget [{elapsed}<{remaining}{postfix}]",
+            **bar_options,
+        )
+        if by_time
+        else tqdm(
+            total=epochs * per_epoch, initial=state.epoch * per_epoch + state.step_in_epoch, unit="step", **bar_options
+        )
+    )
     global_step = state.global_step
     trained_seconds = 0.0  # the time budget counts step time only (not start-up, checkpoints or pauses)
     base_lrs = [group.setdefault("initial_lr", group["lr"]) for group in optimizer.param_groups]
@@ -122,9 +156,17 @@ def run_epochs(*, model: torch.nn.Module, optimizer: torch.optim.Optimizer, out:
             group["lr"] = base * factor
 
     def save(path: Path, with_optimizer: bool, epoch: int, step_in_epoch: int) -> None:
-        save_checkpoint(path, model, optimizer if with_optimizer else None,
-                        {"epoch": epoch, "step_in_epoch": step_in_epoch, "global_step": global_step,
-                         "config": dataclasses.asdict(config)})
+        save_checkpoint(
+            path,
+            model,
+            optimizer if with_optimizer else None,
+            {
+                "epoch": epoch,
+                "step_in_epoch": step_in_epoch,
+                "global_step": global_step,
+                "config": dataclasses.asdict(config),
+            },
+        )
 
     def positions():
         """(epoch, step in epoch) of every step still to take."""
@@ -140,21 +182,25 @@ def run_epochs(*, model: torch.nn.Module, optimizer: torch.optim.Optimizer, out:
                 order, order_epoch = epoch_order(num_items, seed, epoch), epoch
                 model.train()
             started = time.perf_counter()
-            batch = order[step * batch_size:(step + 1) * batch_size]
-            mine = batch[dist_info.rank * local:(dist_info.rank + 1) * local]
+            batch = order[step * batch_size : (step + 1) * batch_size]
+            mine = batch[dist_info.rank * local : (dist_info.rank + 1) * local]
             optimizer.zero_grad(set_to_none=True)
             set_lr()
             totals: dict[str, float] = {}
             for m in range(micro_batches):
-                total, terms = step_losses(mine[m * micro:(m + 1) * micro], epoch, m, global_step)
+                total, terms = step_losses(mine[m * micro : (m + 1) * micro], epoch, m, global_step)
                 (total / micro_batches).backward()
                 for k, v in {"total": total, **terms}.items():
                     totals[k] = totals.get(k, 0.0) + float(v.detach()) / micro_batches
             optimizer.step()
             global_step += 1
             steps_done += 1
-            summary = {"epoch": epoch, "step": global_step, **{k: round(v, 8) for k, v in totals.items()},
-                       "step_seconds": round(time.perf_counter() - started, 4)}
+            summary = {
+                "epoch": epoch,
+                "step": global_step,
+                **{k: round(v, 8) for k, v in totals.items()},
+                "step_seconds": round(time.perf_counter() - started, 4),
+            }
             if dist_info.is_main:
                 log.write(summary)
                 bar.update(min(summary["step_seconds"], bar.total - bar.n) if by_time else 1)

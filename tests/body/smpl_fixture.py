@@ -20,8 +20,14 @@ def synthetic_smpl_arrays(rest_joints: np.ndarray, num_betas: int = 10, seed: in
     offsets = np.array([[0, 0, 0], [0.02, 0, 0], [0, 0.02, 0], [0, 0, 0.02]], dtype=np.float64)
     vertices = (rest_joints[:, None, :] + offsets[None]).reshape(-1, 3)
     num_vertices = vertices.shape[0]
-    faces = np.array([[4 * j + a, 4 * j + b, 4 * j + c] for j in range(NUM_JOINTS)
-                      for a, b, c in ((1, 2, 3), (0, 2, 1), (0, 1, 3), (0, 3, 2))], dtype=np.int64)
+    faces = np.array(
+        [
+            [4 * j + a, 4 * j + b, 4 * j + c]
+            for j in range(NUM_JOINTS)
+            for a, b, c in ((1, 2, 3), (0, 2, 1), (0, 1, 3), (0, 3, 2))
+        ],
+        dtype=np.int64,
+    )
     weights = np.zeros((num_vertices, NUM_JOINTS))
     weights[np.arange(num_vertices), np.arange(num_vertices) // 4] = 1.0
     regressor = np.zeros((NUM_JOINTS, num_vertices))
@@ -29,9 +35,15 @@ def synthetic_smpl_arrays(rest_joints: np.ndarray, num_betas: int = 10, seed: in
     kintree = np.stack([np.array(SMPL_PARENTS) % (2**32), np.arange(NUM_JOINTS)]).astype(np.int64)
     uvs = rng.random((num_vertices, 2))
     return {
-        "v_template": vertices, "f": faces, "weights": weights, "J_regressor": regressor,
-        "kintree_table": kintree, "shapedirs": np.zeros((num_vertices, 3, num_betas)),
-        "posedirs": np.zeros((num_vertices, 3, 207)), "vt": uvs, "ft": faces.copy(),
+        "v_template": vertices,
+        "f": faces,
+        "weights": weights,
+        "J_regressor": regressor,
+        "kintree_table": kintree,
+        "shapedirs": np.zeros((num_vertices, 3, num_betas)),
+        "posedirs": np.zeros((num_vertices, 3, 207)),
+        "vt": uvs,
+        "ft": faces.copy(),
     }
 
 

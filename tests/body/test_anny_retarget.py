@@ -147,7 +147,9 @@ def test_root_rotation_without_posing_matches_the_posed_root(anny_body, tmp_path
     from tests.body.smpl_fixture import synthetic_smpl_arrays, write_smpl_npz
 
     poses = torch.randn(4, 24, 3)
-    smpl = SMPLBody(write_smpl_npz(tmp_path / "s.npz", synthetic_smpl_arrays(np.random.default_rng(0).normal(size=(24, 3)))))
+    smpl = SMPLBody(
+        write_smpl_npz(tmp_path / "s.npz", synthetic_smpl_arrays(np.random.default_rng(0).normal(size=(24, 3))))
+    )
     for body in (anny_body, smpl):
         posed = body.pose(poses, torch.zeros(4, 3))
         assert torch.allclose(body.root_rotation(poses), posed.root_rotation, atol=1e-6)

@@ -51,8 +51,10 @@ def test_an_smpl_layout_body_goes_through_train_and_render(tmp_path, cmu_clips):
     smpl_path = write_smpl_npz(tmp_path / "m.npz", synthetic_smpl_arrays(REST_JOINTS))
     smpl = SMPLBody(smpl_path)
     data = write_fake_dataset(tmp_path / "data", smpl, num_sequences=3, frames=2, points=500)
-    train(make_config("tiny", {"data": str(data), "out": str(tmp_path / "run"), "epochs": 1, "batch_size": 2}),
-          progress=False)
+    train(
+        make_config("tiny", {"data": str(data), "out": str(tmp_path / "run"), "epochs": 1, "batch_size": 2}),
+        progress=False,
+    )
     recorded = json.loads((tmp_path / "run" / BODY_FILE).read_text())
     assert recorded["kind"] == "smpl" and recorded["smpl_model"] == str(smpl_path)
     run = load_scale_run(tmp_path / "run")  # the body is rebuilt from the record, not assumed
@@ -64,8 +66,19 @@ def test_an_smpl_layout_body_goes_through_train_and_render(tmp_path, cmu_clips):
     from scale_render.render import RenderConfig, render_motion
 
     clip = next(iter(cmu_clips.values()))
-    result = render_motion(RenderConfig(motion=str(clip), out=str(tmp_path / "smpl.mp4"), scale_run=str(tmp_path / "run"),
-                                        modes=["points"], size=64, frames=(0, 3), raster="cpu"), progress=False, keep=1)
+    result = render_motion(
+        RenderConfig(
+            motion=str(clip),
+            out=str(tmp_path / "smpl.mp4"),
+            scale_run=str(tmp_path / "run"),
+            modes=["points"],
+            size=64,
+            frames=(0, 3),
+            raster="cpu",
+        ),
+        progress=False,
+        keep=1,
+    )
     assert result["frames"] == 3 and (tmp_path / "smpl.mp4").stat().st_size > 0
     image = result["kept"][0][1]
     assert (image.reshape(-1, 3).max(1) > 0).mean() > 0.002  # the dressed points show

@@ -3,7 +3,12 @@ import math
 import torch
 
 from scale_render.body.lbs import (
-    blend_vertices, chain_rotations, pose_skeleton, posed_joint_positions, rotation_between, skinning_transforms,
+    blend_vertices,
+    chain_rotations,
+    pose_skeleton,
+    posed_joint_positions,
+    rotation_between,
+    skinning_transforms,
 )
 from scale_render.rotations import rotvec_to_rotmat
 

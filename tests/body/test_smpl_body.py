@@ -12,12 +12,35 @@ from scale_render.errors import InputError
 from scale_render.motion.skeleton import JOINT_INDEX as J
 from tests.body.smpl_fixture import synthetic_smpl_arrays, write_smpl_npz, write_smpl_pkl
 
-REST_JOINTS = np.array([
-    [0, 0, 0], [0.08, -0.08, 0], [-0.08, -0.08, 0], [0, 0.1, 0], [0.1, -0.45, 0], [-0.1, -0.45, 0],
-    [0, 0.25, 0], [0.1, -0.85, 0], [-0.1, -0.85, 0], [0, 0.3, 0], [0.1, -0.9, 0.1], [-0.1, -0.9, 0.1],
-    [0, 0.5, 0], [0.08, 0.42, 0], [-0.08, 0.42, 0], [0, 0.6, 0], [0.18, 0.42, 0], [-0.18, 0.42, 0],
-    [0.45, 0.42, 0], [-0.45, 0.42, 0], [0.7, 0.42, 0], [-0.7, 0.42, 0], [0.78, 0.42, 0], [-0.78, 0.42, 0],
-], dtype=np.float64)
+REST_JOINTS = np.array(
+    [
+        [0, 0, 0],
+        [0.08, -0.08, 0],
+        [-0.08, -0.08, 0],
+        [0, 0.1, 0],
+        [0.1, -0.45, 0],
+        [-0.1, -0.45, 0],
+        [0, 0.25, 0],
+        [0.1, -0.85, 0],
+        [-0.1, -0.85, 0],
+        [0, 0.3, 0],
+        [0.1, -0.9, 0.1],
+        [-0.1, -0.9, 0.1],
+        [0, 0.5, 0],
+        [0.08, 0.42, 0],
+        [-0.08, 0.42, 0],
+        [0, 0.6, 0],
+        [0.18, 0.42, 0],
+        [-0.18, 0.42, 0],
+        [0.45, 0.42, 0],
+        [-0.45, 0.42, 0],
+        [0.7, 0.42, 0],
+        [-0.7, 0.42, 0],
+        [0.78, 0.42, 0],
+        [-0.78, 0.42, 0],
+    ],
+    dtype=np.float64,
+)
 
 
 @pytest.fixture
@@ -48,7 +71,9 @@ def test_knee_flexion_sends_the_shin_backward(tmp_path, smpl_arrays):
     joints = body.pose(poses, torch.zeros(1, 3)).joints[0]
     shin = joints[J["left_ankle"]] - joints[J["left_knee"]]
     assert torch.allclose(shin / shin.norm(), torch.tensor([0.0, 0.0, -1.0]), atol=1e-5)  # SMPL faces +Z
-    assert torch.allclose(joints[J["right_ankle"]], torch.tensor(REST_JOINTS[J["right_ankle"]], dtype=torch.float32), atol=1e-6)
+    assert torch.allclose(
+        joints[J["right_ankle"]], torch.tensor(REST_JOINTS[J["right_ankle"]], dtype=torch.float32), atol=1e-6
+    )
 
 
 def test_shape_and_pose_blend_shapes_are_applied(tmp_path, smpl_arrays):
@@ -71,12 +96,15 @@ def test_shape_and_pose_blend_shapes_are_applied(tmp_path, smpl_arrays):
     assert torch.allclose(posed, rx90 @ (corrected - knee) + knee, atol=1e-5)
 
 
-@pytest.mark.parametrize("problem,mutate", [
-    ("missing key 'weights'", lambda a: a.pop("weights")),
-    ("'J_regressor': expected shape", lambda a: a.__setitem__("J_regressor", a["J_regressor"][:, :5])),
-    ("NaN", lambda a: a["v_template"].__setitem__((0, 0), np.nan)),
-    ("not the SMPL 24-joint tree", lambda a: a["kintree_table"].__setitem__((0, 5), 0)),
-])
+@pytest.mark.parametrize(
+    "problem,mutate",
+    [
+        ("missing key 'weights'", lambda a: a.pop("weights")),
+        ("'J_regressor': expected shape", lambda a: a.__setitem__("J_regressor", a["J_regressor"][:, :5])),
+        ("NaN", lambda a: a["v_template"].__setitem__((0, 0), np.nan)),
+        ("not the SMPL 24-joint tree", lambda a: a["kintree_table"].__setitem__((0, 5), 0)),
+    ],
+)
 def test_bad_model_files_are_refused_with_a_clear_message(tmp_path, smpl_arrays, problem, mutate):
     mutate(smpl_arrays)
     path = write_smpl_npz(tmp_path / "bad.npz", smpl_arrays)

@@ -21,18 +21,30 @@ WALK = slice(126, 206)  # 80 frames at 30 fps of the clip's walk (the pelvis cov
 # Independent reference: the static equilibrium as an energy minimum
 # ----------------------------------------------------------------------------------------------
 
+
 def hanging_tube_scene(rings: int = 10, segments: int = 16, radius: float = 0.1, length: float = 0.3):
     """A cylinder of cloth pinned at its top ring. → (rest V×3 float64, faces F×3, pinned ids)."""
     angle = 2 * np.pi * np.arange(segments) / segments
     z = 1.0 - np.linspace(0, length, rings)
-    rest = np.stack([np.broadcast_to(radius * np.cos(angle), (rings, segments)),
-                     np.broadcast_to(radius * np.sin(angle), (rings, segments)),
-                     np.broadcast_to(z[:, None], (rings, segments))], -1).reshape(-1, 3)
+    rest = np.stack(
+        [
+            np.broadcast_to(radius * np.cos(angle), (rings, segments)),
+            np.broadcast_to(radius * np.sin(angle), (rings, segments)),
+            np.broadcast_to(z[:, None], (rings, segments)),
+        ],
+        -1,
+    ).reshape(-1, 3)
     return rest, C.grid_faces(rings, segments, wrap=True), np.arange(segments)
 
 
-def reference_equilibrium(rest: np.ndarray, faces: torch.Tensor, pinned: np.ndarray, mass: np.ndarray,
-                          stretch_compliance: float, bend_compliance: float) -> np.ndarray:
+def reference_equilibrium(
+    rest: np.ndarray,
+    faces: torch.Tensor,
+    pinned: np.ndarray,
+    mass: np.ndarray,
+    stretch_compliance: float,
+    bend_compliance: float,
+) -> np.ndarray:
     """Where the cloth comes to rest, found without any simulation: the minimum of its potential
     energy Σ ½ C²/α (the same distance constraints, as springs of stiffness 1/α) + Σ m g z, by
     L-BFGS with the analytic gradient. Independent of the solver's time stepping, colouring,
@@ -57,8 +69,13 @@ def reference_equilibrium(rest: np.ndarray, faces: torch.Tensor, pinned: np.ndar
         grad[:, 2] += mass * C.GRAVITY
         return 0.5 * (stiffness * c * c).sum() + (mass * C.GRAVITY * x[:, 2]).sum(), grad[free].ravel()
 
-    result = minimize(energy, rest[free].ravel(), jac=True, method="L-BFGS-B",
-                      options={"maxiter": 20000, "ftol": 1e-15, "gtol": 1e-10})
+    result = minimize(
+        energy,
+        rest[free].ravel(),
+        jac=True,
+        method="L-BFGS-B",
+        options={"maxiter": 20000, "ftol": 1e-15, "gtol": 1e-10},
+    )
     assert result.success, result.message
     x = rest.copy()
     x[free] = result.x.reshape(-1, 3)
@@ -78,8 +95,15 @@ def test_hanging_tube_matches_energy_minimum():
     inv_mass = torch.tensor(1 / mass, dtype=torch.float32)
     inv_mass[pinned] = 0
     substeps = C.SUBSTEPS
-    cloth = C.XPBDCloth(rest_t, faces, inv_mass, stretch_compliance=stretch_compliance,
-                        bend_compliance=bend_compliance, dt=1 / (30 * substeps), damping=4.0)
+    cloth = C.XPBDCloth(
+        rest_t,
+        faces,
+        inv_mass,
+        stretch_compliance=stretch_compliance,
+        bend_compliance=bend_compliance,
+        dt=1 / (30 * substeps),
+        damping=4.0,
+    )
     for _ in range(30 * 3 * substeps):
         cloth.substep(rest_t[pinned])
     x = cloth.x.double().numpy()
@@ -94,6 +118,7 @@ def test_hanging_tube_matches_energy_minimum():
 # ----------------------------------------------------------------------------------------------
 # Kernels
 # ----------------------------------------------------------------------------------------------
+
 
 def test_colour_groups_touch_each_particle_once():
     faces = C.grid_faces(40, 64, wrap=True)
@@ -167,6 +192,7 @@ def test_inside_fraction_matches_winding_number(anny_body, standing):
 # Garment construction and simple scenes
 # ----------------------------------------------------------------------------------------------
 
+
 @pytest.fixture(scope="module")
 def skirt(anny_body):
     return C.skirt(anny_body)
@@ -176,7 +202,7 @@ def test_skirt_rest_shape(anny_body, standing, skirt):
     vertices, faces, uv = skirt.rest_positions[skirt.render_index], skirt.render_faces, skirt.material_uv
     assert C.inside_body_fraction(vertices, standing.vertices[0], anny_body.faces) == 0.0
     pins = skirt.pin_targets(standing.vertices[0], anny_body.faces)
-    assert (pins - skirt.rest_positions[:skirt.segments]).norm(dim=1).max() < 1e-5
+    assert (pins - skirt.rest_positions[: skirt.segments]).norm(dim=1).max() < 1e-5
     # Faces point away from the tube's axis, material coordinates grow around and down.
     centre = vertices.view(skirt.rings, -1, 3).mean(1)  # R×3
     face_centre = vertices[faces].mean(1)
@@ -200,8 +226,9 @@ def test_stretch_bounded_hanging_on_standing_body(anny_body, skirt):
     assert sim.cloth.v.norm(dim=1).max() < 0.5
 
 
-def capsule_gap(x: torch.Tensor, a: torch.Tensor, b: torch.Tensor, radius_a: torch.Tensor, radius_b: torch.Tensor
-                ) -> torch.Tensor:
+def capsule_gap(
+    x: torch.Tensor, a: torch.Tensor, b: torch.Tensor, radius_a: torch.Tensor, radius_b: torch.Tensor
+) -> torch.Tensor:
     """Distance of each point outside each tapered capsule (negative inside). → N×C."""
     t, closest = C.capsule_closest(x, a, b)
     return (x[:, None] - closest).norm(dim=-1) - torch.lerp(radius_a, radius_b, t)
@@ -233,8 +260,9 @@ def test_tube_around_leg_capsule_never_inside(interpolate: bool = True):
         for k in range(1, substeps + 1):
             s = k / substeps if interpolate else 1.0
             now = (torch.lerp(previous[0], a, s), torch.lerp(previous[1], b, s))
-            cloth.substep(rest_t[pinned],
-                          lambda x, now=now: C.project_capsules(x, *pairs, *now, radius_a, radius_b, 0.004))
+            cloth.substep(
+                rest_t[pinned], lambda x, now=now: C.project_capsules(x, *pairs, *now, radius_a, radius_b, 0.004)
+            )
         previous = (a, b)
         worst = min(worst, float(capsule_gap(cloth.x, a, b, radius_a, radius_b).min()))
         assert not torch.isnan(cloth.x).any()
@@ -250,6 +278,7 @@ def test_tube_around_leg_capsule_never_inside(interpolate: bool = True):
 # The skirt on Anny walking (one simulation, several checks)
 # ----------------------------------------------------------------------------------------------
 
+
 @pytest.fixture(scope="module")
 def walk(anny_body, cmu_clips, skirt):
     from scale_render.motion import load_motion
@@ -264,8 +293,14 @@ def walk(anny_body, cmu_clips, skirt):
         frames.append(sim.step(posed, f))
         strains.append(sim.cloth.edge_strain())
         speeds.append(float(sim.cloth.v.norm(dim=1).max()))
-    return {"posed": posed, "vertices": torch.stack(frames), "strain": torch.stack(strains), "speed": speeds,
-            "faces": skirt.render_faces, "tube": skirt}
+    return {
+        "posed": posed,
+        "vertices": torch.stack(frames),
+        "strain": torch.stack(strains),
+        "speed": speeds,
+        "faces": skirt.render_faces,
+        "tube": skirt,
+    }
 
 
 def test_walk_is_stable(walk):
@@ -309,7 +344,7 @@ def test_walk_hem_lags_the_hips(walk):
     v_pelvis, v_hem = np.gradient(pelvis, axis=0), np.gradient(centre, axis=0)
 
     def correlation(lag):
-        a, b = v_pelvis[:len(v_pelvis) - lag], v_hem[lag:]
+        a, b = v_pelvis[: len(v_pelvis) - lag], v_hem[lag:]
         return float((a * b).sum() / np.sqrt((a * a).sum() * (b * b).sum()))
 
     scores = [correlation(lag) for lag in range(0, 13)]
@@ -340,11 +375,17 @@ def test_deterministic(anny_body, skirt, cmu_clips):
     motion = load_motion(cmu_clips[MOTION]).resample(30)
     runs = []
     for _ in range(2):
-        frames = C.simulate_sequence(anny_body, skirt, motion.poses[130:136], motion.trans[130:136], 30,
-                                     settle_frames=3, transition_frames=3)
+        frames = C.simulate_sequence(
+            anny_body, skirt, motion.poses[130:136], motion.trans[130:136], 30, settle_frames=3, transition_frames=3
+        )
         runs.append(torch.stack([v for v, _, _ in frames]))
     assert torch.equal(runs[0], runs[1])
-    vertices, faces, uv = next(iter(C.simulate_sequence(anny_body, skirt, motion.poses[130:131], motion.trans[130:131],
-                                                        30, settle_frames=0, transition_frames=1)))
+    vertices, faces, uv = next(
+        iter(
+            C.simulate_sequence(
+                anny_body, skirt, motion.poses[130:131], motion.trans[130:131], 30, settle_frames=0, transition_frames=1
+            )
+        )
+    )
     assert vertices.shape == (skirt.rings * (skirt.segments + 1), 3) and uv.shape == (len(vertices), 2)
     assert faces.max() < len(vertices)

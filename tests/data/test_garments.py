@@ -25,8 +25,12 @@ def pose_with(**joints: tuple[float, float, float]) -> torch.Tensor:
 
 
 STAND = G.standing_pose()
-BENT = pose_with(left_elbow=(0.0, -math.pi / 2, 0.0), right_elbow=(0.0, math.pi / 2, 0.0),
-                 left_knee=(math.pi / 2, 0.0, 0.0), right_knee=(math.pi / 2, 0.0, 0.0))
+BENT = pose_with(
+    left_elbow=(0.0, -math.pi / 2, 0.0),
+    right_elbow=(0.0, math.pi / 2, 0.0),
+    left_knee=(math.pi / 2, 0.0, 0.0),
+    right_knee=(math.pi / 2, 0.0, 0.0),
+)
 HIP_FLEXED = pose_with(left_hip=(-math.pi / 2, 0.0, 0.0), left_knee=(math.pi / 2, 0.0, 0.0))
 REACHING = pose_with(left_shoulder=(0.0, -math.pi / 2, 0.0), right_shoulder=(0.0, math.pi / 2, 0.0))
 
@@ -66,8 +70,10 @@ def garment_points(pieces, num=150_000):
 def offset_fields(outfit, posed):
     """Per garment: |garment vertex − body point under it| (N metres)."""
     vertices = posed.vertices[0]
-    return [(positions - g.surface.interpolate(vertices)).norm(dim=-1)
-            for g, (positions, _) in zip(outfit.garments, outfit.garment_surfaces(posed))]
+    return [
+        (positions - g.surface.interpolate(vertices)).norm(dim=-1)
+        for g, (positions, _) in zip(outfit.garments, outfit.garment_surfaces(posed))
+    ]
 
 
 @pytest.mark.parametrize("name", ["shortlong", "jackettoplong", "fittedtop"])
@@ -153,7 +159,7 @@ def test_jacket_is_loose_and_outside(outfits, anny_body):
 @pytest.mark.parametrize("poses", [STAND, BENT, HIP_FLEXED, REACHING], ids=["standing", "bent", "hip", "reach"])
 def test_outer_layer_stays_strictly_outside_where_garments_overlap(outfits, anny_body, name, poses):
     outfit = outfits[name]
-    (outer, inner, on_outer, on_inner), = outfit.layers
+    ((outer, inner, on_outer, on_inner),) = outfit.layers
     assert len(on_outer) > 1000  # the top's hem really overlaps the waistband
     overlap_z = outfit.garments[outer].canonical_points[on_outer, 2]
     assert float(overlap_z.max() - overlap_z.min()) > 0.1
@@ -212,10 +218,13 @@ def fold_term(outfit, garment, posed):
     return garment.offset_terms(normals, features)["folds"]
 
 
-@pytest.mark.parametrize("name, joint, poses", [
-    ("shortlong", "left_knee", pose_with(left_knee=(math.pi / 2, 0.0, 0.0))),
-    ("jackettoplong", "left_elbow", pose_with(left_elbow=(0.0, -math.pi / 2, 0.0))),
-])
+@pytest.mark.parametrize(
+    "name, joint, poses",
+    [
+        ("shortlong", "left_knee", pose_with(left_knee=(math.pi / 2, 0.0, 0.0))),
+        ("jackettoplong", "left_elbow", pose_with(left_elbow=(0.0, -math.pi / 2, 0.0))),
+    ],
+)
 def test_bending_folds_the_cloth_near_the_joint_only(outfits, anny_body, name, joint, poses):
     outfit = outfits[name]
     straight, bent = pose(anny_body, STAND), pose(anny_body, poses)
@@ -233,8 +242,9 @@ def test_bending_folds_the_cloth_near_the_joint_only(outfits, anny_body, name, j
     axis = G.unit(outfit.canon.joint(G.BENDS[joint][2]) - outfit.canon.joint(joint))
     along = (garment.canonical_points - outfit.canon.joint(joint)) @ axis
     ring = (from_joint < 0.12) & (folds > 0)
-    profile = np.histogram(along[ring].numpy(), bins=36, range=(-0.09, 0.09), weights=folds[ring].numpy())[0] / \
-        np.maximum(np.histogram(along[ring].numpy(), bins=36, range=(-0.09, 0.09))[0], 1)
+    profile = np.histogram(along[ring].numpy(), bins=36, range=(-0.09, 0.09), weights=folds[ring].numpy())[
+        0
+    ] / np.maximum(np.histogram(along[ring].numpy(), bins=36, range=(-0.09, 0.09))[0], 1)
     peaks = (profile[1:-1] > profile[:-2]) & (profile[1:-1] > profile[2:]) & (profile[1:-1] > 0.3 * profile.max())
     assert peaks.sum() >= 3  # several rings along the limb, not one bump
     # The whole offset field (garment − body) changes the same way.

@@ -4,7 +4,13 @@ import numpy as np
 import pytest
 
 from scale_render.data.packed import (
-    Sample, list_samples, read_meta, read_sample, split_sequences, write_meta, write_sample,
+    Sample,
+    list_samples,
+    read_meta,
+    read_sample,
+    split_sequences,
+    write_meta,
+    write_sample,
 )
 from scale_render.errors import InputError
 
@@ -13,10 +19,18 @@ def make_sample(n=100, r=8, frame=3) -> Sample:
     rng = np.random.default_rng(0)
     normals = rng.normal(size=(n, 3))
     normals /= np.linalg.norm(normals, axis=1, keepdims=True)
-    return Sample(posmap=rng.normal(size=(r, r, 3)).astype(np.float32), body_verts=rng.normal(size=(50, 3)),
-                  points=rng.normal(size=(n, 3)), normals=normals, colors=rng.random((n, 3)),
-                  pose=rng.normal(size=(24, 3)), trans=rng.normal(size=3), outfit="skirt", sequence="walk_001",
-                  frame=frame)
+    return Sample(
+        posmap=rng.normal(size=(r, r, 3)).astype(np.float32),
+        body_verts=rng.normal(size=(50, 3)),
+        points=rng.normal(size=(n, 3)),
+        normals=normals,
+        colors=rng.random((n, 3)),
+        pose=rng.normal(size=(24, 3)),
+        trans=rng.normal(size=3),
+        outfit="skirt",
+        sequence="walk_001",
+        frame=frame,
+    )
 
 
 def test_round_trip_with_the_official_keys(tmp_path):
@@ -24,20 +38,33 @@ def test_round_trip_with_the_official_keys(tmp_path):
     path = tmp_path / "train" / f"{sample.name}.npz"
     write_sample(path, sample)
     with np.load(path, allow_pickle=False) as npz:
-        assert {"posmap8", "body_verts", "scan_pc", "scan_n", "scan_name", "scan_c", "pose", "outfit",
-                "sequence", "frame"} <= set(npz.files)
+        assert {
+            "posmap8",
+            "body_verts",
+            "scan_pc",
+            "scan_n",
+            "scan_name",
+            "scan_c",
+            "pose",
+            "outfit",
+            "sequence",
+            "frame",
+        } <= set(npz.files)
         assert npz["scan_pc"].dtype == np.float32 and str(npz["scan_name"]) == "walk_001_00003"
     back = read_sample(path)
     assert np.allclose(back.points, sample.points, atol=1e-6) and back.frame == 3 and back.outfit == "skirt"
     assert not list(path.parent.glob(".*.tmp"))
 
 
-@pytest.mark.parametrize("field,value,message", [
-    ("normals", np.ones((100, 3)), "unit length"),
-    ("colors", np.full((100, 3), 1.5), r"\[0, 1\]"),
-    ("points", np.full((100, 3), np.nan), "NaN"),
-    ("pose", np.zeros((23, 3)), "pose: expected shape"),
-])
+@pytest.mark.parametrize(
+    "field,value,message",
+    [
+        ("normals", np.ones((100, 3)), "unit length"),
+        ("colors", np.full((100, 3), 1.5), r"\[0, 1\]"),
+        ("points", np.full((100, 3), np.nan), "NaN"),
+        ("pose", np.zeros((23, 3)), "pose: expected shape"),
+    ],
+)
 def test_bad_samples_are_refused(tmp_path, field, value, message):
     sample = make_sample()
     setattr(sample, field, value)

@@ -12,7 +12,11 @@ from scipy.spatial import cKDTree
 
 from scale_render.data.packed import read_meta, read_sample
 from scale_render.data.prepare import (
-    export_mesh_ply, export_scan_ply, main, prepare_scans, read_scan,
+    export_mesh_ply,
+    export_scan_ply,
+    main,
+    prepare_scans,
+    read_scan,
 )
 from scale_render.data.procedural import random_pose_trajectory
 from scale_render.errors import InputError
@@ -28,9 +32,14 @@ NAMES = ["frame_9", "frame_10", "frame_11", "frame_12"]  # name order ≠ string
 def vertex_colours(rest: torch.Tensor) -> np.ndarray:
     """Smooth colours fixed to the body (≤ 0.1 change between neighbouring vertices)."""
     x = rest.numpy().astype(np.float64)
-    return np.stack([0.5 + 0.45 * np.sin(2 * np.pi * 1.5 * x[:, 0] + 0.3),
-                     0.5 + 0.45 * np.sin(2 * np.pi * 1.2 * x[:, 1] + 1.1),
-                     0.5 + 0.45 * np.sin(2 * np.pi * 1.7 * x[:, 2] + 2.0)], axis=1)
+    return np.stack(
+        [
+            0.5 + 0.45 * np.sin(2 * np.pi * 1.5 * x[:, 0] + 0.3),
+            0.5 + 0.45 * np.sin(2 * np.pi * 1.2 * x[:, 1] + 1.1),
+            0.5 + 0.45 * np.sin(2 * np.pi * 1.7 * x[:, 2] + 2.0),
+        ],
+        axis=1,
+    )
 
 
 def clothed(body, posed, frame: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -67,15 +76,22 @@ def scan_set(anny_body, tmp_path_factory):
         else:
             write_cloud(scans / f"{name}.ply", anny_body, posed, frame, colours)
     save_motion(root / "walkabout.npz", motion)
-    return {"root": root, "scans": scans, "poses": root / "walkabout.npz", "motion": motion, "posed": posed,
-            "colours": colours}
+    return {
+        "root": root,
+        "scans": scans,
+        "poses": root / "walkabout.npz",
+        "motion": motion,
+        "posed": posed,
+        "colours": colours,
+    }
 
 
 @pytest.fixture(scope="module")
 def prepared(scan_set, anny_body):
     out = scan_set["root"] / "out"
-    summary = prepare_scans(scan_set["scans"], scan_set["poses"], out, uv_res=32, num_points=POINTS,
-                            body=anny_body, progress=False)
+    summary = prepare_scans(
+        scan_set["scans"], scan_set["poses"], out, uv_res=32, num_points=POINTS, body=anny_body, progress=False
+    )
     return out, summary
 
 
@@ -106,7 +122,7 @@ def test_samples_hold_the_scan_and_the_posed_body(prepared, scan_set, anny_body)
         # the frame of the scan named NAMES[frame] (name order, not string order)
         assert np.allclose(sample.body_verts, posed.vertices[frame].numpy(), atol=1e-5)
         assert np.allclose(sample.pose, motion.poses[frame]) and np.allclose(sample.trans, motion.trans[frame])
-        one = anny_body.pose_numpy(motion.poses[frame: frame + 1], motion.trans[frame: frame + 1])
+        one = anny_body.pose_numpy(motion.poses[frame : frame + 1], motion.trans[frame : frame + 1])
         direct = normalised_posmap(anny_body, layout, one)[0].numpy()
         assert np.allclose(sample.posmap, direct, atol=1e-5)
         # points float 1 cm off this frame's body surface, with outward normals
@@ -132,16 +148,18 @@ def test_rerun_skips_and_resumes(prepared, scan_set, anny_body):
     out, _ = prepared
     files = sorted((out / "train").glob("*.npz"))
     stamps = [p.stat().st_mtime_ns for p in files]
-    again = prepare_scans(scan_set["scans"], scan_set["poses"], out, uv_res=32, num_points=POINTS,
-                          body=anny_body, progress=False)
+    again = prepare_scans(
+        scan_set["scans"], scan_set["poses"], out, uv_res=32, num_points=POINTS, body=anny_body, progress=False
+    )
     assert again["written"] == 0 and again["skipped"] == 4
     assert [p.stat().st_mtime_ns for p in files] == stamps
     # a missing frame and a corrupt one are redone, and come out as before
     before = read_sample(files[1])
     files[1].unlink()
     files[2].write_bytes(b"not a zip")
-    resumed = prepare_scans(scan_set["scans"], scan_set["poses"], out, uv_res=32, num_points=POINTS,
-                            body=anny_body, progress=False)
+    resumed = prepare_scans(
+        scan_set["scans"], scan_set["poses"], out, uv_res=32, num_points=POINTS, body=anny_body, progress=False
+    )
     assert resumed["written"] == 2 and resumed["skipped"] == 2
     assert np.array_equal(read_sample(files[1]).points, before.points)
     read_sample(files[2])
@@ -150,8 +168,9 @@ def test_rerun_skips_and_resumes(prepared, scan_set, anny_body):
 def test_other_settings_redo_the_frames_and_another_split_moves_them(prepared, scan_set, anny_body, tmp_path):
     out = tmp_path / "out"
     shutil.copytree(prepared[0], out)
-    denser = prepare_scans(scan_set["scans"], scan_set["poses"], out, uv_res=32, num_points=POINTS + 1,
-                           body=anny_body, progress=False)
+    denser = prepare_scans(
+        scan_set["scans"], scan_set["poses"], out, uv_res=32, num_points=POINTS + 1, body=anny_body, progress=False
+    )
     assert denser["written"] == 4 and read_sample(out / "train" / "walkabout_00000.npz").points.shape[0] == POINTS + 1
     # a second sequence: now one of the two is held out, and it is "walkabout" (for seed 0 the
     # split picks the first name in order); its frames move to test/ rather than being recomputed
@@ -186,11 +205,14 @@ def single_scan_folder(root, name: str, vertices, faces, colours) -> None:
     export_mesh_ply(folder / "scan.ply", vertices, faces, colours)
 
 
-@pytest.mark.parametrize("case,expected", [
-    ("yup", "Y-up"),
-    ("millimetres", "millimetres"),
-    ("shifted", "different frames"),
-])
+@pytest.mark.parametrize(
+    "case,expected",
+    [
+        ("yup", "Y-up"),
+        ("millimetres", "millimetres"),
+        ("shifted", "different frames"),
+    ],
+)
 def test_a_misaligned_scan_is_reported_once(scan_set, anny_body, tmp_path, capsys, case, expected):
     vertices, _, faces = clothed(anny_body, scan_set["posed"], 0)
     if case == "yup":
@@ -201,8 +223,9 @@ def test_a_misaligned_scan_is_reported_once(scan_set, anny_body, tmp_path, capsy
         vertices = vertices + np.array([0.0, 0.4, 0.0])
     single_scan_folder(tmp_path, "scans", vertices, faces, scan_set["colours"])
     save_motion(tmp_path / "one.npz", scan_set["motion"].slice(0, 1))
-    summary = prepare_scans(tmp_path / "scans", tmp_path / "one.npz", tmp_path / "out", num_points=2000,
-                            body=anny_body, progress=False)
+    summary = prepare_scans(
+        tmp_path / "scans", tmp_path / "one.npz", tmp_path / "out", num_points=2000, body=anny_body, progress=False
+    )
     lines = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
     assert len(lines) == 1 and len(summary["warnings"]) == 1, lines
     assert "scan.ply" in lines[0] and expected in lines[0] and "does not line up" in lines[0]
@@ -213,8 +236,9 @@ def test_inward_normals_are_flipped_with_a_warning(scan_set, anny_body, tmp_path
     vertices, _, faces = clothed(anny_body, scan_set["posed"], 0)
     single_scan_folder(tmp_path, "scans", vertices, faces[:, ::-1], scan_set["colours"])
     save_motion(tmp_path / "one.npz", scan_set["motion"].slice(0, 1))
-    summary = prepare_scans(tmp_path / "scans", tmp_path / "one.npz", tmp_path / "out", num_points=2000,
-                            body=anny_body, progress=False)
+    summary = prepare_scans(
+        tmp_path / "scans", tmp_path / "one.npz", tmp_path / "out", num_points=2000, body=anny_body, progress=False
+    )
     assert len(summary["warnings"]) == 1 and "flipped" in capsys.readouterr().err
     sample = read_sample(tmp_path / "out" / "train" / "one_00000.npz")
     normals = vertex_normals(scan_set["posed"].vertices[0], anny_body.surface_faces).numpy()
@@ -225,14 +249,17 @@ def test_inward_normals_are_flipped_with_a_warning(scan_set, anny_body, tmp_path
 def test_point_clouds_need_normals_and_small_ones_are_kept_whole(scan_set, anny_body, tmp_path, capsys):
     write_cloud(tmp_path / "small" / "a.ply", anny_body, scan_set["posed"], 0, scan_set["colours"], count=800)
     save_motion(tmp_path / "one.npz", scan_set["motion"].slice(0, 1))
-    summary = prepare_scans(tmp_path / "small", tmp_path / "one.npz", tmp_path / "out", num_points=2000,
-                            body=anny_body, progress=False)
+    summary = prepare_scans(
+        tmp_path / "small", tmp_path / "one.npz", tmp_path / "out", num_points=2000, body=anny_body, progress=False
+    )
     assert "only 800 points" in capsys.readouterr().err and len(summary["warnings"]) == 1
     assert read_sample(tmp_path / "out" / "train" / "one_00000.npz").points.shape == (800, 3)
     bare = tmp_path / "bare"
     bare.mkdir()
-    (bare / "a.ply").write_bytes(b"ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\n"
-                                 b"property float z\nend_header\n0 0 0\n0 0 1\n")
+    (bare / "a.ply").write_bytes(
+        b"ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\n"
+        b"property float z\nend_header\n0 0 0\n0 0 1\n"
+    )
     with pytest.raises(InputError, match=r"a\.ply.*without normals"):
         prepare_scans(bare, tmp_path / "one.npz", tmp_path / "out2", num_points=10, body=anny_body, progress=False)
 
@@ -302,7 +329,8 @@ def test_textured_obj_colours_come_from_the_texture(tmp_path):
     (tmp_path / "tex.mtl").write_text("newmtl cloth\nKd 1 1 1\nmap_Kd tex.png\n")
     (tmp_path / "quad.obj").write_text(
         "mtllib tex.mtl\nv 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\n"
-        "usemtl cloth\nf 1/1 2/2 3/3\nf 1/1 3/3 4/4\n")
+        "usemtl cloth\nf 1/1 2/2 3/3\nf 1/1 3/3 4/4\n"
+    )
     scan = read_scan(tmp_path / "quad.obj", 4000, np.random.default_rng(0))
     assert scan.points.shape == (4000, 3) and np.allclose(np.abs(scan.normals[:, 2]), 1)
     left, right = scan.points[:, 0] < 0.4, scan.points[:, 0] > 0.6

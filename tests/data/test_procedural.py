@@ -8,8 +8,18 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from scale_render.data.procedural import (
-    GENERATORS, JOINT_LIMITS_DEG, KINDS, arm_gestures, facing_direction, ground_on_body, joint_limits,
-    left_direction, procedural_motions, random_pose_trajectory, walk_cycle, walk_parameters,
+    GENERATORS,
+    JOINT_LIMITS_DEG,
+    KINDS,
+    arm_gestures,
+    facing_direction,
+    ground_on_body,
+    joint_limits,
+    left_direction,
+    procedural_motions,
+    random_pose_trajectory,
+    walk_cycle,
+    walk_parameters,
 )
 from scale_render.motion import Motion
 from scale_render.motion.skeleton import JOINT_INDEX, SMPL_JOINTS
@@ -40,6 +50,7 @@ def root_facing(motion: Motion) -> np.ndarray:
 # --------------------------------------------------------------------------------------------
 # Without the body
 # --------------------------------------------------------------------------------------------
+
 
 @pytest.mark.parametrize("generate", ALL, ids=ids)
 def test_deterministic_for_a_seed_and_different_across_seeds(generate):
@@ -126,8 +137,10 @@ def test_walk_knees_alternate():
         motion = walk_cycle(150, FPS, seed)
         t = np.arange(motion.num_frames) / FPS
         wave = np.exp(-2j * np.pi * params.stride_frequency * t)
-        left, right = (np.sum((motion.poses[:, JOINT_INDEX[k], 0] - motion.poses[:, JOINT_INDEX[k], 0].mean()) * wave)
-                       for k in ("left_knee", "right_knee"))
+        left, right = (
+            np.sum((motion.poses[:, JOINT_INDEX[k], 0] - motion.poses[:, JOINT_INDEX[k], 0].mean()) * wave)
+            for k in ("left_knee", "right_knee")
+        )
         difference = np.angle(left / right)
         assert abs(abs(difference) - np.pi) < 0.3, difference
         assert np.degrees(motion.poses[:, JOINT_INDEX["left_knee"], 0]).max() > 45  # the swing leg folds
@@ -136,6 +149,7 @@ def test_walk_knees_alternate():
 # --------------------------------------------------------------------------------------------
 # On the Anny body
 # --------------------------------------------------------------------------------------------
+
 
 @pytest.fixture(scope="module")
 def posed_clips(anny_body):
@@ -160,20 +174,20 @@ def foot_vertices(anny_body) -> torch.Tensor:
 
 @pytest.mark.parametrize("generate", STANDING, ids=ids)
 def test_standing_motions_keep_the_feet_on_the_floor(posed_clips, generate):
-    for motion, posed in posed_clips[generate.__name__]:
+    for _motion, posed in posed_clips[generate.__name__]:
         lowest = posed.vertices[..., 2].amin(dim=1)
         assert lowest.abs().max() < 0.05, lowest.abs().max()
 
 
 def test_walking_always_has_a_foot_on_the_floor(posed_clips, foot_vertices):
-    for motion, posed in posed_clips["walk_cycle"]:
+    for _motion, posed in posed_clips["walk_cycle"]:
         assert posed.vertices[..., 2].amin(dim=1).min() > -0.05  # nothing sinks into the floor
         lowest_foot = posed.vertices[:, foot_vertices, 2].amin(dim=1)
         assert lowest_foot.abs().max() < 0.05, lowest_foot.abs().max()
 
 
 def test_walking_feet_do_not_skate(posed_clips, foot_vertices):
-    for motion, posed in posed_clips["walk_cycle"]:
+    for _motion, posed in posed_clips["walk_cycle"]:
         feet = posed.vertices[:, foot_vertices]
         on_floor = (feet[:-1, :, 2] < 0.01) & (feet[1:, :, 2] < 0.01)
         slide = (feet[1:, :, :2] - feet[:-1, :, :2]).norm(dim=-1) * FPS  # m/s; the body moves at 1–1.5
@@ -185,8 +199,10 @@ def test_walking_arms_swing_against_the_legs(posed_clips):
     for motion, posed in posed_clips["walk_cycle"]:
         forward = torch.from_numpy(root_facing(motion)).float()
         joints = posed.joints - posed.joints[:, :1]
-        ahead = {name: (joints[:, JOINT_INDEX[name]] * forward).sum(-1).numpy()
-                 for name in ("left_wrist", "right_wrist", "left_ankle", "right_ankle")}
+        ahead = {
+            name: (joints[:, JOINT_INDEX[name]] * forward).sum(-1).numpy()
+            for name in ("left_wrist", "right_wrist", "left_ankle", "right_ankle")
+        }
         assert np.corrcoef(ahead["left_wrist"], ahead["right_ankle"])[0, 1] > 0.5
         assert np.corrcoef(ahead["left_wrist"], ahead["left_ankle"])[0, 1] < -0.5
         assert np.corrcoef(ahead["right_wrist"], ahead["left_ankle"])[0, 1] > 0.5
@@ -194,7 +210,7 @@ def test_walking_arms_swing_against_the_legs(posed_clips):
 
 @pytest.mark.parametrize("generate", ALL, ids=ids)
 def test_the_body_stays_upright(posed_clips, generate):
-    for motion, posed in posed_clips[generate.__name__]:
+    for _motion, posed in posed_clips[generate.__name__]:
         spine = posed.joints[:, JOINT_INDEX["neck"]] - posed.joints[:, JOINT_INDEX["pelvis"]]
         tilt = torch.rad2deg(torch.acos(spine[:, 2] / spine.norm(dim=-1)))
         assert tilt.max() < 30, tilt.max()

@@ -1,6 +1,5 @@
 """``synth``: the packed dataset it writes, determinism, resume after an interruption."""
 
-
 import numpy as np
 import pytest
 
@@ -9,7 +8,9 @@ from scale_render.data.synth import SynthConfig, generate
 
 
 def config(out, outfit="shortlong", **kw) -> SynthConfig:
-    return SynthConfig(outfit=outfit, out=str(out), procedural=3, points=2000, uv_res=16, frames_per_seq=3, seed=7, **kw)
+    return SynthConfig(
+        outfit=outfit, out=str(out), procedural=3, points=2000, uv_res=16, frames_per_seq=3, seed=7, **kw
+    )
 
 
 def all_frames(root):
@@ -33,8 +34,18 @@ def test_writes_the_official_keys_split_by_sequence(shortlong):
     for split in ("train", "test"):
         for path in list_samples(root, split):
             with np.load(path, allow_pickle=False) as npz:
-                assert {"posmap16", "body_verts", "scan_pc", "scan_n", "scan_c", "scan_name", "pose", "outfit",
-                        "sequence", "frame"} <= set(npz.files)
+                assert {
+                    "posmap16",
+                    "body_verts",
+                    "scan_pc",
+                    "scan_n",
+                    "scan_c",
+                    "scan_name",
+                    "pose",
+                    "outfit",
+                    "sequence",
+                    "frame",
+                } <= set(npz.files)
                 assert npz["posmap16"].shape == (16, 16, 3) and npz["scan_pc"].shape == (2000, 3)
                 assert npz["scan_pc"].dtype == np.float32
                 assert splits[str(npz["sequence"])] == split  # a sequence never straddles the split
@@ -66,10 +77,11 @@ def test_an_interrupted_run_resumes_to_the_same_dataset(shortlong, tmp_path):
 
 
 def test_the_skirt_is_simulated_and_stays_outside_the_legs(anny_body, tmp_path):
+    import torch
+
     from scale_render.data.cloth import inside_body_fraction
     from scale_render.data.outfits import make_outfit
     from scale_render.data.procedural import walk_cycle
-    import torch
 
     motion = walk_cycle(24, 30.0, 3)
     outfit = make_outfit("skirt", anny_body)
@@ -77,7 +89,7 @@ def test_the_skirt_is_simulated_and_stays_outside_the_legs(anny_body, tmp_path):
     outfit.start_sequence(poses, trans, 30.0)
     offsets, inside = [], []
     for f in range(len(poses)):
-        posed = anny_body.pose(poses[f:f + 1], trans[f:f + 1])
+        posed = anny_body.pose(poses[f : f + 1], trans[f : f + 1])
         skirt = [p for p in outfit.dress(posed, f) if p.name == "skirt"][0]
         hem = skirt.vertices[-65:]  # the last render ring is the hem
         offsets.append((hem.mean(0) - trans[f]).numpy())

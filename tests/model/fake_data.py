@@ -8,14 +8,21 @@ from pathlib import Path
 import torch
 
 from scale_render.body.spec import BodySpec
-
 from scale_render.data.packed import Sample, split_sequences, write_meta, write_sample
 from scale_render.geometry import face_normals, sample_surface
 from scale_render.uv.info import body_uv_layout, normalised_posmap
 
 
-def write_fake_dataset(root: Path, body, num_sequences: int = 4, frames: int = 3, points: int = 3000, uv_res: int = 16,
-                       seed: int = 0, stripe_period: float = 0.0) -> Path:
+def write_fake_dataset(
+    root: Path,
+    body,
+    num_sequences: int = 4,
+    frames: int = 3,
+    points: int = 3000,
+    uv_res: int = 16,
+    seed: int = 0,
+    stripe_period: float = 0.0,
+) -> Path:
     """``stripe_period`` > 0: a printed garment instead, black and white bands of that height
     (metres) on the body at rest, carried along as it moves."""
     generator = torch.Generator().manual_seed(seed)
@@ -34,16 +41,37 @@ def write_fake_dataset(root: Path, body, num_sequences: int = 4, frames: int = 3
             face_ids, bary = sample_surface(vertices, faces, points, generator)
             normals = face_normals(vertices, faces)[face_ids]
             surface = (bary[..., None] * vertices[faces[face_ids]]).sum(1) + 0.02 * normals
-            colors = torch.stack([(surface[:, 2] - trans[f, 2] + 1) / 2, torch.full((points,), 0.3),
-                                  torch.full((points,), 0.6)], -1).clamp(0, 1)
+            colors = torch.stack(
+                [(surface[:, 2] - trans[f, 2] + 1) / 2, torch.full((points,), 0.3), torch.full((points,), 0.6)], -1
+            ).clamp(0, 1)
             if stripe_period > 0:
                 height = (bary[..., None] * rest[faces[face_ids]]).sum(1)[:, 1]  # y is up at rest
                 colors = (torch.floor(height / stripe_period) % 2)[:, None].expand(-1, 3).contiguous()
-            write_sample(root / split[name] / f"{name}_{f:05d}.npz", Sample(
-                posmap=normalised_posmap(body, layout, type(posed)(posed.vertices[f:f + 1], posed.joints[f:f + 1],
-                                                                   posed.root_rotation[f:f + 1], posed.root_position[f:f + 1]))[0].numpy(),
-                body_verts=vertices.numpy(), points=surface.numpy(), normals=normals.numpy(), colors=colors.numpy(),
-                pose=poses[f].numpy(), trans=trans[f].numpy(), outfit="inflated", sequence=name, frame=f))
-    write_meta(root, {"outfit": "inflated", "uv_res": uv_res, "body_model": body.name,
-                      "body": BodySpec.of(body).to_dict()})
+            write_sample(
+                root / split[name] / f"{name}_{f:05d}.npz",
+                Sample(
+                    posmap=normalised_posmap(
+                        body,
+                        layout,
+                        type(posed)(
+                            posed.vertices[f : f + 1],
+                            posed.joints[f : f + 1],
+                            posed.root_rotation[f : f + 1],
+                            posed.root_position[f : f + 1],
+                        ),
+                    )[0].numpy(),
+                    body_verts=vertices.numpy(),
+                    points=surface.numpy(),
+                    normals=normals.numpy(),
+                    colors=colors.numpy(),
+                    pose=poses[f].numpy(),
+                    trans=trans[f].numpy(),
+                    outfit="inflated",
+                    sequence=name,
+                    frame=f,
+                ),
+            )
+    write_meta(
+        root, {"outfit": "inflated", "uv_res": uv_res, "body_model": body.name, "body": BodySpec.of(body).to_dict()}
+    )
     return root

@@ -3,8 +3,8 @@
 import pytest
 import torch
 
-from scale_render.model.color import ColorTexture, FourierColor, fourier_features, surface_uv
 from scale_render.config import make_config
+from scale_render.model.color import ColorTexture, FourierColor, fourier_features, surface_uv
 from scale_render.scale_run import load_scale_run
 from scale_render.train import jittered_grid, train
 from smplpix.runs import CSVLog
@@ -49,13 +49,25 @@ def test_jittered_grid_puts_one_point_in_each_cell():
 
 @pytest.fixture(scope="module")
 def striped_data(anny_body, tmp_path_factory):
-    return write_fake_dataset(tmp_path_factory.mktemp("striped"), anny_body, num_sequences=3, frames=2,
-                              stripe_period=0.12)
+    return write_fake_dataset(
+        tmp_path_factory.mktemp("striped"), anny_body, num_sequences=3, frames=2, stripe_period=0.12
+    )
 
 
 def _colour_run(data, out, color, seed=0, epochs=30):
-    config = make_config("tiny", {"data": str(data), "out": str(out), "epochs": epochs, "batch_size": 2, "lr": 3e-3,
-                                  "normal_color_from": 0, "seed": seed, "model": {"color": color}})
+    config = make_config(
+        "tiny",
+        {
+            "data": str(data),
+            "out": str(out),
+            "epochs": epochs,
+            "batch_size": 2,
+            "lr": 3e-3,
+            "normal_color_from": 0,
+            "seed": seed,
+            "model": {"color": color},
+        },
+    )
     train(config, progress=False)
     rows = CSVLog(out / "log.csv").rows()
     return [float(r["color"]) for r in rows]
@@ -81,7 +93,7 @@ def test_a_texture_learns_a_printed_garment_and_keeps_it_at_any_density(striped_
     with torch.no_grad():
         sparse = model.decode_points(inputs, index, positions).colors
         dense = model.decode_points(inputs, dense_index, dense_positions).colors
-    assert torch.allclose(sparse, dense[:, :index.shape[0]], atol=1e-6)
+    assert torch.allclose(sparse, dense[:, : index.shape[0]], atol=1e-6)
 
 
 def test_colour_training_is_deterministic(striped_data, tmp_path):

@@ -33,8 +33,13 @@ def test_the_kernel_is_built_on_this_machine():
 
 
 def edge_values() -> torch.Tensor:
-    return torch.cat([torch.linspace(-120, 120, 240_001), torch.randn(100_000) * 4,
-                      torch.tensor([0.0, -0.0, 1e-30, -1e-30, 1e5, -1e5, 20.0, -20.0, 80.0, -80.0])])
+    return torch.cat(
+        [
+            torch.linspace(-120, 120, 240_001),
+            torch.randn(100_000) * 4,
+            torch.tensor([0.0, -0.0, 1e-30, -1e-30, 1e5, -1e5, 20.0, -20.0, 80.0, -80.0]),
+        ]
+    )
 
 
 def test_values_match_torch_in_double_to_float_rounding():
@@ -61,14 +66,20 @@ def test_fused_layers_equal_their_torch_composition(backend):
     p, w_p = torch.rand(rows, 2), torch.randn(2, cols)
     expected = F.softplus(x + table[table_rows] + p @ w_p + bias)
     assert torch.allclose(kernel.softplus_rows(x, bias, table, table_rows, p, w_p), expected, atol=1e-6)
-    assert torch.allclose(kernel.softplus_rows(None, bias, table, table_rows, p, w_p),
-                          F.softplus(table[table_rows] + p @ w_p + bias), atol=1e-6)
+    assert torch.allclose(
+        kernel.softplus_rows(None, bias, table, table_rows, p, w_p),
+        F.softplus(table[table_rows] + p @ w_p + bias),
+        atol=1e-6,
+    )
     inplace = x.clone()
     kernel.softplus_rows(inplace, bias, out=inplace)
     assert torch.allclose(inplace, F.softplus(x + bias), atol=1e-6)
     weight, weight_bias = torch.randn(3, cols), torch.randn(3)
-    assert torch.allclose(kernel.softplus_project(x, bias, weight, weight_bias),
-                          F.linear(F.softplus(x + bias), weight, weight_bias), atol=1e-4)
+    assert torch.allclose(
+        kernel.softplus_project(x, bias, weight, weight_bias),
+        F.linear(F.softplus(x + bias), weight, weight_bias),
+        atol=1e-4,
+    )
 
 
 @pytest.mark.parametrize("flags", [{}, {"use_uv_coords": False}, {"predict_normals": False, "predict_colors": False}])
@@ -86,8 +97,11 @@ def test_folded_inference_equals_the_training_graph(backend, flags):
     pairs = grid_pairs(40, grid)
     expected = decoder(features, uv, *pairs)
     with torch.no_grad():
-        folded = decoder._forward_folded(torch.cat([features, uv[None].expand(2, -1, -1)], -1)
-                                         if decoder.use_uv_coords else features, *pairs, chunk=100)
+        folded = decoder._forward_folded(
+            torch.cat([features, uv[None].expand(2, -1, -1)], -1) if decoder.use_uv_coords else features,
+            *pairs,
+            chunk=100,
+        )
         through_forward = decoder(features, uv, *pairs)
     assert set(folded) == set(expected)
     for name in expected:
@@ -131,8 +145,9 @@ def train_step_state(monkeypatch, use_kernel: bool, flags: dict) -> dict[str, to
         loss.backward()
         state = {f"out.{k}": v.detach() for k, v in out.items()}
         state["grad.features"] = features.grad
-        state.update({f"grad.{k}": p.grad if p.grad is not None else torch.zeros_like(p)
-                      for k, p in decoder.named_parameters()})
+        state.update(
+            {f"grad.{k}": p.grad if p.grad is not None else torch.zeros_like(p) for k, p in decoder.named_parameters()}
+        )
         state.update({f"buffer.{k}": b.float() for k, b in decoder.named_buffers()})
         return state
 
@@ -182,9 +197,17 @@ def test_the_portable_build_without_avx512_gives_the_same_values(tmp_path, monke
     torch.manual_seed(0)
     rows, cols = 50, 40
     z, bias = torch.randn(rows, cols) * 3, torch.randn(cols)
-    table, table_rows, p, w_p = torch.randn(9, cols), torch.randint(0, 9, (rows,)), torch.rand(rows, 2), torch.randn(2, cols)
-    assert torch.allclose(kernel.softplus_rows(z, bias, table, table_rows, p, w_p),
-                          F.softplus(z + table[table_rows] + p @ w_p + bias), atol=1e-6)
+    table, table_rows, p, w_p = (
+        torch.randn(9, cols),
+        torch.randint(0, 9, (rows,)),
+        torch.rand(rows, 2),
+        torch.randn(2, cols),
+    )
+    assert torch.allclose(
+        kernel.softplus_rows(z, bias, table, table_rows, p, w_p),
+        F.softplus(z + table[table_rows] + p @ w_p + bias),
+        atol=1e-6,
+    )
 
 
 def test_an_unwritable_cache_falls_back_with_one_notice(tmp_path, capsys):

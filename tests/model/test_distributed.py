@@ -21,10 +21,33 @@ def test_two_processes_equal_one_process_with_the_same_global_batch(anny_body, t
     torchrun = Path(sys.executable).with_name("torchrun")
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     result = subprocess.run(
-        [str(torchrun), "--nproc_per_node", "2", "--master_port", "29533", "-m", "scale_render", "train",
-         "--preset", "tiny", "--data", str(data), "--out", str(tmp_path / "two"), "--epochs", "2", "--batch-size", "4",
-         "--threads", "1"],
-        capture_output=True, text=True, timeout=600, env=env)
+        [
+            str(torchrun),
+            "--nproc_per_node",
+            "2",
+            "--master_port",
+            "29533",
+            "-m",
+            "scale_render",
+            "train",
+            "--preset",
+            "tiny",
+            "--data",
+            str(data),
+            "--out",
+            str(tmp_path / "two"),
+            "--epochs",
+            "2",
+            "--batch-size",
+            "4",
+            "--threads",
+            "1",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env=env,
+    )
     assert result.returncode == 0, result.stderr[-3000:]
     # Compare what the models compute, in training mode (batch statistics): biases that feed a
     # BatchNorm get no true gradient, so Adam turns round-off into lr-sized drift there, and the

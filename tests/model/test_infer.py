@@ -4,9 +4,9 @@ import numpy as np
 import torch
 import trimesh
 
+from scale_render.config import make_config
 from scale_render.data.prepare import export_scan_ply
 from scale_render.infer import adaptive_counts, grid_patch_areas, infer_motion, patch_palette
-from scale_render.config import make_config
 from scale_render.train import train
 from tests.model.fake_data import write_fake_dataset
 
@@ -46,8 +46,17 @@ def test_infer_writes_one_cloud_per_frame(anny_body, tmp_path, cmu_clips):
     data = write_fake_dataset(tmp_path / "data", anny_body, num_sequences=2, frames=2, points=1000)
     run = tmp_path / "run"
     train(make_config("tiny", {"data": str(data), "out": str(run), "epochs": 1, "batch_size": 2}), progress=False)
-    summary = infer_motion(run, cmu_clips["02_04"], tmp_path / "out", points=3000, adaptive=True, patch_colors=True,
-                           frames=(0, 2), fps=30, progress=False)
+    summary = infer_motion(
+        run,
+        cmu_clips["02_04"],
+        tmp_path / "out",
+        points=3000,
+        adaptive=True,
+        patch_colors=True,
+        frames=(0, 2),
+        fps=30,
+        progress=False,
+    )
     assert summary["frames"] == 2 and summary["points_per_frame"] == 3000
     cloud = trimesh.load(tmp_path / "out" / "frame_00001.ply", process=False)
     assert len(cloud.vertices) == 3000

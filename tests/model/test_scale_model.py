@@ -35,8 +35,14 @@ def test_factorised_decoder_equals_the_plain_mlp_on_concatenated_inputs():
     features, uv, grid = torch.randn(2, 5, 8), torch.rand(5, 2), patch_grid(4)
     out = decoder(features, uv, *grid_pairs(5, grid))["residuals"].reshape(2, 5, 4, 3)
     # the same layers applied to the explicit per-point input [z_k, u_k, p]
-    full_in = torch.cat([features[:, :, None].expand(-1, -1, 4, -1), uv[None, :, None].expand(2, -1, 4, -1),
-                         grid[None, None].expand(2, 5, -1, -1)], dim=-1)
+    full_in = torch.cat(
+        [
+            features[:, :, None].expand(-1, -1, 4, -1),
+            uv[None, :, None].expand(2, -1, 4, -1),
+            grid[None, None].expand(2, 5, -1, -1),
+        ],
+        dim=-1,
+    )
     w1 = torch.cat([decoder.l1.patch.weight, decoder.l1.point.weight], dim=1)
     h = decoder.n1(full_in @ w1.T + decoder.l1.point.bias)
     h = decoder.n3(decoder.l3(decoder.n2(decoder.l2(h))))
@@ -71,10 +77,17 @@ def test_articulation_puts_zero_residuals_on_the_body_points(anny_body, layout16
     assert torch.allclose(out.points, inputs.body_points[:, :, None].expand_as(out.points), atol=1e-6)
 
 
-@pytest.mark.parametrize("flags", [
-    {"articulation": False}, {"use_uv_coords": False}, {"encoder": "pointnet"}, {"encoder": "global"},
-    {"predict_normals": False}, {"vert_offset": True},
-])
+@pytest.mark.parametrize(
+    "flags",
+    [
+        {"articulation": False},
+        {"use_uv_coords": False},
+        {"encoder": "pointnet"},
+        {"encoder": "global"},
+        {"predict_normals": False},
+        {"vert_offset": True},
+    ],
+)
 def test_every_ablation_builds_and_trains_a_step(anny_body, layout16, flags):
     torch.manual_seed(0)
     model = ScaleModel(ScaleModelConfig(uv_res=16, mlp_width=32, unet_width=8, **flags), layout16)
@@ -83,8 +96,16 @@ def test_every_ablation_builds_and_trains_a_step(anny_body, layout16, flags):
     assert out.points.shape[1] == layout16.num_pixels * (1 if flags.get("vert_offset") else 16)
     assert (out.normals is None) == (flags.get("predict_normals") is False)
     gt = inputs.body_points + 0.01
-    terms = scale_losses(out.points, out.normals, out.colors, out.residuals, gt, torch.nn.functional.normalize(gt, dim=-1),
-                         torch.rand_like(gt), LossWeights(normal=0.1, color=0.1))
+    terms = scale_losses(
+        out.points,
+        out.normals,
+        out.colors,
+        out.residuals,
+        gt,
+        torch.nn.functional.normalize(gt, dim=-1),
+        torch.rand_like(gt),
+        LossWeights(normal=0.1, color=0.1),
+    )
     terms["total"].backward()
     assert all(p.grad is not None for p in model.decoder.residual.parameters())
 
@@ -98,8 +119,18 @@ def test_nearest_indices_agree_with_brute_force():
 def test_chamfer_is_zero_on_identical_sets_and_grows_with_an_offset():
     points = torch.randn(1, 200, 3)
     normals = torch.nn.functional.normalize(points, dim=-1)
-    zero = scale_losses(points, normals, None, torch.zeros_like(points), points, normals, torch.rand_like(points), LossWeights())
+    zero = scale_losses(
+        points, normals, None, torch.zeros_like(points), points, normals, torch.rand_like(points), LossWeights()
+    )
     assert float(zero["chamfer"]) < 1e-10 and float(zero["normal"]) < 1e-6
-    shifted = scale_losses(points + torch.tensor([0.0, 0.0, 0.01]), normals, None, torch.zeros_like(points), points,
-                           normals, torch.rand_like(points), LossWeights())
+    shifted = scale_losses(
+        points + torch.tensor([0.0, 0.0, 0.01]),
+        normals,
+        None,
+        torch.zeros_like(points),
+        points,
+        normals,
+        torch.rand_like(points),
+        LossWeights(),
+    )
     assert 0 < float(shifted["chamfer"]) <= 2 * 1e-4 + 1e-9

@@ -16,8 +16,17 @@ def fake_data(anny_body, tmp_path_factory):
 
 
 def test_training_lowers_the_chamfer_distance(fake_data, tmp_path):
-    config = make_config("tiny", {"data": str(fake_data), "out": str(tmp_path / "run"), "epochs": 12,
-                                  "batch_size": 2, "lr": 3e-3, "normal_color_from": 6})
+    config = make_config(
+        "tiny",
+        {
+            "data": str(fake_data),
+            "out": str(tmp_path / "run"),
+            "epochs": 12,
+            "batch_size": 2,
+            "lr": 3e-3,
+            "normal_color_from": 6,
+        },
+    )
     train(config, progress=False)
     rows = CSVLog(tmp_path / "run" / "log.csv").rows()
     first = sum(float(r["chamfer"]) for r in rows[:4]) / 4
@@ -83,9 +92,20 @@ def test_warm_start_takes_every_matching_tensor_and_says_what_is_new(fake_data, 
 
 
 def test_a_budgeted_run_ends_with_weights_and_a_held_out_curve(fake_data, tmp_path):
-    config = make_config("tiny", {"data": str(fake_data), "out": str(tmp_path / "run"), "epochs": 1000,
-                                  "batch_size": 2, "max_minutes": 0.05, "eval_data": str(fake_data),
-                                  "eval_minutes": 0.005, "eval_frames": 2, "lr_schedule": "cosine"})
+    config = make_config(
+        "tiny",
+        {
+            "data": str(fake_data),
+            "out": str(tmp_path / "run"),
+            "epochs": 1000,
+            "batch_size": 2,
+            "max_minutes": 0.05,
+            "eval_data": str(fake_data),
+            "eval_minutes": 0.005,
+            "eval_frames": 2,
+            "lr_schedule": "cosine",
+        },
+    )
     train(config, progress=False)
     run = tmp_path / "run"
     rows, curve = CSVLog(run / "log.csv").rows(), CSVLog(run / "eval_log.csv").rows()
@@ -125,8 +145,11 @@ def test_a_truncated_checkpoint_is_one_line(fake_data, tmp_path, capsys):
     from scale_render.cli import main
 
     run = tmp_path / "r"
-    train(make_config("tiny", {"data": str(fake_data), "out": str(run), "epochs": 2, "batch_size": 2}), progress=False,
-          stop_after_steps=1)
+    train(
+        make_config("tiny", {"data": str(fake_data), "out": str(run), "epochs": 2, "batch_size": 2}),
+        progress=False,
+        stop_after_steps=1,
+    )
     checkpoint = run / "checkpoint.safetensors"
     checkpoint.write_bytes(checkpoint.read_bytes()[:100])
     assert main(["train", "--resume", "--out", str(run)]) == 2
@@ -143,7 +166,10 @@ def test_resume_refuses_a_nested_setting_that_contradicts_the_run(fake_data, tmp
     from scale_render.cli import main
 
     run = tmp_path / "r"
-    train(make_config("tiny", {"data": str(fake_data), "out": str(run), "epochs": 2, "batch_size": 2}), progress=False,
-          stop_after_steps=1)
+    train(
+        make_config("tiny", {"data": str(fake_data), "out": str(run), "epochs": 2, "batch_size": 2}),
+        progress=False,
+        stop_after_steps=1,
+    )
     assert main(["train", "--resume", "--out", str(run), "--color", "texture"]) == 2
     assert "model is" in capsys.readouterr().err

@@ -22,8 +22,9 @@ def test_amass_pose_widths(tmp_path, width, model):
     poses = _rng_poses(7, width)
     trans = np.random.default_rng(1).normal(size=(7, 3))
     path = tmp_path / f"clip_{width}.npz"
-    np.savez(path, poses=poses, trans=trans, mocap_framerate=np.array(60.0), betas=np.zeros(16),
-             gender=np.array("female"))
+    np.savez(
+        path, poses=poses, trans=trans, mocap_framerate=np.array(60.0), betas=np.zeros(16), gender=np.array("female")
+    )
     m = load_motion(path)
     assert m.format == f"amass ({model})"
     assert m.poses.shape == (7, 24, 3) and m.trans.shape == (7, 3) and m.fps == 60.0
@@ -39,8 +40,13 @@ def test_amass_pose_widths(tmp_path, width, model):
 def test_amass_frame_rate_key_variant_and_unreadable_extras(tmp_path):
     path = tmp_path / "variant.npz"
     # An object array is stored pickled; the loader must never need to read it.
-    np.savez(path, poses=_rng_poses(3, 156), trans=np.zeros((3, 3)), mocap_frame_rate=np.float64(120),
-             gender=np.array(["male"], dtype=object))
+    np.savez(
+        path,
+        poses=_rng_poses(3, 156),
+        trans=np.zeros((3, 3)),
+        mocap_frame_rate=np.float64(120),
+        gender=np.array(["male"], dtype=object),
+    )
     m = load_motion(path)
     assert m.fps == 120.0 and m.num_frames == 3
 
@@ -71,8 +77,13 @@ def test_smpl_params_poses_and_single_frame(tmp_path):
 
 
 def test_smplx_body_pose_63(tmp_path):
-    np.savez(tmp_path / "x.npz", global_orient=np.zeros((2, 3)), body_pose=np.full((2, 63), 0.2),
-             transl=np.zeros((2, 3)), mocap_frame_rate=np.array(30.0))
+    np.savez(
+        tmp_path / "x.npz",
+        global_orient=np.zeros((2, 3)),
+        body_pose=np.full((2, 63), 0.2),
+        transl=np.zeros((2, 3)),
+        mocap_frame_rate=np.array(30.0),
+    )
     m = load_motion(tmp_path / "x.npz")
     assert "SMPL-X" in m.format
     assert np.allclose(m.poses[:, 1:22], 0.2) and not m.poses[:, 22:].any()
@@ -118,8 +129,13 @@ def test_save_motion_rejects_other_suffixes(tmp_path):
 
 
 def test_project_format_version_is_checked(tmp_path):
-    np.savez(tmp_path / "v2.npz", poses=np.zeros((2, 24, 3)), trans=np.zeros((2, 3)), fps=np.array(30.0),
-             format_version=np.array(2))
+    np.savez(
+        tmp_path / "v2.npz",
+        poses=np.zeros((2, 24, 3)),
+        trans=np.zeros((2, 3)),
+        fps=np.array(30.0),
+        format_version=np.array(2),
+    )
     with pytest.raises(InputError, match="format_version 2"):
         load_motion(tmp_path / "v2.npz")
 
@@ -127,8 +143,13 @@ def test_project_format_version_is_checked(tmp_path):
 @pytest.mark.parametrize("protocol", [0, 2, 4])
 def test_pkl_smpl_params_load_through_safe_pickle(tmp_path, protocol):
     rng = np.random.default_rng(4)
-    params = {"global_orient": rng.normal(size=(3, 3)), "body_pose": rng.normal(size=(3, 69)),
-              "transl": rng.normal(size=(3, 3)), "betas": np.zeros(10), "fps": 60}
+    params = {
+        "global_orient": rng.normal(size=(3, 3)),
+        "body_pose": rng.normal(size=(3, 69)),
+        "transl": rng.normal(size=(3, 3)),
+        "betas": np.zeros(10),
+        "fps": 60,
+    }
     path = tmp_path / "params.pkl"
     path.write_bytes(pickle.dumps(params, protocol=protocol))
     m = load_motion(path)

@@ -13,12 +13,21 @@ import torch
 from scale_render.errors import InputError
 from scale_render.motion import bvh, load_motion
 from scale_render.motion.skeleton import JOINT_INDEX, SMPL_PARENTS
-
 from tests.clips import CLIP_DIR as CLIPS
 
 LEGS = ["left_hip", "right_hip", "left_knee", "right_knee", "left_ankle", "right_ankle", "left_foot", "right_foot"]
-ARMS = ["left_collar", "right_collar", "left_shoulder", "right_shoulder", "left_elbow", "right_elbow",
-        "left_wrist", "right_wrist", "left_hand", "right_hand"]
+ARMS = [
+    "left_collar",
+    "right_collar",
+    "left_shoulder",
+    "right_shoulder",
+    "left_elbow",
+    "right_elbow",
+    "left_wrist",
+    "right_wrist",
+    "left_hand",
+    "right_hand",
+]
 A = np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])  # +90° about X: Y-up → Z-up
 
 
@@ -50,6 +59,7 @@ def _world_rotations(poses: np.ndarray) -> np.ndarray:
 
 
 # --- real clips --------------------------------------------------------------------------------
+
 
 def test_jump_header(jump):
     assert jump.num_frames == 484
@@ -147,19 +157,25 @@ def test_bone_directions_match_independent_fk(walk):
     for i, j in enumerate(clip.joints):
         rot_axes = "".join(a for a, k in j.channels if k == "rotation")
         cols = [j.first_channel + k for k, (_, kind) in enumerate(j.channels) if kind == "rotation"]
-        local = (Rotation.from_euler(rot_axes, clip.values[np.ix_(frames, cols)], degrees=True).as_matrix()
-                 if rot_axes else np.tile(np.eye(3), (len(frames), 1, 1)))
+        local = (
+            Rotation.from_euler(rot_axes, clip.values[np.ix_(frames, cols)], degrees=True).as_matrix()
+            if rot_axes
+            else np.tile(np.eye(3), (len(frames), 1, 1))
+        )
         glob[i] = local if j.parent < 0 else glob[j.parent] @ local
         if j.parent < 0:
             pos[i] = clip.values[frames, :3]  # Xposition Yposition Zposition
         else:
             pos[i] = pos[j.parent] + glob[j.parent] @ j.offset
     G = _world_rotations(walk.poses[frames])
-    bones = [("left_hip", "LeftHip", "LeftKnee", [0, -1, 0]), ("left_knee", "LeftKnee", "LeftAnkle", [0, -1, 0]),
-             ("right_knee", "RightKnee", "RightAnkle", [0, -1, 0]),
-             ("left_shoulder", "LeftShoulder", "LeftElbow", [1, 0, 0]),
-             ("left_elbow", "LeftElbow", "LeftWrist", [1, 0, 0]),
-             ("right_elbow", "RightElbow", "RightWrist", [-1, 0, 0])]
+    bones = [
+        ("left_hip", "LeftHip", "LeftKnee", [0, -1, 0]),
+        ("left_knee", "LeftKnee", "LeftAnkle", [0, -1, 0]),
+        ("right_knee", "RightKnee", "RightAnkle", [0, -1, 0]),
+        ("left_shoulder", "LeftShoulder", "LeftElbow", [1, 0, 0]),
+        ("left_elbow", "LeftElbow", "LeftWrist", [1, 0, 0]),
+        ("right_elbow", "RightElbow", "RightWrist", [-1, 0, 0]),
+    ]
     for smpl, a, b, rest_dir in bones:
         ours = G[:, JOINT_INDEX[smpl]] @ np.array(rest_dir, float)
         theirs = (pos[names.index(b)] - pos[names.index(a)]) @ A.T
@@ -171,9 +187,16 @@ def test_bone_directions_match_independent_fk(walk):
 
 # --- hand-written skeletons --------------------------------------------------------------------
 
-def _write_leg_bvh(path: Path, rows: list[str], leg_channels: str = "Zrotation Yrotation Xrotation",
-                   scale: float = 1.0, frame_time: str = "0.04") -> Path:
-    path.write_text(f"""HIERARCHY
+
+def _write_leg_bvh(
+    path: Path,
+    rows: list[str],
+    leg_channels: str = "Zrotation Yrotation Xrotation",
+    scale: float = 1.0,
+    frame_time: str = "0.04",
+) -> Path:
+    path.write_text(
+        f"""HIERARCHY
 ROOT Hips
 {{
   OFFSET 0 0 0
@@ -196,13 +219,15 @@ ROOT Hips
 MOTION
 Frames: {len(rows)}
 Frame Time: {frame_time}
-""" + "\n".join(rows) + "\n")
+"""
+        + "\n".join(rows)
+        + "\n"
+    )
     return path
 
 
 def test_tiny_knee_rotation_is_exact(tmp_path):
-    path = _write_leg_bvh(tmp_path / "leg.bvh", ["0 0.9 0 0 0 0 0 0 0 0 0 0",
-                                                 "0.1 0.95 0.2 0 0 0 0 0 0 0 0 90"])
+    path = _write_leg_bvh(tmp_path / "leg.bvh", ["0 0.9 0 0 0 0 0 0 0 0 0 0", "0.1 0.95 0.2 0 0 0 0 0 0 0 0 90"])
     m = load_motion(path)
     assert m.format == "bvh (metres)" and m.fps == 25.0 and m.num_frames == 2
     np.testing.assert_allclose(m.poses[1, JOINT_INDEX["left_knee"]], [math.pi / 2, 0, 0], atol=1e-6)
@@ -236,10 +261,16 @@ def _rotvec_to_mat(v):
 
 def test_channel_order_is_honoured(tmp_path):
     # Same per-axis angles (X 30°, Y 40°, Z 50°), two channel orders: R = R_c1·R_c2·R_c3.
-    xyz = load_motion(_write_leg_bvh(tmp_path / "xyz.bvh", ["0 0.9 0 0 0 0 0 0 0 30 40 50"],
-                                     leg_channels="Xrotation Yrotation Zrotation"))
-    zyx = load_motion(_write_leg_bvh(tmp_path / "zyx.bvh", ["0 0.9 0 0 0 0 0 0 0 50 40 30"],
-                                     leg_channels="Zrotation Yrotation Xrotation"))
+    xyz = load_motion(
+        _write_leg_bvh(
+            tmp_path / "xyz.bvh", ["0 0.9 0 0 0 0 0 0 0 30 40 50"], leg_channels="Xrotation Yrotation Zrotation"
+        )
+    )
+    zyx = load_motion(
+        _write_leg_bvh(
+            tmp_path / "zyx.bvh", ["0 0.9 0 0 0 0 0 0 0 50 40 30"], leg_channels="Zrotation Yrotation Xrotation"
+        )
+    )
     knee = JOINT_INDEX["left_knee"]
     np.testing.assert_allclose(_rotvec_to_mat(xyz.poses[0, knee]), _rx(30) @ _ry(40) @ _rz(50), atol=1e-6)
     np.testing.assert_allclose(_rotvec_to_mat(zyx.poses[0, knee]), _rz(50) @ _ry(40) @ _rx(30), atol=1e-6)
@@ -267,9 +298,19 @@ def test_units_are_detected_and_converted(tmp_path):
         load_motion(_write_leg_bvh(tmp_path / "giant.bvh", rows, scale=1e5))
 
 
-@pytest.mark.parametrize("text, fps", [(".0083333", 120.0), ("0.008333", 120.0), ("0.0333333", 30.0),
-                                       ("0.04", 25.0), ("0.0416667", 24.0), ("0.0333667", 29.97),
-                                       ("8.3333e-3", 120.0), ("0.3", 3.333)])
+@pytest.mark.parametrize(
+    "text, fps",
+    [
+        (".0083333", 120.0),
+        ("0.008333", 120.0),
+        ("0.0333333", 30.0),
+        ("0.04", 25.0),
+        ("0.0416667", 24.0),
+        ("0.0333667", 29.97),
+        ("8.3333e-3", 120.0),
+        ("0.3", 3.333),
+    ],
+)
 def test_frame_time_to_fps(text, fps):
     assert bvh.frame_time_to_fps(text) == fps
 
@@ -282,9 +323,14 @@ def _skeleton_bvh(path: Path, joints: list[tuple[str, int, tuple[float, float, f
         while depth_stack and depth_stack[-1] >= depth:
             out.append("  " * depth_stack.pop() + "}")
         ind = "  " * depth
-        out += [f"{ind}{'ROOT' if k == 0 else 'JOINT'} {name}", f"{ind}{{", f"{ind}  OFFSET {off[0]} {off[1]} {off[2]}",
-                f"{ind}  CHANNELS " + ("6 Xposition Yposition Zposition " if k == 0 else "3 ")
-                + "Zrotation Yrotation Xrotation"]
+        out += [
+            f"{ind}{'ROOT' if k == 0 else 'JOINT'} {name}",
+            f"{ind}{{",
+            f"{ind}  OFFSET {off[0]} {off[1]} {off[2]}",
+            f"{ind}  CHANNELS "
+            + ("6 Xposition Yposition Zposition " if k == 0 else "3 ")
+            + "Zrotation Yrotation Xrotation",
+        ]
         depth_stack.append(depth)
     while depth_stack:
         out.append("  " * depth_stack.pop() + "}")
@@ -294,9 +340,15 @@ def _skeleton_bvh(path: Path, joints: list[tuple[str, int, tuple[float, float, f
 
 
 _ARMS_DOWN = [  # 3dsMax CMU naming, metres, arms hanging in the rest pose
-    ("Hips", 0, (0, 0, 0)), ("LeftHip", 1, (0.09, -0.08, 0)), ("LeftKnee", 2, (0, -0.42, 0)),
-    ("LeftAnkle", 3, (0, -0.41, 0)), ("Chest", 1, (0, 0.25, 0)), ("LeftCollar", 2, (0.03, 0.2, 0)),
-    ("LeftShoulder", 3, (0.15, 0.0, 0)), ("LeftElbow", 4, (0, -0.28, 0)), ("LeftWrist", 5, (0, -0.25, 0)),
+    ("Hips", 0, (0, 0, 0)),
+    ("LeftHip", 1, (0.09, -0.08, 0)),
+    ("LeftKnee", 2, (0, -0.42, 0)),
+    ("LeftAnkle", 3, (0, -0.41, 0)),
+    ("Chest", 1, (0, 0.25, 0)),
+    ("LeftCollar", 2, (0.03, 0.2, 0)),
+    ("LeftShoulder", 3, (0.15, 0.0, 0)),
+    ("LeftElbow", 4, (0, -0.28, 0)),
+    ("LeftWrist", 5, (0, -0.25, 0)),
 ]
 
 
@@ -315,41 +367,74 @@ def test_arms_down_rest_pose_is_aligned(tmp_path):
 
 
 def test_mixamo_names_and_centimetres(tmp_path):
-    joints = [("mixamorig:Hips", 0, (0, 0, 0)), ("mixamorig:LeftUpLeg", 1, (9, -6, 0)),
-              ("mixamorig:LeftLeg", 2, (0, -42, 0)), ("mixamorig:LeftFoot", 3, (0, -41, 0)),
-              ("mixamorig:Spine", 1, (0, 10, 0)), ("mixamorig:Spine1", 2, (0, 12, 0)),
-              ("mixamorig:Spine2", 3, (0, 14, 0)), ("mixamorig:Neck", 4, (0, 15, 0)),
-              ("mixamorig:LeftShoulder", 4, (6, 10, 0)), ("mixamorig:LeftArm", 5, (12, 0, 0)),
-              ("mixamorig:LeftForeArm", 6, (27, 0, 0)), ("mixamorig:LeftHand", 7, (25, 0, 0))]
+    joints = [
+        ("mixamorig:Hips", 0, (0, 0, 0)),
+        ("mixamorig:LeftUpLeg", 1, (9, -6, 0)),
+        ("mixamorig:LeftLeg", 2, (0, -42, 0)),
+        ("mixamorig:LeftFoot", 3, (0, -41, 0)),
+        ("mixamorig:Spine", 1, (0, 10, 0)),
+        ("mixamorig:Spine1", 2, (0, 12, 0)),
+        ("mixamorig:Spine2", 3, (0, 14, 0)),
+        ("mixamorig:Neck", 4, (0, 15, 0)),
+        ("mixamorig:LeftShoulder", 4, (6, 10, 0)),
+        ("mixamorig:LeftArm", 5, (12, 0, 0)),
+        ("mixamorig:LeftForeArm", 6, (27, 0, 0)),
+        ("mixamorig:LeftHand", 7, (25, 0, 0)),
+    ]
     values = [0, 95, 0] + [0] * (3 * len(joints))
     values[3 + 3 * 10] = 90  # LeftForeArm Zrotation: elbow bends the forearm up
     m = load_motion(_skeleton_bvh(tmp_path / "mixamo.bvh", joints, values))
     assert m.format == "bvh (centimetres)"
     names = {k.split(":")[1]: v for k, v in m.mapped_joints.items()}
-    assert names == {"Hips": "pelvis", "LeftUpLeg": "left_hip", "LeftLeg": "left_knee", "LeftFoot": "left_ankle",
-                     "Spine": "spine1", "Spine1": "spine2", "Spine2": "spine3", "Neck": "neck",
-                     "LeftShoulder": "left_collar", "LeftArm": "left_shoulder", "LeftForeArm": "left_elbow",
-                     "LeftHand": "left_wrist"}
+    assert names == {
+        "Hips": "pelvis",
+        "LeftUpLeg": "left_hip",
+        "LeftLeg": "left_knee",
+        "LeftFoot": "left_ankle",
+        "Spine": "spine1",
+        "Spine1": "spine2",
+        "Spine2": "spine3",
+        "Neck": "neck",
+        "LeftShoulder": "left_collar",
+        "LeftArm": "left_shoulder",
+        "LeftForeArm": "left_elbow",
+        "LeftHand": "left_wrist",
+    }
     np.testing.assert_allclose(m.poses[0, JOINT_INDEX["left_elbow"]], [0, 0, math.pi / 2], atol=1e-6)
     np.testing.assert_allclose(m.trans[0], [0, 0, 0.95], atol=1e-6)
 
 
 def test_duplicate_targets_keep_the_joint_nearest_the_root(tmp_path):
-    joints = [("Hips", 0, (0, 0, 0)), ("Pelvis", 1, (0, 0, 0)), ("LeftUpLeg", 2, (0.1, -0.05, 0)),
-              ("LeftLeg", 3, (0, -0.42, 0)), ("LeftFoot", 4, (0, -0.42, 0))]
+    joints = [
+        ("Hips", 0, (0, 0, 0)),
+        ("Pelvis", 1, (0, 0, 0)),
+        ("LeftUpLeg", 2, (0.1, -0.05, 0)),
+        ("LeftLeg", 3, (0, -0.42, 0)),
+        ("LeftFoot", 4, (0, -0.42, 0)),
+    ]
     m = load_motion(_skeleton_bvh(tmp_path / "dup.bvh", joints, [0, 0.9, 0] + [0] * 15))
     assert m.mapped_joints["Hips"] == "pelvis" and "Pelvis" in m.unmapped_joints
 
 
 def test_register_bvh_joint_names(tmp_path, monkeypatch):
     monkeypatch.setattr(bvh, "BVH_JOINT_MAP", dict(bvh.BVH_JOINT_MAP))
-    joints = [("Bip01 Pelvis", 0, (0, 0, 0)), ("Bip01 L Thigh", 1, (0.1, -0.05, 0)),
-              ("Bip01 L Calf", 2, (0, -0.42, 0)), ("Bip01 L Foot", 3, (0, -0.42, 0))]
+    joints = [
+        ("Bip01 Pelvis", 0, (0, 0, 0)),
+        ("Bip01 L Thigh", 1, (0.1, -0.05, 0)),
+        ("Bip01 L Calf", 2, (0, -0.42, 0)),
+        ("Bip01 L Foot", 3, (0, -0.42, 0)),
+    ]
     path = _skeleton_bvh(tmp_path / "biped.bvh", joints, [0, 0.9, 0] + [0] * 12)
     with pytest.raises(InputError, match="pelvis"):
         load_motion(path)
-    bvh.register_bvh_joint_names({"Bip01 Pelvis": "pelvis", "Bip01 L Thigh": "left_hip",
-                                  "Bip01 L Calf": "left_knee", "Bip01 L Foot": "left_ankle"})
+    bvh.register_bvh_joint_names(
+        {
+            "Bip01 Pelvis": "pelvis",
+            "Bip01 L Thigh": "left_hip",
+            "Bip01 L Calf": "left_knee",
+            "Bip01 L Foot": "left_ankle",
+        }
+    )
     m = load_motion(path)
     assert m.mapped_joints["Bip01 L Calf"] == "left_knee" and m.format == "bvh (metres)"
     with pytest.raises(ValueError):

@@ -10,9 +10,9 @@ import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from tests.clips import clip_path
 from scale_render.errors import InputError
 from scale_render.motion import load_motion
+from tests.clips import clip_path
 
 CLIP = clip_path("02_04.bvh")
 ROWS = 20
@@ -23,15 +23,51 @@ def _seed_text() -> bytes:
     lines = CLIP.read_bytes().splitlines(keepends=True)
     motion = next(i for i, line in enumerate(lines) if line.strip() == b"MOTION")
     head = lines[: motion + 1] + [b"Frames: %d\n" % ROWS] + [lines[motion + 2]]
-    return b"".join(head + lines[motion + 3: motion + 3 + ROWS])
+    return b"".join(head + lines[motion + 3 : motion + 3 + ROWS])
 
 
 SEED = _seed_text() if CLIP.exists() else b""
 
-TOKENS = ["nan", "NaN", "inf", "-inf", "1e308", "-1e308", "1e999", "0", "-0", "1e-320", "99999999999",
-          "abc", "{", "}", "ROOT", "JOINT", "End", "Site", "OFFSET", "CHANNELS", "CHANNELS 7", "MOTION",
-          "Frames:", "Frame Time:", "Xrotation", "Yposition", "Hips", "LeftUpLeg", "", "\x00", "²", "1_0",
-          "0x10", "+", "-", ".", "e5", "3 Zrotation Yrotation Xrotation"]
+TOKENS = [
+    "nan",
+    "NaN",
+    "inf",
+    "-inf",
+    "1e308",
+    "-1e308",
+    "1e999",
+    "0",
+    "-0",
+    "1e-320",
+    "99999999999",
+    "abc",
+    "{",
+    "}",
+    "ROOT",
+    "JOINT",
+    "End",
+    "Site",
+    "OFFSET",
+    "CHANNELS",
+    "CHANNELS 7",
+    "MOTION",
+    "Frames:",
+    "Frame Time:",
+    "Xrotation",
+    "Yposition",
+    "Hips",
+    "LeftUpLeg",
+    "",
+    "\x00",
+    "²",
+    "1_0",
+    "0x10",
+    "+",
+    "-",
+    ".",
+    "e5",
+    "3 Zrotation Yrotation Xrotation",
+]
 
 
 @st.composite
@@ -40,9 +76,14 @@ def mutation(draw, size: int):
     a = draw(st.integers(0, max(size - 1, 0)))
     b = draw(st.integers(a, min(size, a + draw(st.sampled_from([1, 8, 64, 512, 4096])))))
     if kind == "replace_token":
-        text = draw(st.one_of(st.sampled_from(TOKENS), st.text(max_size=12),
-                              st.floats(allow_nan=True, allow_infinity=True).map(repr),
-                              st.integers(-10**30, 10**30).map(str)))
+        text = draw(
+            st.one_of(
+                st.sampled_from(TOKENS),
+                st.text(max_size=12),
+                st.floats(allow_nan=True, allow_infinity=True).map(repr),
+                st.integers(-(10**30), 10**30).map(str),
+            )
+        )
         return kind, a, b, text.encode("utf-8", "surrogatepass")
     if kind == "insert_bytes":
         return kind, a, b, draw(st.binary(min_size=1, max_size=32))
@@ -67,10 +108,10 @@ def _apply(data: bytes, mut) -> bytes:
         return b"".join(lines)
     # replace_token: the whitespace-separated token starting at or after a
     start = a
-    while start < len(data) and data[start:start + 1].isspace():
+    while start < len(data) and data[start : start + 1].isspace():
         start += 1
     end = start
-    while end < len(data) and not data[end:end + 1].isspace():
+    while end < len(data) and not data[end : end + 1].isspace():
         end += 1
     return data[:start] + payload + data[end:]
 

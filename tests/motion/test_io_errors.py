@@ -9,10 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.clips import clip_path
 from scale_render.errors import InputError
 from scale_render.motion import describe_motion, load_motion
 from scale_render.motion.io import main_motion_info
+from tests.clips import clip_path
 
 TINY_BVH = """HIERARCHY
 ROOT Hips
@@ -76,47 +76,75 @@ CASES = {
     "empty bvh": (lambda d: _write(d / "empty.bvh", ""), "empty"),
     "blank bvh": (lambda d: _write(d / "blank.bvh", " \n\n\t\n"), "empty"),
     "empty npz": (lambda d: _write(d / "empty.npz", b""), "empty"),
-    "truncated bvh": (lambda d: _write(d / "trunc.bvh", TINY_BVH[: TINY_BVH.index("0 0.9 0.01") + 12]),
-                      "line 25: expected 12 values"),
-    "truncated after a row": (lambda d: _write(d / "trunc2.bvh", TINY_BVH[: TINY_BVH.index("0 0.9 0.01")]),
-                              "line 22: 'Frames: 3' but only 1"),
+    "truncated bvh": (
+        lambda d: _write(d / "trunc.bvh", TINY_BVH[: TINY_BVH.index("0 0.9 0.01") + 12]),
+        "line 25: expected 12 values",
+    ),
+    "truncated after a row": (
+        lambda d: _write(d / "trunc2.bvh", TINY_BVH[: TINY_BVH.index("0 0.9 0.01")]),
+        "line 22: 'Frames: 3' but only 1",
+    ),
     "cut in HIERARCHY": (lambda d: _write(d / "trunc3.bvh", TINY_BVH[:200]), "MOTION"),
-    "wrong column count": (lambda d: _write(d / "cols.bvh", TINY_BVH.replace("0 0.9 0.01 0 0 0 0 0 0 0 0 10",
-                                                                             "0 0.9 0.01 0 0 0 0 0 0 0 10")),
-                           "line 25: expected 12 values"),
+    "wrong column count": (
+        lambda d: _write(
+            d / "cols.bvh", TINY_BVH.replace("0 0.9 0.01 0 0 0 0 0 0 0 0 10", "0 0.9 0.01 0 0 0 0 0 0 0 10")
+        ),
+        "line 25: expected 12 values",
+    ),
     "NaN in a row": (lambda d: _write(d / "nan.bvh", TINY_BVH.replace("0 0.9 0.02", "0 nan 0.02")), "line 26"),
     "inf in a row": (lambda d: _write(d / "inf.bvh", TINY_BVH.replace("0 0.9 0.02", "0 -inf 0.02")), "line 26"),
     "word in a row": (lambda d: _write(d / "word.bvh", TINY_BVH.replace("0 0.9 0.02", "0 zero 0.02")), "line 26"),
     "Frames: abc": (lambda d: _write(d / "frames.bvh", TINY_BVH.replace("Frames: 3", "Frames: abc")), "line 22"),
-    "more rows than Frames": (lambda d: _write(d / "extra.bvh", TINY_BVH.replace("Frames: 3", "Frames: 2")),
-                              "line 26: more frame rows"),
-    "huge Frames count": (lambda d: _write(d / "huge.bvh", TINY_BVH.replace("Frames: 3", "Frames: 99999999999")),
-                          "only 3 frame rows"),
+    "more rows than Frames": (
+        lambda d: _write(d / "extra.bvh", TINY_BVH.replace("Frames: 3", "Frames: 2")),
+        "line 26: more frame rows",
+    ),
+    "huge Frames count": (
+        lambda d: _write(d / "huge.bvh", TINY_BVH.replace("Frames: 3", "Frames: 99999999999")),
+        "only 3 frame rows",
+    ),
     "bad Frame Time": (lambda d: _write(d / "ft.bvh", TINY_BVH.replace("0.0333333", "0")), "Frame Time"),
-    "unknown channel": (lambda d: _write(d / "chan.bvh", TINY_BVH.replace("3 Zrotation Yrotation Xrotation\n    JOINT",
-                                                                          "3 Zrotation Yrotation Wrotation\n    JOINT")),
-                        "line 9: unknown channel"),
+    "unknown channel": (
+        lambda d: _write(
+            d / "chan.bvh",
+            TINY_BVH.replace(
+                "3 Zrotation Yrotation Xrotation\n    JOINT", "3 Zrotation Yrotation Wrotation\n    JOINT"
+            ),
+        ),
+        "line 9: unknown channel",
+    ),
     "not a bvh": (lambda d: _write(d / "text.bvh", "hello world\n"), "HIERARCHY"),
     "npz in a .bvh": (lambda d: _npz(d / "x.npz", **_good_amass()).rename(d / "x.bvh") or d / "x.bvh", "zip"),
     "npz wrong-shape poses": (lambda d: _npz(d / "shape.npz", **_good_amass(poses=np.zeros((4, 50)))), "F×72"),
-    "npz poses/trans frame mismatch": (lambda d: _npz(d / "mis.npz", **_good_amass(trans=np.zeros((5, 3)))),
-                                       "4×3"),
+    "npz poses/trans frame mismatch": (lambda d: _npz(d / "mis.npz", **_good_amass(trans=np.zeros((5, 3)))), "4×3"),
     "NaN in trans": (lambda d: _npz(d / "nantrans.npz", **_good_amass(trans=np.full((4, 3), np.nan))), "NaN"),
     "missing trans": (lambda d: _npz(d / "notrans.npz", **_good_amass(trans=None)), "trans"),
     "string poses": (lambda d: _npz(d / "str.npz", **_good_amass(poses=np.array(["a"] * 4))), "poses"),
     "unknown npz layout": (lambda d: _npz(d / "other.npz", verts=np.zeros((3, 3))), "unknown .npz layout"),
-    "project with bad poses": (lambda d: _npz(d / "proj.npz", poses=np.zeros((2, 23, 3)), trans=np.zeros((2, 3)),
-                                              fps=np.array(30.0), format_version=np.array(1)), "F×24×3"),
+    "project with bad poses": (
+        lambda d: _npz(
+            d / "proj.npz",
+            poses=np.zeros((2, 23, 3)),
+            trans=np.zeros((2, 3)),
+            fps=np.array(30.0),
+            format_version=np.array(1),
+        ),
+        "F×24×3",
+    ),
     "zero fps": (lambda d: _npz(d / "fps0.npz", **_good_amass(mocap_framerate=np.array(0.0))), "frame rate"),
     "unknown extension": (lambda d: _write(d / "clip.xyz", "HIERARCHY\n"), "unknown motion file extension '.xyz'"),
     "no extension": (lambda d: _write(d / "clip", "HIERARCHY\n"), "unknown motion file extension"),
     "random bytes npz": (lambda d: _write(d / "rand.npz", np.random.default_rng(0).bytes(4096)), "rand.npz"),
     "broken zip npz": (lambda d: _write(d / "zip.npz", b"PK\x03\x04" + b"\x00" * 100), "npz"),
-    "npy as npz": (lambda d: (np.save(d / "arr.npy", np.zeros(3)), (d / "arr.npy").rename(d / "arr.npz"))[1],
-                   "content is a .npy array"),
+    "npy as npz": (
+        lambda d: (np.save(d / "arr.npy", np.zeros(3)), (d / "arr.npy").rename(d / "arr.npz"))[1],
+        "content is a .npy array",
+    ),
     "directory": (lambda d: (d / "dir.bvh").mkdir() or d / "dir.bvh", "directory"),
-    "truncated pkl": (lambda d: _write(d / "t.pkl", pickle.dumps({"poses": np.zeros((2, 72))}, 2)[:60]),
-                      "not a valid pickle"),
+    "truncated pkl": (
+        lambda d: _write(d / "t.pkl", pickle.dumps({"poses": np.zeros((2, 72))}, 2)[:60]),
+        "not a valid pickle",
+    ),
 }
 
 

@@ -11,7 +11,6 @@ import torch
 
 from scale_render.errors import InputError
 from scale_render.motion import Motion, load_motion
-
 from tests.clips import CLIP_DIR as CLIPS
 
 

@@ -27,9 +27,29 @@ def scale_run(anny_body, tmp_path_factory):
 def test_train_then_evaluate_the_renderer(scale_run, tmp_path, capsys):
     run, data = scale_run
     (tmp_path / "net.json").write_text(json.dumps(TINY_NETWORK))
-    code = main(["train-renderer", "--scale-run", str(run), "--data", str(data), "--out", str(tmp_path / "r"),
-                 "--size", "64", "--views", "2", "--epochs", "1", "--batch-size", "2", "--raster", "cpu",
-                 "--config", str(tmp_path / "net.json")])
+    code = main(
+        [
+            "train-renderer",
+            "--scale-run",
+            str(run),
+            "--data",
+            str(data),
+            "--out",
+            str(tmp_path / "r"),
+            "--size",
+            "64",
+            "--views",
+            "2",
+            "--epochs",
+            "1",
+            "--batch-size",
+            "2",
+            "--raster",
+            "cpu",
+            "--config",
+            str(tmp_path / "net.json"),
+        ]
+    )
     assert code == 0
     pairs = ImagePairs.load(tmp_path / "r" / "pairs_train.safetensors")
     train_frames = len(list((data / "train").glob("*.npz")))
@@ -37,8 +57,17 @@ def test_train_then_evaluate_the_renderer(scale_run, tmp_path, capsys):
     assert pairs.target_mask.float().mean() > pairs.input_mask.float().mean() > 0.01  # the target is the closed one
     assert (tmp_path / "r" / "model.safetensors").exists()
 
-    code = main(["eval-renderer", "--run", str(tmp_path / "r"), "--json", str(tmp_path / "e.json"),
-                 "--strip", str(tmp_path / "strip.png")])
+    code = main(
+        [
+            "eval-renderer",
+            "--run",
+            str(tmp_path / "r"),
+            "--json",
+            str(tmp_path / "e.json"),
+            "--strip",
+            str(tmp_path / "strip.png"),
+        ]
+    )
     assert code == 0
     result = json.loads((tmp_path / "e.json").read_text())
     assert set(result["methods"]) == {"network", "oracle", "raw_splat", "large_splat", "pull_push"}

@@ -22,8 +22,26 @@ def read_video(path):
 
 def test_grid_video_shows_the_body(tmp_path, capsys):
     out = tmp_path / "v.mp4"
-    code = main(["render", "--motion", str(CLIP), "--out", str(out), "--frames", "0:6", "--size", "64",
-                 "--grid", "points", "body", "--raster", "cpu", "--frames-dir", str(tmp_path / "png")])
+    code = main(
+        [
+            "render",
+            "--motion",
+            str(CLIP),
+            "--out",
+            str(out),
+            "--frames",
+            "0:6",
+            "--size",
+            "64",
+            "--grid",
+            "points",
+            "body",
+            "--raster",
+            "cpu",
+            "--frames-dir",
+            str(tmp_path / "png"),
+        ]
+    )
     assert code == 0
     frames = read_video(out)
     assert len(frames) == 6 and frames[0].shape == (64, 128, 3)
@@ -38,13 +56,57 @@ def test_grid_video_shows_the_body(tmp_path, capsys):
 
 def test_turntable_moves_the_camera(tmp_path):
     out = tmp_path / "t.mp4"
-    assert main(["render", "--motion", str(CLIP), "--out", str(out), "--frames", "0:2", "--size", "64", "--mode",
-                 "normals", "--turntable", "0.1", "--fps", "10", "--raster", "cpu"]) == 0
+    assert (
+        main(
+            [
+                "render",
+                "--motion",
+                str(CLIP),
+                "--out",
+                str(out),
+                "--frames",
+                "0:2",
+                "--size",
+                "64",
+                "--mode",
+                "normals",
+                "--turntable",
+                "0.1",
+                "--fps",
+                "10",
+                "--raster",
+                "cpu",
+            ]
+        )
+        == 0
+    )
     a, b = read_video(out)
     # a quarter turn in 0.1 s at 10 fps... one frame later the camera is 360° around: compare with fixed
     fixed = tmp_path / "f.mp4"
-    assert main(["render", "--motion", str(CLIP), "--out", str(fixed), "--frames", "0:2", "--size", "64", "--mode",
-                 "normals", "--camera", "fixed", "--fps", "10", "--raster", "cpu"]) == 0
+    assert (
+        main(
+            [
+                "render",
+                "--motion",
+                str(CLIP),
+                "--out",
+                str(fixed),
+                "--frames",
+                "0:2",
+                "--size",
+                "64",
+                "--mode",
+                "normals",
+                "--camera",
+                "fixed",
+                "--fps",
+                "10",
+                "--raster",
+                "cpu",
+            ]
+        )
+        == 0
+    )
     c, d = read_video(fixed)
     assert np.abs(a.astype(int) - c.astype(int)).mean() < 1.0  # frame 0: azimuth 0 in both
 
@@ -61,17 +123,38 @@ def test_interrupted_render_leaves_nothing(tmp_path, monkeypatch):
 
     monkeypatch.setattr(render_module.FramePainter, "paint", paint_then_stop)
     out = tmp_path / "v.mp4"
-    assert main(["render", "--motion", str(CLIP), "--out", str(out), "--frames", "0:8", "--size", "64",
-                 "--mode", "points", "--raster", "cpu"]) == 130
+    assert (
+        main(
+            [
+                "render",
+                "--motion",
+                str(CLIP),
+                "--out",
+                str(out),
+                "--frames",
+                "0:8",
+                "--size",
+                "64",
+                "--mode",
+                "points",
+                "--raster",
+                "cpu",
+            ]
+        )
+        == 130
+    )
     assert not out.exists() and list(tmp_path.iterdir()) == []
 
 
-@pytest.mark.parametrize("args, expected", [
-    (["--size", "100"], "--size"),
-    (["--out", "v.avi"], ".mp4"),
-    (["--frames", "5:900000"], "--frames"),
-    (["--outfit", "tuxedo"], "no shipped model for 'tuxedo'"),
-])
+@pytest.mark.parametrize(
+    "args, expected",
+    [
+        (["--size", "100"], "--size"),
+        (["--out", "v.avi"], ".mp4"),
+        (["--frames", "5:900000"], "--frames"),
+        (["--outfit", "tuxedo"], "no shipped model for 'tuxedo'"),
+    ],
+)
 def test_bad_options_give_one_line(tmp_path, capsys, args, expected):
     argv = ["render", "--motion", str(CLIP), "--out", str(tmp_path / "v.mp4"), "--mode", "points", *args]
     if "--out" in args:
@@ -83,8 +166,27 @@ def test_bad_options_give_one_line(tmp_path, capsys, args, expected):
 
 def test_neural_mode_with_the_shipped_renderer(tmp_path):
     out = tmp_path / "n.mp4"
-    assert main(["render", "--motion", str(CLIP), "--out", str(out), "--frames", "0:3", "--size", "128",
-                 "--grid", "neural", "points", "--raster", "cpu"]) == 0
+    assert (
+        main(
+            [
+                "render",
+                "--motion",
+                str(CLIP),
+                "--out",
+                str(out),
+                "--frames",
+                "0:3",
+                "--size",
+                "128",
+                "--grid",
+                "neural",
+                "points",
+                "--raster",
+                "cpu",
+            ]
+        )
+        == 0
+    )
     frames = read_video(out)
     assert len(frames) == 3 and frames[0].shape == (128, 256, 3)
     neural, points = frames[1][:, :128].astype(int), frames[1][:, 128:].astype(int)
@@ -98,8 +200,28 @@ def test_bf16_frames_look_like_float32_frames(tmp_path):
     frames = {}
     for name, extra in (("fp32", []), ("bf16", ["--bf16"])):
         folder = tmp_path / name
-        assert main(["render", "--motion", str(CLIP), "--frames-dir", str(folder), "--frames", "0:2", "--size", "128",
-                     "--grid", "neural", "points", "--raster", "cpu", *extra]) == 0
+        assert (
+            main(
+                [
+                    "render",
+                    "--motion",
+                    str(CLIP),
+                    "--frames-dir",
+                    str(folder),
+                    "--frames",
+                    "0:2",
+                    "--size",
+                    "128",
+                    "--grid",
+                    "neural",
+                    "points",
+                    "--raster",
+                    "cpu",
+                    *extra,
+                ]
+            )
+            == 0
+        )
         frames[name] = [imageio.imread(p).astype(int) for p in sorted(folder.glob("frame_*.png"))]
     assert len(frames["bf16"]) == 2
     for a, b in zip(frames["fp32"], frames["bf16"]):
@@ -123,8 +245,26 @@ def test_mesh_mode_without_open3d_says_what_to_install(tmp_path, capsys):
         pass
     else:
         pytest.skip("open3d is installed here")
-    assert main(["render", "--motion", str(CLIP), "--out", str(tmp_path / "m.mp4"), "--frames", "0:2", "--size", "64",
-                 "--mode", "mesh", "--raster", "cpu"]) == 2
+    assert (
+        main(
+            [
+                "render",
+                "--motion",
+                str(CLIP),
+                "--out",
+                str(tmp_path / "m.mp4"),
+                "--frames",
+                "0:2",
+                "--size",
+                "64",
+                "--mode",
+                "mesh",
+                "--raster",
+                "cpu",
+            ]
+        )
+        == 2
+    )
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "scale-render[mesh]" in err[0]
     assert list(tmp_path.iterdir()) == []
@@ -139,9 +279,27 @@ def test_sigterm_during_a_render_leaves_nothing(tmp_path):
     from tests.clips import clip_path
 
     out = tmp_path / "v.mp4"
-    process = subprocess.Popen([sys.executable, "-m", "scale_render", "render", "--motion", str(clip_path("131_01.bvh")),
-                                "--out", str(out), "--mode", "points", "--size", "64", "--raster", "cpu"],
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    process = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "scale_render",
+            "render",
+            "--motion",
+            str(clip_path("131_01.bvh")),
+            "--out",
+            str(out),
+            "--mode",
+            "points",
+            "--size",
+            "64",
+            "--raster",
+            "cpu",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     deadline = time.monotonic() + 120
     while not list(tmp_path.glob(".*partial*")) and process.poll() is None and time.monotonic() < deadline:
         time.sleep(0.05)

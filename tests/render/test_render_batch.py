@@ -23,7 +23,7 @@ def short_clips(folder: Path, count: int) -> list[Path]:
     motion = load_motion(clip_path("02_04.bvh"), fps=10)
     paths = []
     for i in range(count):
-        piece = type(motion)(motion.poses[4 * i:4 * i + 4], motion.trans[4 * i:4 * i + 4], motion.fps)
+        piece = type(motion)(motion.poses[4 * i : 4 * i + 4], motion.trans[4 * i : 4 * i + 4], motion.fps)
         save_motion(folder / f"piece_{i}.npz", piece)
         paths.append(folder / f"piece_{i}.npz")
     (folder / "notes.txt").write_text("not a motion")
@@ -32,14 +32,16 @@ def short_clips(folder: Path, count: int) -> list[Path]:
 
 def test_batch_renders_each_file_once(tmp_path, capsys):
     clips = short_clips(tmp_path / "motions", 2)
-    assert main(["render-batch", "--motions", str(tmp_path / "motions"), "--out", str(tmp_path / "videos"),
-                 *OPTIONS]) == 0
+    assert (
+        main(["render-batch", "--motions", str(tmp_path / "motions"), "--out", str(tmp_path / "videos"), *OPTIONS]) == 0
+    )
     videos = sorted((tmp_path / "videos").glob("*.mp4"))
     assert [v.stem for v in videos] == [c.stem for c in clips]
     assert imageio.get_reader(str(videos[0])).count_frames() == 4
     stamp = videos[0].stat().st_mtime_ns
-    assert main(["render-batch", "--motions", str(tmp_path / "motions"), "--out", str(tmp_path / "videos"),
-                 *OPTIONS]) == 0
+    assert (
+        main(["render-batch", "--motions", str(tmp_path / "motions"), "--out", str(tmp_path / "videos"), *OPTIONS]) == 0
+    )
     assert videos[0].stat().st_mtime_ns == stamp  # done already: skipped
     assert "already done 2" in capsys.readouterr().out
 
@@ -48,9 +50,28 @@ def test_two_torchrun_ranks_share_the_files(tmp_path):
     short_clips(tmp_path / "motions", 3)
     env = {k: v for k, v in os.environ.items() if k not in ("RANK", "WORLD_SIZE", "LOCAL_RANK")}
     result = subprocess.run(
-        [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29517",
-         "-m", "scale_render", "render-batch", "--motions", str(tmp_path / "motions"), "--out",
-         str(tmp_path / "videos"), *OPTIONS], env=env, capture_output=True, text=True, timeout=300)
+        [
+            sys.executable,
+            "-m",
+            "torch.distributed.run",
+            "--nproc_per_node",
+            "2",
+            "--master_port",
+            "29517",
+            "-m",
+            "scale_render",
+            "render-batch",
+            "--motions",
+            str(tmp_path / "motions"),
+            "--out",
+            str(tmp_path / "videos"),
+            *OPTIONS,
+        ],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert result.returncode == 0, result.stderr[-2000:]
     assert sorted(v.stem for v in (tmp_path / "videos").glob("*.mp4")) == ["piece_0", "piece_1", "piece_2"]
     assert "rank 0 of 2): rendered 2" in result.stdout and "rank 1 of 2): rendered 1" in result.stdout
@@ -70,8 +91,9 @@ def test_a_bad_file_does_not_stop_the_batch_and_empty_outputs_are_redone(tmp_pat
         return real(config, **kwargs)
 
     monkeypatch.setattr(render, "render_motion", flaky)
-    assert main(["render-batch", "--motions", str(tmp_path / "motions"), "--out", str(tmp_path / "videos"),
-                 *OPTIONS]) == 1
+    assert (
+        main(["render-batch", "--motions", str(tmp_path / "motions"), "--out", str(tmp_path / "videos"), *OPTIONS]) == 1
+    )
     out = capsys.readouterr().out
     assert "failed piece_0.npz: OSError" in out and "rendered 2" in out
     assert render.finished_video(tmp_path / "videos" / "piece_2.mp4")

@@ -34,10 +34,12 @@ def agreement(cpu: RasterOutput, gl_out: RasterOutput) -> dict[str, float]:
     union = int((cpu.mask | gl_out.mask).sum())
     same = both & (cpu.index == gl_out.index) & (cpu.rgb == gl_out.rgb).all(dim=-1)
     rel = (cpu.depth[same] - gl_out.depth[same]).abs() / cpu.depth[same]
-    return {"iou": int(both.sum()) / union if union else 1.0,
-            "same": int(same.sum()) / int(both.sum()) if int(both.sum()) else 1.0,
-            "depth_rel": float(rel.max()) if rel.numel() else 0.0,
-            "covered": union}
+    return {
+        "iou": int(both.sum()) / union if union else 1.0,
+        "same": int(same.sum()) / int(both.sum()) if int(both.sum()) else 1.0,
+        "depth_rel": float(rel.max()) if rel.numel() else 0.0,
+        "covered": union,
+    }
 
 
 def assert_agree(cpu: RasterOutput, gl_out: RasterOutput, background=(0.0, 0.0, 0.0)) -> dict[str, float]:
@@ -115,10 +117,12 @@ def pixel_grid_points(cam: Camera, offsets: tuple[float, float], depth: float, s
 @pytest.mark.parametrize("width,height", IMAGE_SIZES)
 def test_points_at_pixel_centres_edges_and_snapping_ties_with_duplicates_agree(gl, size, width, height):
     cam = Camera(intrinsics(width, height, 40.0), torch.eye(3), torch.zeros(3), width, height)
-    groups = [pixel_grid_points(cam, (0.5, 0.5), 3.0),               # pixel centres
-              pixel_grid_points(cam, (0.0, 0.0), 3.0),               # pixel corners (edges both ways)
-              pixel_grid_points(cam, (0.5 + 1 / 512, 1 / 512), 2.9),  # 1/256-snapping ties
-              pixel_grid_points(cam, (0.25, 0.75), 3.1)]
+    groups = [
+        pixel_grid_points(cam, (0.5, 0.5), 3.0),  # pixel centres
+        pixel_grid_points(cam, (0.0, 0.0), 3.0),  # pixel corners (edges both ways)
+        pixel_grid_points(cam, (0.5 + 1 / 512, 1 / 512), 2.9),  # 1/256-snapping ties
+        pixel_grid_points(cam, (0.25, 0.75), 3.1),
+    ]
     originals = torch.cat(groups)
     points = torch.cat([originals, originals, originals[::7]])  # exact duplicates: the first copy wins
     cols = colours(len(points), 3)
@@ -165,7 +169,9 @@ def test_gl_output_geometry_matches_the_camera_convention(gl):
     """Top-down rows, +Z up, +X right, the centre pixel for the optical axis (as the CPU tests)."""
     R, t = look_at(torch.tensor([0.0, -5.0, 0.0]), torch.zeros(3))
     cam = Camera(intrinsics(33, 25, 40.0), R, t, 33, 25)
-    out = gl.rasterise(torch.tensor([[0.0, 0.0, 0.0], [0.5, 0.0, 0.5]]), torch.tensor([[1.0, 0.5, 0.25], [1.0] * 3]), cam)
+    out = gl.rasterise(
+        torch.tensor([[0.0, 0.0, 0.0], [0.5, 0.0, 0.5]]), torch.tensor([[1.0, 0.5, 0.25], [1.0] * 3]), cam
+    )
     assert int(out.index[12, 16]) == 0 and math.isclose(float(out.depth[12, 16]), 5.0, rel_tol=1e-6)
     assert torch.equal(out.rgb[12, 16], torch.tensor([1.0, 0.5, 0.25]))
     row, col = torch.nonzero(out.index == 1)[0].tolist()
@@ -225,8 +231,10 @@ def test_auto_falls_back_to_cpu_with_one_notice_line(monkeypatch, capsys):
     rasteriser = make_rasteriser("auto", program="scale-render")
     assert rasteriser.kind == "cpu"
     lines = capsys.readouterr().err.splitlines()
-    assert lines == ["scale-render: no OpenGL context (Exception: libEGL.so.1: cannot open shared object file), "
-                     "using the CPU rasteriser"]
+    assert lines == [
+        "scale-render: no OpenGL context (Exception: libEGL.so.1: cannot open shared object file), "
+        "using the CPU rasteriser"
+    ]
     points = sphere(300, seed=3)
     cam = frame_bounds(points.min(0).values, points.max(0).values, 32, 32)
     out = rasteriser.rasterise(points, colours(300, 3), cam)

@@ -21,7 +21,9 @@ def sphere_pair(size: int = 64, dense: int = 20000, sparse: int = 1200, seed: in
     """A striped sphere: the dense cloud splatted wide is the target, a sparse subset at 1 px the input."""
     g = torch.Generator().manual_seed(seed)
     points = torch.nn.functional.normalize(torch.randn(dense, 3, generator=g), dim=-1) * 0.5
-    colors = torch.stack([0.5 + 0.5 * torch.sin(12 * points[:, 2]), 0.4 + 0.3 * points[:, 0], 0.6 - 0.3 * points[:, 1]], -1)
+    colors = torch.stack(
+        [0.5 + 0.5 * torch.sin(12 * points[:, 2]), 0.4 + 0.3 * points[:, 0], 0.6 - 0.3 * points[:, 1]], -1
+    )
     camera = frame_bounds(torch.full((3,), -0.5), torch.full((3,), 0.5), size, size)
     target = rasterise_points(points, colors.clamp(0, 1), camera, 3.0)
     source = rasterise_points(points[:sparse], colors[:sparse].clamp(0, 1), camera, 1.0)
@@ -53,9 +55,16 @@ def test_tiny_renderer_learns_one_pair(tmp_path):
     ImagePairs.concat([pairs] * 150).save(tmp_path / "pairs.safetensors")  # one epoch of 150 steps on the same pair
     x, target, mask = ImagePairs.load(tmp_path / "pairs.safetensors").batch(torch.tensor([0]), prefill=True)
     raw = psnr(x[:, :3], target).item()
-    config = RendererTrainConfig(pairs=str(tmp_path / "pairs.safetensors"), out=str(tmp_path / "run"),
-                                 network=RendererConfig(width=8, levels=3, max_width=16), epochs=1, batch_size=1,
-                                 lr=3e-3, augment=False, checkpoint_minutes=0.0)
+    config = RendererTrainConfig(
+        pairs=str(tmp_path / "pairs.safetensors"),
+        out=str(tmp_path / "run"),
+        network=RendererConfig(width=8, levels=3, max_width=16),
+        epochs=1,
+        batch_size=1,
+        lr=3e-3,
+        augment=False,
+        checkpoint_minutes=0.0,
+    )
     train_renderer(config, progress=False)
     losses = [float(r["total"]) for r in CSVLog(tmp_path / "run" / "log.csv").rows()]
     assert sum(losses[-10:]) / 10 < 0.5 * sum(losses[:10]) / 10
@@ -68,8 +77,13 @@ def test_tiny_renderer_learns_one_pair(tmp_path):
 def test_resume_equals_a_clean_run(tmp_path):
     pairs = ImagePairs.concat([sphere_pair(seed=s) for s in range(4)])
     pairs.save(tmp_path / "pairs.safetensors")
-    base = dict(pairs=str(tmp_path / "pairs.safetensors"), network={"width": 4, "levels": 3, "max_width": 8},
-                epochs=2, batch_size=2, checkpoint_minutes=0.0)
+    base = dict(
+        pairs=str(tmp_path / "pairs.safetensors"),
+        network={"width": 4, "levels": 3, "max_width": 8},
+        epochs=2,
+        batch_size=2,
+        checkpoint_minutes=0.0,
+    )
     clean = renderer_config_from_dict({**base, "out": str(tmp_path / "clean")})
     train_renderer(clean, progress=False)
     cut = renderer_config_from_dict({**base, "out": str(tmp_path / "cut")})
@@ -88,9 +102,17 @@ def test_unknown_setting_is_named():
 
 def test_a_time_budget_ends_the_run_with_final_weights(tmp_path):
     ImagePairs.concat([sphere_pair(seed=s) for s in range(4)]).save(tmp_path / "pairs.safetensors")
-    config = renderer_config_from_dict({"pairs": str(tmp_path / "pairs.safetensors"), "out": str(tmp_path / "r"),
-                                        "network": {"width": 4, "levels": 3, "max_width": 8}, "epochs": 50,
-                                        "batch_size": 2, "max_minutes": 1e-9, "checkpoint_minutes": 0.0})
+    config = renderer_config_from_dict(
+        {
+            "pairs": str(tmp_path / "pairs.safetensors"),
+            "out": str(tmp_path / "r"),
+            "network": {"width": 4, "levels": 3, "max_width": 8},
+            "epochs": 50,
+            "batch_size": 2,
+            "max_minutes": 1e-9,
+            "checkpoint_minutes": 0.0,
+        }
+    )
     summary = train_renderer(config, progress=False)
     assert summary["step"] == 1 and (tmp_path / "r" / "model.safetensors").exists()
 
@@ -163,9 +185,17 @@ def test_the_loss_ignores_the_holes_of_the_target(tmp_path):
     x, target, _ = clean.batch(torch.tensor([0]), prefill=True)
     painted = {}
     for ignore in (True, False):
-        config = RendererTrainConfig(pairs=str(tmp_path / "pairs.safetensors"), out=str(tmp_path / f"run{ignore}"),
-                                     network=RendererConfig(width=8, levels=3, max_width=16), epochs=1, batch_size=1,
-                                     lr=3e-3, augment=False, checkpoint_minutes=0.0, ignore_target_holes=ignore)
+        config = RendererTrainConfig(
+            pairs=str(tmp_path / "pairs.safetensors"),
+            out=str(tmp_path / f"run{ignore}"),
+            network=RendererConfig(width=8, levels=3, max_width=16),
+            epochs=1,
+            batch_size=1,
+            lr=3e-3,
+            augment=False,
+            checkpoint_minutes=0.0,
+            ignore_target_holes=ignore,
+        )
         train_renderer(config, progress=False)
         model, _ = load_renderer(tmp_path / f"run{ignore}")
         with torch.no_grad():

@@ -61,6 +61,7 @@ def chart_pixels(layout, chart):
 # Charts
 # --------------------------------------------------------------------------------------------
 
+
 def test_charts_are_uv_connected_components(two_charts):
     _, faces, _ = two_charts
     chart = find_uv_charts(faces)
@@ -89,12 +90,13 @@ def test_charts_split_where_uv_vertices_are_split():
 # Balancing
 # --------------------------------------------------------------------------------------------
 
+
 def test_balancing_gives_pixels_in_proportion_to_3d_area(two_charts):
     vertices, faces, uvs = two_charts
     native = rasterise_uv_layout(uvs, faces, 64)
     chart = find_uv_charts(faces)
     native_px = chart_pixels(native, chart)
-    assert abs(native_px[0] / native_px[1] - 1) < 0.05                      # equal UV size
+    assert abs(native_px[0] / native_px[1] - 1) < 0.05  # equal UV size
 
     atlas = balance_atlas(vertices, faces, uvs, faces)
     balanced = rasterise_uv_layout(atlas.uvs, atlas.face_uv_indices, 64)
@@ -121,10 +123,9 @@ def test_balanced_charts_fit_the_square_apart_and_unmirrored(two_charts):
         assert (lo >= padding / 2 - 1e-12).all() and (hi <= 1 - padding / 2 + 1e-12).all()
         boxes.append((lo, hi))
     (lo0, hi0), (lo1, hi1) = boxes
-    gap = np.maximum(lo1 - hi0, lo0 - hi1).max()                            # separating axis
+    gap = np.maximum(lo1 - hi0, lo0 - hi1).max()  # separating axis
     assert gap >= padding - 1e-12
-    assert (np.sign(signed_area_2d(atlas.uvs[atlas.face_uv_indices]))
-            == np.sign(signed_area_2d(uvs[faces]))).all()
+    assert (np.sign(signed_area_2d(atlas.uvs[atlas.face_uv_indices])) == np.sign(signed_area_2d(uvs[faces]))).all()
     assert atlas.coverage == pytest.approx(uv_coverage(atlas.uvs, atlas.face_uv_indices))
     assert 0.2 < atlas.coverage < 1.0
 
@@ -147,7 +148,7 @@ def test_rotation_stands_charts_up_when_that_packs_better():
 
 def test_masked_faces_get_no_uv_area_in_the_balanced_atlas(two_charts):
     vertices, faces, uvs = two_charts
-    internal = grid_chart(3, 3, (0.6, 0.6), (0.8, 0.8), 0.1, 9.0)               # e.g. an eye
+    internal = grid_chart(3, 3, (0.6, 0.6), (0.8, 0.8), 0.1, 9.0)  # e.g. an eye
     vertices, faces, uvs = merge((vertices, faces, uvs), internal)
     mask = np.r_[np.ones(faces.shape[0] - 18, bool), np.zeros(18, bool)]
     atlas = balance_atlas(vertices, faces, uvs, faces, mask)
@@ -181,21 +182,21 @@ def test_split_uv_vertices_cuts_seams_between_groups():
     assert find_uv_charts(face_uv).tolist() == [0, 0, 0, 0]
     split, source = split_uv_vertices(face_uv, np.array([7, 7, 2, 2]))
     assert find_uv_charts(split).tolist() == [0, 0, 1, 1]
-    np.testing.assert_array_equal(source[split], face_uv)                   # same places
-    assert source.shape[0] == 8                                             # 1 and 4 doubled
+    np.testing.assert_array_equal(source[split], face_uv)  # same places
+    assert source.shape[0] == 8  # 1 and 4 doubled
 
 
 def test_face_groups_balance_parts_inside_one_chart():
     # One connected chart whose left half is 4× larger in 3D than its right half.
     s, t = np.meshgrid(np.linspace(0, 1, 17), np.linspace(0, 1, 9), indexing="xy")
     s, t = s.reshape(-1), t.reshape(-1)
-    x = np.where(s <= 0.5, 4 * s, 2 + (s - 0.5))                            # stretched left half
+    x = np.where(s <= 0.5, 4 * s, 2 + (s - 0.5))  # stretched left half
     vertices = np.stack([x, t, np.zeros_like(s)], axis=1)
     idx = np.arange(17 * 9).reshape(9, 17)
     a, b, c, d = idx[:-1, :-1], idx[:-1, 1:], idx[1:, 1:], idx[1:, :-1]
     faces = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3), np.stack([a, c, d], -1).reshape(-1, 3)])
     uvs = 0.1 + 0.8 * np.stack([s, t], axis=1)
-    group = (uvs[faces].mean(axis=1)[:, 0] > 0.5).astype(int)               # 0 = left half
+    group = (uvs[faces].mean(axis=1)[:, 0] > 0.5).astype(int)  # 0 = left half
     whole = balance_atlas(vertices, faces, uvs, faces)
     parts = balance_atlas(vertices, faces, uvs, faces, face_group=group)
     assert whole.num_charts == 1 and parts.num_charts == 2
@@ -224,6 +225,7 @@ def test_coverage_of_the_unit_square_is_one():
 # --------------------------------------------------------------------------------------------
 # Statistics
 # --------------------------------------------------------------------------------------------
+
 
 def test_atlas_stats_counts_pixels_per_part(two_charts):
     _, faces, uvs = two_charts

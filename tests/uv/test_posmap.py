@@ -24,10 +24,10 @@ from scale_render.uv import (
     rasterise_uv_layout,
 )
 
-
 # --------------------------------------------------------------------------------------------
 # Synthetic meshes
 # --------------------------------------------------------------------------------------------
+
 
 def unit_square():
     """Two triangles covering the unit square, UV = xy, z = 0."""
@@ -72,6 +72,7 @@ def sphere():
 # Rasterisation
 # --------------------------------------------------------------------------------------------
 
+
 def test_unit_square_all_pixels_valid_and_points_are_pixel_centres():
     vertices, faces, uvs = unit_square()
     layout = rasterise_uv_layout(uvs, faces, 4)
@@ -88,7 +89,7 @@ def test_unit_square_all_pixels_valid_and_points_are_pixel_centres():
 def test_pixel_centres_on_the_shared_diagonal_go_to_the_first_face():
     _, faces, uvs = unit_square()
     layout = rasterise_uv_layout(uvs, faces, 4)
-    on_diagonal = layout.pixel_index.sum(axis=1) == 3                        # u == v there
+    on_diagonal = layout.pixel_index.sum(axis=1) == 3  # u == v there
     assert on_diagonal.sum() == 4
     assert (layout.face_ids[on_diagonal] == 0).all()
     # Either face alone claims the diagonal too, so the tie-break is what kept it single.
@@ -96,7 +97,7 @@ def test_pixel_centres_on_the_shared_diagonal_go_to_the_first_face():
 
 
 def test_row_zero_is_the_top_of_uv_space():
-    uvs = np.array([[0.0, 0.8], [0.2, 1.0], [0.0, 1.0]])                    # top-left corner
+    uvs = np.array([[0.0, 0.8], [0.2, 1.0], [0.0, 1.0]])  # top-left corner
     layout = rasterise_uv_layout(uvs, np.array([[0, 1, 2]]), 8)
     np.testing.assert_array_equal(layout.pixel_index, [[0, 0]])
     np.testing.assert_allclose(layout.uv, [[1 / 16, 1 - 1 / 16]])
@@ -116,7 +117,7 @@ def test_each_pixel_has_one_face_and_the_raster_is_deterministic(sphere):
     _, faces, uvs, layout = sphere
     flat = layout.flat_index
     assert np.unique(flat).shape[0] == flat.shape[0]
-    assert (np.diff(flat) > 0).all()                                         # row-major order
+    assert (np.diff(flat) > 0).all()  # row-major order
     again = rasterise_uv_layout(uvs.copy(), faces.copy(), 32)
     for name in ("pixel_index", "face_ids", "barycentrics", "valid_mask", "uv"):
         np.testing.assert_array_equal(getattr(again, name), getattr(layout, name))
@@ -166,13 +167,16 @@ def test_rasterise_27k_triangles_at_128_is_fast():
     start = time.perf_counter()
     layout = rasterise_uv_layout(uvs, faces, 128)
     assert time.perf_counter() - start < 1.0
-    assert layout.num_pixels == int(((np.arange(128) + 0.5) / 128 >= 0.03).sum()
-                                     - ((np.arange(128) + 0.5) / 128 > 0.97).sum()) ** 2
+    assert (
+        layout.num_pixels
+        == int(((np.arange(128) + 0.5) / 128 >= 0.03).sum() - ((np.arange(128) + 0.5) / 128 > 0.97).sum()) ** 2
+    )
 
 
 def test_chunked_rasterisation_matches_one_pass(sphere, monkeypatch):
     _, faces, uvs, layout = sphere
     import scale_render.uv.posmap as posmap
+
     monkeypatch.setattr(posmap, "_CANDIDATES_PER_CHUNK", 37)
     chunked = rasterise_uv_layout(uvs, faces, 32)
     np.testing.assert_array_equal(chunked.face_ids, layout.face_ids)
@@ -202,6 +206,7 @@ def test_layout_load_rejects_other_files(tmp_path):
 # Body points and frames
 # --------------------------------------------------------------------------------------------
 
+
 def test_body_points_lie_on_their_triangles(sphere):
     vertices, faces, _, layout = sphere
     points = body_points(vertices[None], faces, layout)[0].numpy()
@@ -210,7 +215,7 @@ def test_body_points_lie_on_their_triangles(sphere):
     normal /= np.linalg.norm(normal, axis=1, keepdims=True)
     np.testing.assert_allclose(np.einsum("kx,kx->k", points - tri[:, 0], normal), 0.0, atol=1e-12)
     # Barycentrics recovered from the 3D point by least squares lie in the triangle.
-    basis = np.stack([tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]], axis=2)           # K×3×2
+    basis = np.stack([tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]], axis=2)  # K×3×2
     normal_eq = basis.transpose(0, 2, 1)
     w = np.linalg.solve(normal_eq @ basis, normal_eq @ (points - tri[:, 0])[..., None])[..., 0]
     assert w.min() >= -1e-9 and (w.sum(axis=1) <= 1 + 1e-9).all()
@@ -239,8 +244,12 @@ def test_paper_frames_are_unit_edges_and_the_unit_normal(sphere):
     torch.testing.assert_close(frames[..., 2], normal, atol=1e-6, rtol=0)
     # Not orthonormal: e1·e2 is the triangle's corner angle, the normal is orthogonal to both.
     assert (frames[..., 0] * frames[..., 1]).sum(-1).abs().max() > 0.3
-    torch.testing.assert_close((frames[..., 2:].transpose(-1, -2) @ frames[..., :2]).squeeze(-2),
-                               torch.zeros(layout.num_pixels, 2, dtype=torch.float64), atol=1e-6, rtol=0)
+    torch.testing.assert_close(
+        (frames[..., 2:].transpose(-1, -2) @ frames[..., :2]).squeeze(-2),
+        torch.zeros(layout.num_pixels, 2, dtype=torch.float64),
+        atol=1e-6,
+        rtol=0,
+    )
 
 
 def test_the_sphere_normal_points_outward_like_the_mesh(sphere):
@@ -248,7 +257,7 @@ def test_the_sphere_normal_points_outward_like_the_mesh(sphere):
     frames = local_frames(vertices[None], faces, layout)[0]
     points = body_points(vertices[None], faces, layout)[0]
     outward = (frames[..., 2] * points).sum(-1)
-    assert (outward > 0).all() or (outward < 0).all()                        # consistent winding
+    assert (outward > 0).all() or (outward < 0).all()  # consistent winding
 
 
 def test_official_frames_keep_edges_and_scale_the_normal(sphere):
@@ -260,7 +269,7 @@ def test_official_frames_keep_edges_and_scale_the_normal(sphere):
     e1, e2 = tri[:, :, 1] - tri[:, :, 0], tri[:, :, 2] - tri[:, :, 0]
     torch.testing.assert_close(official[..., 0], e1)
     torch.testing.assert_close(official[..., 1], e2)
-    mean_edge = 0.5 * (e1.norm(dim=-1).mean(-1) + e2.norm(dim=-1).mean(-1))             # B
+    mean_edge = 0.5 * (e1.norm(dim=-1).mean(-1) + e2.norm(dim=-1).mean(-1))  # B
     torch.testing.assert_close(official[..., 2].norm(dim=-1), mean_edge[:, None].expand(2, layout.num_pixels))
     torch.testing.assert_close(official[..., 2] / mean_edge[:, None, None], paper[..., 2])
     torch.testing.assert_close(mean_edge[1], 3 * mean_edge[0])
@@ -275,6 +284,7 @@ def test_unknown_frame_mode_is_an_input_error(sphere):
 # --------------------------------------------------------------------------------------------
 # Images
 # --------------------------------------------------------------------------------------------
+
 
 def test_posmap_image_and_gather_pixels_round_trip(sphere):
     vertices, faces, _, layout = sphere
@@ -296,13 +306,15 @@ def test_posmap_image_is_differentiable_and_takes_any_channel_count(sphere):
     (image * 2).sum().backward()
     torch.testing.assert_close(values.grad, torch.full_like(values, 2.0))
     feature_map = torch.randn(3, 7, layout.resolution, layout.resolution)
-    torch.testing.assert_close(posmap_image(gather_pixels(feature_map, layout), layout),
-                               feature_map * torch.tensor(layout.valid_mask))
+    torch.testing.assert_close(
+        posmap_image(gather_pixels(feature_map, layout), layout), feature_map * torch.tensor(layout.valid_mask)
+    )
 
 
 # --------------------------------------------------------------------------------------------
 # Root normalisation
 # --------------------------------------------------------------------------------------------
+
 
 def test_normalise_denormalise_round_trip():
     torch.manual_seed(0)
@@ -318,28 +330,30 @@ def test_rigidly_moved_body_normalises_back_to_rest(sphere):
     vertices, faces, _, layout = sphere
     torch.manual_seed(1)
     rotation, position = roma.random_rotmat(3, dtype=torch.float64), torch.randn(3, 3, dtype=torch.float64)
-    moved = vertices[None] @ rotation.transpose(-1, -2) + position[:, None]                # B×V×3
+    moved = vertices[None] @ rotation.transpose(-1, -2) + position[:, None]  # B×V×3
     rest_points = body_points(vertices[None], faces, layout)
     rest_frames = local_frames(vertices[None], faces, layout)
-    torch.testing.assert_close(normalise_by_root(body_points(moved, faces, layout), rotation, position),
-                               rest_points.expand(3, -1, -1))
+    torch.testing.assert_close(
+        normalise_by_root(body_points(moved, faces, layout), rotation, position), rest_points.expand(3, -1, -1)
+    )
     for mode in ("paper", "official"):
         torch.testing.assert_close(
             normalise_frames(local_frames(moved, faces, layout, mode=mode), rotation),
-            local_frames(vertices[None], faces, layout, mode=mode).expand(3, -1, -1, -1))
-    torch.testing.assert_close(rest_frames[0, :, :, 2].norm(dim=-1),
-                               torch.ones(layout.num_pixels, dtype=torch.float64))
+            local_frames(vertices[None], faces, layout, mode=mode).expand(3, -1, -1, -1),
+        )
+    torch.testing.assert_close(rest_frames[0, :, :, 2].norm(dim=-1), torch.ones(layout.num_pixels, dtype=torch.float64))
 
 
 # --------------------------------------------------------------------------------------------
 # Patch areas
 # --------------------------------------------------------------------------------------------
 
+
 def test_patch_areas_of_flat_grids():
     lin = torch.linspace(0, 1, 4)
-    grid = torch.stack(torch.meshgrid(lin, lin, indexing="ij"), -1).reshape(-1, 2)        # 16×2
+    grid = torch.stack(torch.meshgrid(lin, lin, indexing="ij"), -1).reshape(-1, 2)  # 16×2
     flat = torch.cat([grid, torch.zeros(16, 1)], -1)
-    patches = torch.stack([flat, 2 * flat, flat * torch.tensor([3.0, 1.0, 0.0])])[None]   # 1×3×16×3
+    patches = torch.stack([flat, 2 * flat, flat * torch.tensor([3.0, 1.0, 0.0])])[None]  # 1×3×16×3
     torch.testing.assert_close(patch_areas(patches), torch.tensor([[1.0, 4.0, 3.0]]))
     with pytest.raises(InputError):
         patch_areas(torch.zeros(1, 2, 5, 3))

@@ -15,8 +15,9 @@ from PIL import Image
 
 from tests.clips import clip_path
 
-pytestmark = pytest.mark.skipif(not (shutil.which("Xvfb") and shutil.which("xdotool")),
-                                reason="needs Xvfb and xdotool (make test installs them)")
+pytestmark = pytest.mark.skipif(
+    not (shutil.which("Xvfb") and shutil.which("xdotool")), reason="needs Xvfb and xdotool (make test installs them)"
+)
 
 
 @pytest.fixture
@@ -24,8 +25,11 @@ def display():
     for number in range(91, 120):
         if not Path(f"/tmp/.X11-unix/X{number}").exists() and not Path(f"/tmp/.X{number}-lock").exists():
             break
-    server = subprocess.Popen(["Xvfb", f":{number}", "-screen", "0", "800x600x24", "-nolisten", "tcp"],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    server = subprocess.Popen(
+        ["Xvfb", f":{number}", "-screen", "0", "800x600x24", "-nolisten", "tcp"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     for _ in range(100):
         if Path(f"/tmp/.X11-unix/X{number}").exists():
             break
@@ -36,8 +40,9 @@ def display():
 
 
 def xdotool(display: str, *args: str) -> str:
-    return subprocess.run(["xdotool", *args], env={**os.environ, "DISPLAY": display}, capture_output=True,
-                          text=True, timeout=20).stdout.strip()
+    return subprocess.run(
+        ["xdotool", *args], env={**os.environ, "DISPLAY": display}, capture_output=True, text=True, timeout=20
+    ).stdout.strip()
 
 
 def wait_for(predicate, timeout: float):
@@ -53,9 +58,23 @@ def wait_for(predicate, timeout: float):
 def test_window_screenshots_and_mode_switch(display, tmp_path):
     shots = tmp_path / "shots"
     viewer = subprocess.Popen(
-        [sys.executable, "-m", "scale_render", "view", "--motion", str(clip_path("02_04.bvh")), "--size", "128",
-         "--screenshot-dir", str(shots)],
-        env={**os.environ, "DISPLAY": display}, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        [
+            sys.executable,
+            "-m",
+            "scale_render",
+            "view",
+            "--motion",
+            str(clip_path("02_04.bvh")),
+            "--size",
+            "128",
+            "--screenshot-dir",
+            str(shots),
+        ],
+        env={**os.environ, "DISPLAY": display},
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     try:
         window = wait_for(lambda: xdotool(display, "search", "--name", "scale-render view").split("\n")[0], 90)
         assert window, "no window appeared"
@@ -82,8 +101,9 @@ def test_window_screenshots_and_mode_switch(display, tmp_path):
 
 def test_without_a_display_it_says_how_to_get_one():
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
-    result = subprocess.run([sys.executable, "-m", "scale_render", "view"], env=env, capture_output=True, text=True,
-                            timeout=60)
+    result = subprocess.run(
+        [sys.executable, "-m", "scale_render", "view"], env=env, capture_output=True, text=True, timeout=60
+    )
     assert result.returncode == 2
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and "xvfb-run" in lines[0]
