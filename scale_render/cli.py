@@ -140,9 +140,20 @@ def cmd_prepare(args) -> int:
     from scale_render.data.prepare import prepare_scans
 
     summary = prepare_scans(
-        args.scans, args.poses, args.out, uv_res=args.uv_res, num_points=args.points, seed=args.seed
+        args.scans,
+        args.poses,
+        args.out,
+        uv_res=args.uv_res,
+        num_points=args.points,
+        seed=args.seed,
+        test_fraction=args.test_fraction,
+        progress=not args.quiet,
     )
-    print(f"prepare: {summary}")
+    print(
+        f"prepared {args.out}: {summary['frames']['train']} train / {summary['frames']['test']} test frames "
+        f"in {len(summary['sequences'])} sequence(s); {summary['written']} written, {summary['skipped']} already "
+        f"there, {summary['moved']} moved between splits, {len(summary['warnings'])} warning(s)"
+    )
     return 0
 
 
@@ -725,12 +736,22 @@ def build_parser() -> argparse.ArgumentParser:
         help="pack your own scans (+ one pose per scan) for SCALE training",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    p.add_argument("--scans", required=True, help="folder of .ply/.obj meshes or oriented .ply point clouds")
-    p.add_argument("--poses", required=True, help="motion file with one frame per scan (scans sorted by name)")
-    p.add_argument("--out", required=True, help="dataset folder")
+    p.add_argument(
+        "--scans",
+        required=True,
+        help="folder of .ply/.obj meshes or oriented .ply point clouds, or of one sub-folder of them per sequence",
+    )
+    p.add_argument(
+        "--poses",
+        required=True,
+        help="motion file with one frame per scan (scans sorted by name), or a folder of them named as the sub-folders",
+    )
+    p.add_argument("--out", required=True, help="dataset folder (train/, test/, meta.json); an existing one is resumed")
     p.add_argument("--uv-res", type=int, default=32, choices=[16, 32, 64, 128], help="positional map resolution")
     p.add_argument("--points", type=int, default=synth_default.points, help="points sampled per scan")
     p.add_argument("--seed", type=int, default=0, help="sampling and split seed")
+    p.add_argument("--test-fraction", type=float, default=0.3, help="share of sequences held out")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_prepare)
 
     _add_plugin_commands(sub)

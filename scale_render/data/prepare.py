@@ -33,7 +33,6 @@ moved.
 
 from __future__ import annotations
 
-import argparse
 import os
 import re
 import sys
@@ -727,60 +726,3 @@ def _body_surface_points(vertices, surface, count: int = 20000) -> np.ndarray:
 
     face_ids, bary = sample_surface(vertices, surface, count, torch.Generator().manual_seed(0))
     return (bary[:, :, None] * vertices[surface[face_ids]]).sum(1).numpy()
-
-
-# --------------------------------------------------------------------------------------------
-# Command line
-# --------------------------------------------------------------------------------------------
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """The ``prepare`` options (shared with ``scale-render prepare`` when the CLI wires it in)."""
-    parser.add_argument("scans", help="folder of scans (.ply/.obj), or of one sub-folder of scans per sequence")
-    parser.add_argument(
-        "poses", help="motion file with one frame per scan, or a folder of them named like the sub-folders"
-    )
-    parser.add_argument("out", help="dataset folder to write (train/, test/, meta.json)")
-    parser.add_argument("--uv-res", type=int, default=32, help="positional map resolution (default 32)")
-    parser.add_argument("--points", type=int, default=40000, help="ground-truth points per frame (default 40000)")
-    parser.add_argument("--seed", type=int, default=0, help="sampling and split seed (default 0)")
-    parser.add_argument("--test-fraction", type=float, default=0.3, help="share of sequences held out (default 0.3)")
-    parser.add_argument("--quiet", action="store_true", help="no progress bar")
-
-
-def run(args: argparse.Namespace) -> int:
-    """Run ``prepare`` from parsed arguments and print a summary; 0 on success."""
-    summary = prepare_scans(
-        args.scans,
-        args.poses,
-        args.out,
-        uv_res=args.uv_res,
-        num_points=args.points,
-        seed=args.seed,
-        test_fraction=args.test_fraction,
-        progress=not args.quiet,
-    )
-    print(
-        f"prepared {args.out}: {summary['frames']['train']} train / {summary['frames']['test']} test frames "
-        f"in {len(summary['sequences'])} sequence(s); {summary['written']} written, {summary['skipped']} already "
-        f"there, {summary['moved']} moved between splits, {len(summary['warnings'])} warning(s)"
-    )
-    return 0
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="python -m scale_render.data.prepare",
-        description="Your scans and their poses → the packed SCALE training format.",
-    )
-    add_arguments(parser)
-    args = parser.parse_args(argv)
-    try:
-        return run(args)
-    except InputError as err:
-        print(f"scale-render: error: {' '.join(str(err).split())}", file=sys.stderr)
-        return 2
-
-
-if __name__ == "__main__":
-    sys.exit(main())

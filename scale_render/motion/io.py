@@ -9,7 +9,6 @@ through the restricted unpickler only.
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 from scale_render.errors import InputError
@@ -95,14 +94,3 @@ def describe_motion(motion: Motion) -> str:
         f"{', '.join(motion.unmapped_joints) if motion.unmapped_joints else 'none'}"
     )
     return "\n".join(lines)
-
-
-def main_motion_info(path: str) -> int:
-    """Print :func:`describe_motion` of ``path`` and return 0, or print the error as one stderr line and return 2."""
-    try:
-        motion = load_motion(path)
-    except InputError as exc:
-        print(f"scale-render: error: {' '.join(str(exc).split())}", file=sys.stderr)
-        return 2
-    print(describe_motion(motion))
-    return 0

@@ -14,7 +14,6 @@ from scale_render.data.packed import read_meta, read_sample
 from scale_render.data.prepare import (
     export_mesh_ply,
     export_scan_ply,
-    main,
     prepare_scans,
     read_scan,
 )
@@ -193,9 +192,12 @@ def test_other_settings_redo_the_frames_and_another_split_moves_them(prepared, s
 
 def test_the_command_line(prepared, scan_set, capsys):
     out, _ = prepared
-    assert main([str(scan_set["scans"]), str(scan_set["poses"]), str(out), "--points", str(POINTS), "--quiet"]) == 0
+    from scale_render.cli import main
+
+    args = ["prepare", "--poses", str(scan_set["poses"]), "--out", str(out), "--quiet"]
+    assert main([*args, "--scans", str(scan_set["scans"]), "--points", str(POINTS)]) == 0
     assert "4 train / 0 test" in capsys.readouterr().out
-    assert main([str(scan_set["root"] / "nowhere"), str(scan_set["poses"]), str(out), "--quiet"]) == 2
+    assert main([*args, "--scans", str(scan_set["root"] / "nowhere")]) == 2
     error = capsys.readouterr().err.strip().splitlines()
     assert len(error) == 1 and "nowhere" in error[0] and "not a folder" in error[0]
 

@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from scale_render.cli import main
 from scale_render.errors import InputError
 from scale_render.motion import describe_motion, load_motion
-from scale_render.motion.io import main_motion_info
 from tests.clips import clip_path
 
 TINY_BVH = """HIERARCHY
@@ -169,9 +169,9 @@ def test_pickle_with_os_system_is_refused_and_not_run(tmp_path):
     assert not marker.exists()
 
 
-def test_main_motion_info_error_is_one_line(tmp_path, capsys):
+def test_motion_info_error_is_one_line(tmp_path, capsys):
     path = _write(tmp_path / "frames.bvh", TINY_BVH.replace("Frames: 3", "Frames: abc"))
-    assert main_motion_info(str(path)) == 2
+    assert main(["motion-info", str(path)]) == 2
     out, err = capsys.readouterr()
     assert out == ""
     assert err.count("\n") == 1 and err.endswith("\n")
@@ -179,9 +179,9 @@ def test_main_motion_info_error_is_one_line(tmp_path, capsys):
     assert "Traceback" not in err
 
 
-def test_main_motion_info_success(tmp_path, capsys):
+def test_motion_info_success(tmp_path, capsys):
     path = _write(tmp_path / "ok.bvh", TINY_BVH)
-    assert main_motion_info(str(path)) == 0
+    assert main(["motion-info", str(path)]) == 0
     out, err = capsys.readouterr()
     assert err == ""
     assert "frames: 3" in out and "fps: 30" in out and "duration: 0.100 s" in out
