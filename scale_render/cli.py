@@ -107,7 +107,7 @@ def cmd_demo(args) -> int:
 
 
 def cmd_synth(args) -> int:
-    from scale_render.data.synth import SynthConfig, generate
+    from scale_render.synth.dataset import SynthConfig, generate
 
     config = SynthConfig(
         outfit=args.outfit,
@@ -186,25 +186,9 @@ def _write_json(path: str | None, result: dict) -> None:
 def cmd_train(args) -> int:
     from scale_render.config import make_config
     from scale_render.train import train
+    from smplpix.runs import LOOP_FLAGS
 
-    overrides = _config_overrides(
-        args,
-        (
-            "data",
-            "out",
-            "device",
-            "epochs",
-            "batch_size",
-            "micro_batches",
-            "lr",
-            "seed",
-            "threads",
-            "max_minutes",
-            "init_from",
-            "eval_data",
-            "lr_schedule",
-        ),
-    )
+    overrides = _config_overrides(args, ("data", "out", "init_from", "eval_data", *LOOP_FLAGS))
     if args.color:
         overrides["model"] = {**overrides.get("model", {}), "color": args.color}
     if args.resume:  # the run's config.json, not the preset: only what a resume may change is applied
@@ -237,22 +221,9 @@ def cmd_eval(args) -> int:
 
 def cmd_train_renderer(args) -> int:
     from scale_render.neural import PairConfig, train_renderer_run
+    from smplpix.runs import LOOP_FLAGS
 
-    overrides = _config_overrides(
-        args,
-        (
-            "epochs",
-            "batch_size",
-            "micro_batches",
-            "lr",
-            "seed",
-            "threads",
-            "device",
-            "max_minutes",
-            "lr_schedule",
-            "crop",
-        ),
-    )
+    overrides = _config_overrides(args, ("crop", *LOOP_FLAGS))
     if args.init_from:
         from scale_render.render import renderer_run_for
 
@@ -490,21 +461,25 @@ def _add_plugin_commands(sub) -> None:
 
 
 def _add_training_options(p) -> None:
-    """Options both trainers take (each overrides the config value of the same name)."""
+    """The loop options both trainers take, one per :class:`~smplpix.runs.LoopConfig` field (each
+    overrides the config value of the same name), plus ``--resume``."""
+    import dataclasses
+    import typing
+
+    from smplpix.runs import LOOP_FLAGS, LoopConfig
+    from smplpix.runs.loop import LR_SCHEDULES
+
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
-    p.add_argument("--device", choices=["cpu", "cuda"], help="where to train")
-    p.add_argument("--epochs", type=int, help="passes over the training set")
-    p.add_argument("--batch-size", type=int, help="global batch (split over torchrun processes)")
-    p.add_argument("--micro-batches", type=int, help="gradient-accumulation chunks per process")
-    p.add_argument("--lr", type=float, help="Adam learning rate")
-    p.add_argument("--seed", type=int, help="data order and initialisation")
-    p.add_argument("--threads", type=int, help="torch CPU threads (0: all cores)")
-    p.add_argument(
-        "--max-minutes", type=float, help="training-time budget of this call; the run then ends with its final weights"
-    )
-    p.add_argument(
-        "--lr-schedule", choices=["constant", "cosine"], help="learning-rate schedule after a linear warm-up"
-    )
+    kinds = typing.get_type_hints(LoopConfig)
+    choices = {"device": ["cpu", "cuda"], "lr_schedule": list(LR_SCHEDULES)}
+    for spec in dataclasses.fields(LoopConfig):
+        if spec.name in LOOP_FLAGS:
+            p.add_argument(
+                "--" + spec.name.replace("_", "-"),
+                type=kinds[spec.name],
+                choices=choices.get(spec.name),
+                help=spec.metadata["help"],
+            )
 
 
 def _add_render_options(p) -> None:
@@ -564,7 +539,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_body_options(p)
     p.set_defaults(func=cmd_preview)
 
-    from scale_render.data.synth import SynthConfig
+    from scale_render.synth.dataset import SynthConfig
 
     synth_default = SynthConfig(outfit="", out="")
     p = sub.add_parser(

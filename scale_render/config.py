@@ -12,42 +12,35 @@ from dataclasses import dataclass, field
 from scale_render.errors import InputError
 from scale_render.model.config import ScaleModelConfig
 from scale_render.model.losses import LossWeights
+from smplpix.runs.config import LoopConfig
 
 
 @dataclass
-class TrainConfig:
-    """A SCALE training run (saved as ``config.json`` in the run folder).
+class TrainConfig(LoopConfig):
+    """A SCALE training run (saved as ``config.json`` in the run folder): the loop settings of
+    :class:`~smplpix.runs.LoopConfig` (paper: 800 epochs at batch 16, lr 3e-4; ``init_from``: a
+    run folder or a shipped outfit's name) plus:
 
     Attributes:
         data: packed dataset folder. out: run folder.
         model: the architecture (:class:`ScaleModelConfig`).
-        epochs: passes over the training frames. batch_size: frames per optimizer step (global).
-        micro_batches: per-process gradient-accumulation chunks of a step.
-        lr: Adam learning rate (paper 3e-4).
         chamfer_weight, residual_weight: λ_d, λ_r (paper 2e4, 2e3).
         normal_weight, color_weight: λ_n, λ_c once enabled (paper 0.1).
         normal_color_from: epoch from which λ_n, λ_c apply (paper: about 200–250 of 800).
         gt_points: ground-truth points kept per frame (a fixed random subset; paper 40,000).
-        seed: data order and initialisation. device: cpu or cuda.
-        checkpoint_minutes: also checkpoint mid-epoch this often.
-        threads: torch CPU threads (0 = all cores).
         color_lr: Adam learning rate of a separate colour model; 0: its own default
             (``COLOR_LRS``). A texel is reached by few points per step, so a texture needs far
             larger steps than a network.
         jitter_grid: draw each step's M positions p at random, one in each cell of the √M×√M
             grid (False: the fixed cell centres, as the official code). Evaluation and adaptive
             upsampling decode at any p, so training sees them all.
-        lr_schedule: after a linear warm-up over ``warmup``, ``constant`` or ``cosine`` (to
-            zero), over the time budget when ``max_minutes`` is set, else over all epochs.
-        warmup: fraction of the run spent warming up.
-        max_minutes: training-time budget of this call (0: none); the run then ends with its
-            final weights and a last row in its logs.
-        init_from: warm start: a run folder or a shipped outfit name whose weights initialise
-            every tensor of the same name and shape (the rest keep their fresh initialisation).
         eval_data: packed dataset whose test split is evaluated during training (the learning
             curve, ``eval_log.csv``); "" for none.
         eval_minutes: evaluate every this many minutes of training time (and at the end).
         eval_frames: held-out frames per evaluation (evenly spaced over the split).
+
+    The learning-rate schedule runs over the time budget when ``max_minutes`` is set, else over
+    all epochs.
     """
 
     data: str = ""
@@ -55,7 +48,6 @@ class TrainConfig:
     model: ScaleModelConfig = field(default_factory=ScaleModelConfig)
     epochs: int = 800
     batch_size: int = 16
-    micro_batches: int = 1
     lr: float = 3e-4
     chamfer_weight: float = 2e4
     residual_weight: float = 2e3
@@ -63,16 +55,8 @@ class TrainConfig:
     color_weight: float = 0.1
     normal_color_from: int = 250
     gt_points: int = 40000
-    seed: int = 0
-    device: str = "cpu"
-    checkpoint_minutes: float = 5.0
-    threads: int = 0
     color_lr: float = 0.0
     jitter_grid: bool = True
-    lr_schedule: str = "constant"
-    warmup: float = 0.05
-    max_minutes: float = 0.0
-    init_from: str = ""
     eval_data: str = ""
     eval_minutes: float = 5.0
     eval_frames: int = 40

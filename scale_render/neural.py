@@ -523,7 +523,7 @@ def save_strip(rows: torch.Tensor, path: Path) -> None:
     from smplpix.pairs import to_uint8
     from smplpix.runs import save_image
 
-    save_image(to_uint8(torch.cat(list(rows), dim=1).permute(1, 2, 0)), path)
+    save_image(to_uint8(torch.cat(list(rows), dim=1).permute(1, 2, 0)).numpy(), path)
 
 
 def renderer_table(result: dict) -> str:

@@ -282,7 +282,10 @@ class FramePainter:
 
 
 def to_uint8(image: torch.Tensor) -> np.ndarray:
-    return (image.clamp(0, 1) * 255 + 0.5).to(torch.uint8).numpy()
+    """[0, 1] floats → a uint8 NumPy image (:func:`smplpix.pairs.to_uint8`, for PIL and video)."""
+    from smplpix.pairs import to_uint8 as tensor_uint8
+
+    return tensor_uint8(image).numpy()
 
 
 def label(image: np.ndarray, text: str) -> np.ndarray:

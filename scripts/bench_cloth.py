@@ -26,9 +26,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from scale_render.assets import ASSETS  # noqa: E402
 from scale_render.body.anny_body import AnnyBody  # noqa: E402
-from scale_render.data import cloth as C  # noqa: E402
 from scale_render.geometry import sample_surface  # noqa: E402
 from scale_render.motion import load_motion  # noqa: E402
+from scale_render.synth import cloth as C  # noqa: E402
 
 
 def bench_garment(body, tube, poses, trans, substeps: int, iterations: int, samples: int, every: int) -> dict:

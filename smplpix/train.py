@@ -29,6 +29,7 @@ from smplpix.runs import (
     start_process,
     start_run,
 )
+from smplpix.runs.config import LoopConfig
 from smplpix.unet import RendererConfig, RendererUNet
 
 
@@ -37,21 +38,14 @@ class ConfigError(RunError):
 
 
 @dataclass
-class RendererTrainConfig:
-    """A renderer training run (saved as ``config.json`` in the run folder).
+class RendererTrainConfig(LoopConfig):
+    """A renderer training run (saved as ``config.json`` in the run folder): the loop settings of
+    :class:`~smplpix.runs.LoopConfig` (``init_from``: a renderer run) plus:
 
     Attributes:
         pairs: the training pairs file (:class:`~smplpix.pairs.ImagePairs`). out: run folder.
         network: the architecture. loss: weights of the image loss terms.
-        epochs: passes over the pairs. batch_size: pairs per optimizer step (global).
-        micro_batches: per-process gradient-accumulation chunks. lr: Adam learning rate.
-        augment: random flips and brightness gains. seed: order, initialisation, augmentation.
-        device: cpu or cuda. checkpoint_minutes: also checkpoint mid-epoch this often.
-        threads: torch CPU threads (0 = all cores).
-        max_minutes: training-time budget of one call (0: none; for equal-time comparisons).
-        lr_schedule, warmup: ``constant`` or ``cosine`` after a linear warm-up over that
-            fraction of the run (``runs.lr_factor``).
-        init_from: warm start from this renderer run's weights (tensors of the same name and shape).
+        augment: random flips and brightness gains (drawn from the seed).
         crop: train on random crop×crop windows of the pairs (0: whole pairs): 512² pairs at
             the cost of 256² ones.
         ignore_target_holes: the loss takes the network's own colour (no gradient) at the
@@ -63,19 +57,7 @@ class RendererTrainConfig:
     out: str = ""
     network: RendererConfig = field(default_factory=RendererConfig)
     loss: ImageLossWeights = field(default_factory=ImageLossWeights)
-    epochs: int = 10
-    batch_size: int = 4
-    micro_batches: int = 1
-    lr: float = 1e-3
     augment: bool = True
-    seed: int = 0
-    device: str = "cpu"
-    checkpoint_minutes: float = 5.0
-    threads: int = 0
-    max_minutes: float = 0.0
-    lr_schedule: str = "constant"
-    warmup: float = 0.05
-    init_from: str = ""
     crop: int = 0
     ignore_target_holes: bool = True
 

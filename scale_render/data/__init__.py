@@ -1,1 +1,2 @@
-"""Training data: the packed SCALE format, synthetic outfits, cloth simulation, user scans."""
+"""Training data on disk: the packed SCALE format (``packed.py``), the preparation of a user's
+own scans into it (``prepare.py``) and its contact sheet (``show.py``)."""

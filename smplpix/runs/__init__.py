@@ -24,6 +24,7 @@ from smplpix.runs.checkpoints import (
     restore_optimizer,
     save_checkpoint,
 )
+from smplpix.runs.config import LOOP_FLAGS, LoopConfig
 from smplpix.runs.distributed import (
     Distributed,
     init_distributed,
@@ -49,7 +50,9 @@ __all__ = [
     "RESUMABLE_CHANGES",
     "resumed_settings",
     "Distributed",
+    "LOOP_FLAGS",
     "LR_SCHEDULES",
+    "LoopConfig",
     "LoopState",
     "RunError",
     "atomic_write",

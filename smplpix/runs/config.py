@@ -5,6 +5,10 @@ this turns JSON-like values back into them, naming any unknown key and any value
 type (``epochs: expected an integer, got 'ten'``) in a :class:`~smplpix.errors.RunError`, so a
 corrupt or hand-edited ``config.json`` is one clear line rather than a traceback. argparse stays
 the command line's parser: it starts in milliseconds and the configs' fields are few.
+
+:class:`LoopConfig` holds the training-loop settings both trainers share; their run configs
+extend it (so ``config.json`` stays one flat object), and the command line builds the shared
+flags from its fields (``help`` in each field's metadata).
 """
 
 from __future__ import annotations
@@ -17,6 +21,48 @@ from typing import Any, TypeVar
 from smplpix.errors import RunError
 
 T = TypeVar("T")
+
+
+def _setting(default: Any, help: str) -> Any:
+    return dataclasses.field(default=default, metadata={"help": help})
+
+
+@dataclasses.dataclass
+class LoopConfig:
+    """The training-loop settings of a run (each trainer's config extends it, with its own defaults).
+
+    Attributes:
+        epochs: passes over the training set. batch_size: items per optimizer step (global:
+            split over the processes of a torchrun job). micro_batches: gradient-accumulation
+            chunks per process. lr: Adam learning rate. lr_schedule, warmup: ``constant`` or
+            ``cosine`` after a linear warm-up over that fraction of the run (:func:`lr_factor`).
+        seed: data order, initialisation and augmentation. device: cpu or cuda. threads: torch
+            CPU threads (0: all cores). checkpoint_minutes: also checkpoint mid-epoch this often.
+        max_minutes: training-time budget of one call (0: none); the run then ends with its
+            final weights and a last row in its log.
+        init_from: warm start from this run's weights (tensors of the same name and shape).
+    """
+
+    epochs: int = _setting(10, "passes over the training set")
+    batch_size: int = _setting(4, "global batch (split over torchrun processes)")
+    micro_batches: int = _setting(1, "gradient-accumulation chunks per process")
+    lr: float = _setting(1e-3, "Adam learning rate")
+    lr_schedule: str = _setting("constant", "learning-rate schedule after a linear warm-up (constant or cosine)")
+    warmup: float = _setting(0.05, "fraction of the run spent warming the learning rate up")
+    seed: int = _setting(0, "data order, initialisation and augmentation")
+    device: str = _setting("cpu", "where to train (cpu or cuda)")
+    threads: int = _setting(0, "torch CPU threads (0: all cores)")
+    checkpoint_minutes: float = _setting(5.0, "also checkpoint mid-epoch this often (minutes)")
+    max_minutes: float = _setting(0.0, "training-time budget of this call; the run then ends with its final weights")
+    init_from: str = _setting("", "warm start from a run's weights")
+
+    def __post_init__(self) -> None:
+        check_loop_values(self, f"{type(self).__name__}")
+
+
+LOOP_FLAGS = tuple(f.name for f in dataclasses.fields(LoopConfig) if f.name != "init_from")
+"""The :class:`LoopConfig` settings every trainer's command line takes as ``--flag`` (init_from
+is named per trainer: what it may warm-start from differs)."""
 _NAMES = {int: "an integer", float: "a number", bool: "true or false", str: "a string"}
 
 

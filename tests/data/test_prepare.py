@@ -17,10 +17,10 @@ from scale_render.data.prepare import (
     prepare_scans,
     read_scan,
 )
-from scale_render.data.procedural import random_pose_trajectory
 from scale_render.errors import InputError
 from scale_render.geometry import interpolate, sample_surface, vertex_normals
 from scale_render.motion import save_motion
+from scale_render.motion.procedural import random_pose_trajectory
 
 OFFSET = 0.01  # the stand-in garment floats 1 cm off the skin
 POINTS = 5000

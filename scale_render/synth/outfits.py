@@ -1,6 +1,6 @@
 """The three built-in outfits (stand-ins for CAPE's): fitted garments plus simulated cloth.
 
-* ``shortlong``: striped T-shirt over denim trousers, fitted (:class:`~scale_render.data.garments.ShortLong`).
+* ``shortlong``: striped T-shirt over denim trousers, fitted (:class:`ShortLong`).
 * ``blazerlong``: a checked jacket with long sleeves over trousers; below the hip line the jacket
   hangs as simulated cloth (a short stiff tube pinned where the fitted part ends), so its hem
   does not follow the thighs.
@@ -13,12 +13,19 @@ from __future__ import annotations
 import torch
 
 from scale_render.body.base import BodyModel, PosedBody
-from scale_render.data.cloth import ClothSim, jacket_hem, skirt
-from scale_render.data.garments import Checks, FittedTop, JacketTopLong, ShortLong, Stripes
-from scale_render.data.outfit import Outfit, SurfacePiece
 from scale_render.errors import InputError
+from scale_render.synth.cloth import ClothSim, jacket_hem, skirt
+from scale_render.synth.garments import TROUSERS, TSHIRT, Checks, FittedTop, JacketTopLong, Stripes, TightOutfit
+from scale_render.synth.outfit import Outfit, SurfacePiece
 
 OUTFITS = ("shortlong", "blazerlong", "skirt")
+
+
+class ShortLong(TightOutfit):
+    """A striped T-shirt over denim trousers (like CAPE's "shortlong")."""
+
+    name = "shortlong"
+    designs = (TROUSERS, TSHIRT)
 
 
 class SimulatedLayer:

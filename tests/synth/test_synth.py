@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from scale_render.data.packed import list_samples, read_meta, read_sample
-from scale_render.data.synth import SynthConfig, generate
+from scale_render.synth.dataset import SynthConfig, generate
 
 
 def config(out, outfit="shortlong", **kw) -> SynthConfig:
@@ -79,9 +79,9 @@ def test_an_interrupted_run_resumes_to_the_same_dataset(shortlong, tmp_path):
 def test_the_skirt_is_simulated_and_stays_outside_the_legs(anny_body, tmp_path):
     import torch
 
-    from scale_render.data.cloth import inside_body_fraction
-    from scale_render.data.outfits import make_outfit
-    from scale_render.data.procedural import walk_cycle
+    from scale_render.motion.procedural import walk_cycle
+    from scale_render.synth.cloth import inside_body_fraction
+    from scale_render.synth.outfits import make_outfit
 
     motion = walk_cycle(24, 30.0, 3)
     outfit = make_outfit("skirt", anny_body)

@@ -10,8 +10,8 @@ import pytest
 import torch
 from scipy.optimize import minimize
 
-from scale_render.data import cloth as C
 from scale_render.geometry import face_normals, sample_surface
+from scale_render.synth import cloth as C
 
 MOTION = "131_01"
 WALK = slice(126, 206)  # 80 frames at 30 fps of the clip's walk (the pelvis covers ~2 m)

@@ -7,7 +7,8 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from scale_render.data.procedural import (
+from scale_render.motion import Motion
+from scale_render.motion.procedural import (
     GENERATORS,
     JOINT_LIMITS_DEG,
     KINDS,
@@ -21,7 +22,6 @@ from scale_render.data.procedural import (
     walk_cycle,
     walk_parameters,
 )
-from scale_render.motion import Motion
 from scale_render.motion.skeleton import JOINT_INDEX, SMPL_JOINTS
 
 ALL = [walk_cycle, arm_gestures, random_pose_trajectory]

@@ -67,8 +67,8 @@ class SequenceSpec:
 
 def plan_sequences(config: SynthConfig) -> list[SequenceSpec]:
     """All sequences of a run, in a fixed order: clips cut into pieces, then procedural motions."""
-    from scale_render.data.procedural import procedural_motions
     from scale_render.motion import load_motion
+    from scale_render.motion.procedural import procedural_motions
 
     if config.frames_per_seq < 1:
         raise InputError("--frames-per-seq", f"expected a positive number of frames, got {config.frames_per_seq}")
@@ -111,8 +111,8 @@ def generate(config: SynthConfig, progress: bool = True, stop_after: int | None 
 
     from scale_render.body import load_body
     from scale_render.body.spec import BodySpec
-    from scale_render.data.outfit import sample_pieces
-    from scale_render.data.outfits import make_outfit
+    from scale_render.synth.outfit import sample_pieces
+    from scale_render.synth.outfits import make_outfit
     from scale_render.uv.info import body_uv_layout, normalised_posmap
 
     out = Path(config.out)

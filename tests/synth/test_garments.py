@@ -9,9 +9,10 @@ import pytest
 import torch
 from scipy.spatial import cKDTree
 
-from scale_render.data import garments as G
-from scale_render.data.outfit import sample_pieces
 from scale_render.geometry import face_normals, sample_surface
+from scale_render.synth import garments as G
+from scale_render.synth.outfit import sample_pieces
+from scale_render.synth.outfits import ShortLong
 
 STANDING_TRANS = torch.tensor([[0.0, 0.0, 0.93]])
 
@@ -46,7 +47,7 @@ def one_thread():
 
 @pytest.fixture(scope="module")
 def outfits(anny_body, one_thread):
-    return {cls.name: cls(anny_body) for cls in (G.ShortLong, G.JacketTopLong, G.FittedTop)}
+    return {cls.name: cls(anny_body) for cls in (ShortLong, G.JacketTopLong, G.FittedTop)}
 
 
 def pose(body, poses):
@@ -299,4 +300,4 @@ def test_dressing_is_deterministic_and_fast_enough(outfits, anny_body):
         elapsed = time.perf_counter() - start
         assert_same_pieces(first, outfit.dress(posed, 0))
         assert elapsed < 1.0  # ~30 ms on one idle core; generous for a loaded machine
-    assert_same_pieces(outfits["shortlong"].dress(posed, 0), G.ShortLong(anny_body).dress(posed, 0))
+    assert_same_pieces(outfits["shortlong"].dress(posed, 0), ShortLong(anny_body).dress(posed, 0))

@@ -35,9 +35,9 @@ import torch
 from scipy.spatial import ConvexHull
 
 from scale_render.body.base import BODY_PARTS, BodyModel, PosedBody
-from scale_render.data.outfit import Outfit, Pattern, SurfacePiece
 from scale_render.geometry import vertex_normals
 from scale_render.motion.skeleton import JOINT_INDEX
+from scale_render.synth.outfit import Outfit, Pattern, SurfacePiece
 
 STANDING_ROOT = (math.pi / 2, 0.0, 0.0)
 """Root axis-angle of an upright body in the Z-up world (SMPL's Y-up rest turned +90° about X)."""
@@ -1528,13 +1528,6 @@ class TightOutfit(Outfit):
         pieces = [garment.piece(positions) for garment, (positions, _) in zip(self.garments, surfaces)]
         pieces.append(self.skin_piece(posed.vertices[0]))
         return pieces
-
-
-class ShortLong(TightOutfit):
-    """A striped T-shirt over denim trousers (like CAPE's "shortlong")."""
-
-    name = "shortlong"
-    designs = (TROUSERS, TSHIRT)
 
 
 class HemmedOutfit(TightOutfit):
