@@ -296,10 +296,11 @@ def _render_config(args, motion: str, out: str | None):
 
 
 def cmd_render_batch(args) -> int:
-    from scale_render.render import render_batch
+    from scale_render.render import batch_table, render_batch
 
     base = _render_config(args, motion="", out=str(Path(args.out) / "placeholder.mp4"))
     result = render_batch(args.motions, args.out, base)
+    print(batch_table(result))
     print(
         f"render-batch (rank {result['rank']} of {result['world_size']}): rendered {len(result['rendered'])}, "
         f"already done {len(result['skipped'])}, failed {len(result['failed'])} → {args.out}"

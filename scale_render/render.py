@@ -417,15 +417,35 @@ def render_motion(config: RenderConfig, progress: bool = True, scale_run=None, k
     }
 
 
-def finished_video(path: Path) -> bool:
-    """Whether ``path`` holds a video a render finished: an MP4 (its ``ftyp`` box first). The
-    writer renames only complete files into place; an empty or foreign file there is redone."""
+def finished_video(path: Path, frames: int | None = None) -> bool:
+    """Whether ``path`` holds a video a render finished: an MP4 (its ``ftyp`` box first) that
+    decodes to ``frames`` frames (when given). The writer renames only complete files into
+    place; an empty, foreign, damaged or shorter file there is redone."""
     try:
         with open(path, "rb") as f:
             head = f.read(12)
     except OSError:
         return False
-    return len(head) >= 8 and head[4:8] == b"ftyp"
+    if len(head) < 8 or head[4:8] != b"ftyp":
+        return False
+    if frames is None:
+        return True
+    import imageio_ffmpeg
+
+    try:
+        decoded, _ = imageio_ffmpeg.count_frames_and_secs(str(path))
+    except (RuntimeError, OSError):  # ffmpeg could not decode it
+        return False
+    return decoded == frames
+
+
+def clip_frames(config: RenderConfig) -> int:
+    """How many frames rendering ``config`` makes (its motion at its fps, within its range)."""
+    from scale_render.motion import load_motion
+
+    total = load_motion(config.motion, fps=config.fps).num_frames
+    start, stop = config.frames or (0, total)
+    return max(0, min(stop, total) - start)
 
 
 def render_batch(motions_dir: str | Path, out_dir: str | Path, base: RenderConfig, progress: bool = True) -> dict:
@@ -445,19 +465,30 @@ def render_batch(motions_dir: str | Path, out_dir: str | Path, base: RenderConfi
     rank, world = int(os.environ.get("RANK", "0")), int(os.environ.get("WORLD_SIZE", "1"))
     mine = files[rank::world]
     scale_run = load_render_scale_run(base.outfit, base.scale_run, base.device)  # once for the batch
-    done, skipped, failed = [], [], []
+    done, skipped, failed = [], [], {}
     for path in mine:
         target = out_dir / f"{path.stem}.mp4"
-        if finished_video(target):
-            skipped.append(path.name)
-            continue
         config = dataclasses.replace(base, motion=str(path), out=str(target), frames_dir=None)
         try:
+            if target.exists() and finished_video(target, clip_frames(config)):
+                skipped.append(path.name)
+                continue
             render_motion(config, progress=progress, scale_run=scale_run)
         except Exception as err:  # one bad file, whatever is wrong with it, does not stop the batch
             reason = str(err) if isinstance(err, UserError) else f"{type(err).__name__}: {err}"
-            print(f"render-batch: failed {path.name}: {reason}", flush=True)
-            failed.append(path.name)
+            print(f"render-batch: failed {path.name}: {' '.join(reason.split())}", flush=True)
+            failed[path.name] = " ".join(reason.split())
             continue
         done.append(path.name)
     return {"rank": rank, "world_size": world, "rendered": done, "skipped": skipped, "failed": failed}
+
+
+def batch_table(result: dict) -> str:
+    """The summary of :func:`render_batch`: one row per motion file (done, skipped, failed + why)."""
+    rows = [(name, "rendered", "") for name in result["rendered"]]
+    rows += [(name, "already done", "") for name in result["skipped"]]
+    rows += [(name, "failed", reason) for name, reason in result["failed"].items()]
+    width = max([len("file")] + [len(name) for name, _, _ in rows])
+    lines = [f"{'file'.ljust(width)}  {'status':<12}  reason"]
+    lines += [f"{name.ljust(width)}  {status:<12}  {reason}".rstrip() for name, status, reason in sorted(rows)]
+    return "\n".join(lines)

@@ -9,7 +9,8 @@
 Why here: the layers run one way (``smplpix`` knows nothing of SCALE; ``scale_render`` uses
 ``smplpix``), and this machinery serves both the renderer's trainer and SCALE's, so it sits in the
 lowest layer, as a sub-package of its own that imports nothing of the renderer. A run folder holds
-``config.json``, ``checkpoint.safetensors`` (+ ``checkpoint.json``) and ``log.csv``; final
+``config.json``, ``checkpoint.safetensors`` (+ ``checkpoint.json``; the one before it as
+``checkpoint.previous.*``) and ``log.csv``; final
 weights ``model.safetensors`` (+ ``model.json``) sit beside them.
 """
 

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import os
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -13,6 +15,10 @@ from smplpix.errors import RunError
 from smplpix.runs.files import atomic_write, atomic_write_text
 
 CHECKPOINT_VERSION = 1
+CHECKPOINT = "checkpoint.safetensors"
+PREVIOUS_CHECKPOINT = "checkpoint.previous.safetensors"
+"""The run keeps its last two checkpoints: a newest one that turns out corrupt (a disk full, a
+crash in the middle of writing) falls back to the one before."""
 
 
 def optimizer_tensors(optimizer: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], dict]:
@@ -88,7 +94,7 @@ def init_weights(model: torch.nn.Module, run: Path) -> str:
     from safetensors.torch import load_file
 
     weights = run / "model.safetensors"
-    weights = weights if weights.exists() else run / "checkpoint.safetensors"
+    weights = weights if weights.exists() else run / CHECKPOINT
     try:
         tensors = {k[len("model.") :]: v for k, v in load_file(str(weights)).items() if k.startswith("model.")}
     except (FileNotFoundError, SafetensorError, OSError) as err:
@@ -100,10 +106,42 @@ def init_weights(model: torch.nn.Module, run: Path) -> str:
     return f"{len(taken)} of {len(own)} tensors" + (f"; fresh: {', '.join(fresh)}" if fresh else "")
 
 
+def save_run_checkpoint(out: Path, model: torch.nn.Module, optimizer: torch.optim.Optimizer | None, meta: dict) -> None:
+    """:func:`save_checkpoint` to the run's checkpoint, the one it replaces kept as the previous one."""
+    out = Path(out)
+    newest, previous = out / CHECKPOINT, out / PREVIOUS_CHECKPOINT
+    if newest.exists():
+        os.replace(newest, previous)
+        if newest.with_suffix(".json").exists():
+            os.replace(newest.with_suffix(".json"), previous.with_suffix(".json"))
+    save_checkpoint(newest, model, optimizer, meta)
+
+
+def load_run_checkpoint(
+    out: Path, model: torch.nn.Module, optimizer: torch.optim.Optimizer | None, device: str = "cpu"
+) -> dict:
+    """Load the run's newest checkpoint; if it is unreadable, say so and load the previous one
+    (the steps since are taken again, identically); if both are, one :class:`RunError`."""
+    out = Path(out)
+    try:
+        return load_checkpoint(out / CHECKPOINT, model, optimizer, device)
+    except RunError as newest_error:
+        if not (out / PREVIOUS_CHECKPOINT).exists():
+            raise
+        info = load_checkpoint(out / PREVIOUS_CHECKPOINT, model, optimizer, device)
+        print(
+            f"scale-render: notice: {newest_error}; resuming from the previous checkpoint "
+            f"(step {info.get('global_step')})",
+            file=sys.stderr,
+            flush=True,
+        )
+        return info
+
+
 def check_run_folder(out: Path, resume: bool) -> None:
     """Refuse to resume a run without a checkpoint, or to start one over an existing run."""
-    checkpoint = Path(out) / "checkpoint.safetensors"
-    if resume and not checkpoint.exists():
+    checkpoint = Path(out) / CHECKPOINT
+    if resume and not checkpoint.exists() and not (Path(out) / PREVIOUS_CHECKPOINT).exists():
         raise RunError(f"{checkpoint}: no checkpoint to resume from")
     if not resume and checkpoint.exists():
         raise RunError(f"{out}: already holds a run: pass --resume to continue it, or choose another --out")
@@ -112,4 +150,4 @@ def check_run_folder(out: Path, resume: bool) -> None:
 def load_weights(run: Path, model: torch.nn.Module, device: str = "cpu") -> dict:
     """Load a run's final weights (``model.safetensors``), else its last checkpoint; returns the metadata."""
     weights = Path(run) / "model.safetensors"
-    return load_checkpoint(weights if weights.exists() else Path(run) / "checkpoint.safetensors", model, None, device)
+    return load_checkpoint(weights if weights.exists() else Path(run) / CHECKPOINT, model, None, device)

@@ -9,7 +9,7 @@ from typing import Any
 
 import torch
 
-from smplpix.runs.checkpoints import load_checkpoint, save_checkpoint
+from smplpix.runs.checkpoints import load_run_checkpoint, save_checkpoint, save_run_checkpoint
 from smplpix.runs.distributed import Distributed
 from smplpix.runs.files import save_config
 from smplpix.runs.log import CSVLog
@@ -66,7 +66,7 @@ def start_run(
     """Where a run starts: from its checkpoint (weights and optimizer restored) when resuming,
     else from zero with ``config.json`` written beside it (by the main process)."""
     if resume:
-        info = load_checkpoint(Path(out) / "checkpoint.safetensors", model, optimizer, device)
+        info = load_run_checkpoint(Path(out), model, optimizer, device)
         return LoopState(info["epoch"], info["step_in_epoch"], info["global_step"])
     if dist_info.is_main:
         save_config(Path(out), config)
@@ -120,7 +120,6 @@ def run_epochs(
     from tqdm import tqdm
 
     out = Path(out)
-    checkpoint = out / "checkpoint.safetensors"
     log = CSVLog(out / "log.csv")
     per_epoch = steps_per_epoch(num_items, batch_size)
     local = batch_size // dist_info.world_size
@@ -155,18 +154,18 @@ def run_epochs(
         for group, base in zip(optimizer.param_groups, base_lrs):
             group["lr"] = base * factor
 
-    def save(path: Path, with_optimizer: bool, epoch: int, step_in_epoch: int) -> None:
-        save_checkpoint(
-            path,
-            model,
-            optimizer if with_optimizer else None,
-            {
-                "epoch": epoch,
-                "step_in_epoch": step_in_epoch,
-                "global_step": global_step,
-                "config": dataclasses.asdict(config),
-            },
-        )
+    def save(final: bool, epoch: int, step_in_epoch: int) -> None:
+        """The final weights (no optimizer), else a checkpoint (the one before it kept)."""
+        meta = {
+            "epoch": epoch,
+            "step_in_epoch": step_in_epoch,
+            "global_step": global_step,
+            "config": dataclasses.asdict(config),
+        }
+        if final:
+            save_checkpoint(out / "model.safetensors", model, None, meta)
+        else:
+            save_run_checkpoint(out, model, optimizer, meta)
 
     def positions():
         """(epoch, step in epoch) of every step still to take."""
@@ -214,7 +213,7 @@ def run_epochs(
             if dist_info.is_main and after_step is not None:
                 after_step(summary, trained_seconds, last)
             if dist_info.is_main and (finished_epoch or due or stopping or out_of_time):
-                save(checkpoint, True, *((epoch + 1, 0) if finished_epoch else (epoch, step + 1)))
+                save(False, *((epoch + 1, 0) if finished_epoch else (epoch, step + 1)))
                 last_save = time.monotonic()
             if stopping:
                 final_at = None
@@ -223,7 +222,7 @@ def run_epochs(
                 final_at = (epoch, step + 1)
                 break
         if final_at is not None and dist_info.is_main:
-            save(out / "model.safetensors", False, *final_at)
+            save(True, *final_at)
     finally:
         bar.close()
     return summary

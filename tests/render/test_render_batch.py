@@ -43,7 +43,26 @@ def test_batch_renders_each_file_once(tmp_path, capsys):
         main(["render-batch", "--motions", str(tmp_path / "motions"), "--out", str(tmp_path / "videos"), *OPTIONS]) == 0
     )
     assert videos[0].stat().st_mtime_ns == stamp  # done already: skipped
-    assert "already done 2" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "already done 2" in out and "piece_0.npz  already done" in out
+
+
+def test_a_video_that_stops_short_is_rendered_again(tmp_path, capsys):
+    import shutil
+
+    short_clips(tmp_path / "motions", 2)
+    args = ["render-batch", "--motions", str(tmp_path / "motions"), "--out", str(tmp_path / "videos"), *OPTIONS]
+    assert main(args) == 0
+    # a finished 4-frame video of another clip under this name: an MP4, but not of 8 frames
+    (tmp_path / "motions" / "piece_0.npz").unlink()
+    motion = load_motion(clip_path("02_04.bvh"), fps=10)
+    save_motion(tmp_path / "motions" / "piece_0.npz", type(motion)(motion.poses[:8], motion.trans[:8], motion.fps))
+    shutil.copy(tmp_path / "videos" / "piece_1.mp4", tmp_path / "videos" / "piece_0.mp4")
+    capsys.readouterr()
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert "rendered 1, already done 1" in out
+    assert imageio.get_reader(str(tmp_path / "videos" / "piece_0.mp4")).count_frames() == 8
 
 
 def test_two_torchrun_ranks_share_the_files(tmp_path):
@@ -96,5 +115,6 @@ def test_a_bad_file_does_not_stop_the_batch_and_empty_outputs_are_redone(tmp_pat
     )
     out = capsys.readouterr().out
     assert "failed piece_0.npz: OSError" in out and "rendered 2" in out
+    assert "piece_0.npz  failed        OSError: [Errno 5] Input/output error" in out
     assert render.finished_video(tmp_path / "videos" / "piece_2.mp4")
     assert not (tmp_path / "videos" / "piece_0.mp4").exists()

@@ -203,3 +203,34 @@ def test_the_loss_ignores_the_holes_of_the_target(tmp_path):
     truth = target[0].permute(1, 2, 0)[gaps[0]]
     error = {k: float((v - truth).abs().mean()) for k, v in painted.items()}
     assert error[True] < 0.7 * error[False], error  # taught the background there, it paints it darker
+
+
+def test_a_corrupt_newest_checkpoint_falls_back_to_the_previous_one(tmp_path, capsys):
+    from smplpix.errors import RunError
+
+    pairs = ImagePairs.concat([sphere_pair(seed=s) for s in range(4)])
+    pairs.save(tmp_path / "pairs.safetensors")
+    base = dict(
+        pairs=str(tmp_path / "pairs.safetensors"),
+        network={"width": 4, "levels": 3, "max_width": 8},
+        epochs=3,
+        batch_size=2,
+        checkpoint_minutes=0.0,
+    )
+    train_renderer(renderer_config_from_dict({**base, "out": str(tmp_path / "clean")}), progress=False)
+    cut = renderer_config_from_dict({**base, "out": str(tmp_path / "cut")})
+    train_renderer(cut, progress=False, stop_after_steps=4)  # checkpoints after epochs 1 and 2
+    newest = tmp_path / "cut" / "checkpoint.safetensors"
+    assert (tmp_path / "cut" / "checkpoint.previous.safetensors").exists()
+    newest.write_bytes(newest.read_bytes()[:100])  # a crash in the middle of writing it
+    train_renderer(cut, resume=True, progress=False)
+    assert "resuming from the previous checkpoint (step 2)" in capsys.readouterr().err
+    a, _ = load_renderer(tmp_path / "clean")
+    b, _ = load_renderer(tmp_path / "cut")
+    for (name, p), q in zip(a.state_dict().items(), b.state_dict().values()):
+        assert torch.allclose(p.float(), q.float(), atol=1e-6), name  # the lost steps were taken again
+    for name in ("checkpoint.safetensors", "checkpoint.previous.safetensors"):
+        path = tmp_path / "cut" / name
+        path.write_bytes(b"not a checkpoint")
+    with pytest.raises(RunError, match="cannot read this checkpoint"):
+        train_renderer(cut, resume=True, progress=False)
