@@ -513,8 +513,78 @@ def _add_render_options(p) -> None:
     )
 
 
+class Number:
+    """An argparse type for a numeric flag: a finite ``kind`` (int or float) in [low, high],
+    else one line naming the flag, the range and the value (before anything heavy loads)."""
+
+    def __init__(self, kind: type, low: float, high: float):
+        self.kind, self.low, self.high = kind, low, high
+        self.__name__ = "an integer" if kind is int else "a number"  # argparse's "invalid <name> value"
+
+    def __call__(self, text: str):
+        import math
+
+        try:
+            value = self.kind(text)
+        except ValueError:
+            value = None
+        if value is None or not (math.isfinite(value) and self.low <= value <= self.high):
+            raise argparse.ArgumentTypeError(
+                f"expected {self.__name__} from {self.low:g} to {self.high:g}, got {text!r}"
+            )
+        return value
+
+
+# The range of every numeric flag, by its name; flags not named take the default of their kind.
+NUMBER_RANGES: dict[str, tuple[float, float]] = {
+    "size": (64, 4096),
+    "neural_size": (0, 4096),
+    "fps": (0.001, 240),
+    "turntable": (0, 1e6),
+    "lr": (1e-12, 10),
+    "warmup": (0, 0.99),
+    "test_fraction": (0, 0.99),
+    "threads": (0, 4096),
+    "epochs": (1, 10**9),
+    "batch_size": (1, 10**6),
+    "micro_batches": (1, 4096),
+    "views": (1, 64),
+    "frames": (1, 10**6),
+    "frames_per_seq": (1, 10**6),
+    "max_frames": (1, 10**9),
+    "seeds": (1, 1000),
+    "points": (1, 10**8),
+    "per_patch": (1, 10**6),
+    "procedural": (0, 10**4),
+    "crop": (16, 4096),
+    "max_minutes": (0, 10**7),
+    "checkpoint_minutes": (0, 10**7),
+}
+DEFAULT_RANGES = {int: (0, 10**9), float: (0, 1e9)}
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """argparse with the project's error form: one line on stderr and exit code 2 (not the usage)."""
+
+    def error(self, message: str):
+        print(f"scale-render: error: {self.prog.split(' ', 1)[-1]}: {message}", file=sys.stderr)
+        raise SystemExit(2)
+
+
+def bound_numeric_flags(parser: argparse.ArgumentParser) -> None:
+    """Give every int or float flag of ``parser`` and its sub-commands a :class:`Number` type
+    with its range from :data:`NUMBER_RANGES` (one place: a new flag cannot skip the check)."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for child in action.choices.values():
+                bound_numeric_flags(child)
+        elif action.type in (int, float):
+            low, high = NUMBER_RANGES.get(action.dest, DEFAULT_RANGES[action.type])
+            action.type = Number(action.type, low, high)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="scale-render", description=__doc__.splitlines()[0])
+    parser = OneLineParser(prog="scale-render", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     p = sub.add_parser("body-info", help="vertices, faces, bones and UV-map pixels of the body model")
@@ -742,6 +812,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", help="START:END frame range at 30 fps (default: the whole clip)")
     p.add_argument("--raster", default="auto", choices=["auto", "gl", "cpu"], help="point rasteriser")
     p.set_defaults(func=cmd_demo)
+    bound_numeric_flags(parser)
     return parser
 
 
@@ -766,7 +837,10 @@ def main(argv: list[str] | None = None) -> int:
         from smplpix.errors import UserError
         from smplpix.runs import keep_freed_memory
 
-        args = build_parser().parse_args(argv)
+        try:
+            args = build_parser().parse_args(argv)
+        except SystemExit as exit_:  # --help (0) or a bad flag (2, said in one line)
+            return int(exit_.code or 0)
         keep_freed_memory()  # every command allocates large activations: keep freed memory mapped
     except KeyboardInterrupt:
         print("scale-render: interrupted", file=sys.stderr)

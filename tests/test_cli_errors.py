@@ -74,3 +74,56 @@ def test_corrupt_shipped_style_models_are_one_line(tmp_path, capsys):
         assert main(argv) == 2, argv
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and err[0].startswith("scale-render: error: "), err
+
+
+def numeric_flags() -> list[tuple[str, str, object]]:
+    """(sub-command, flag, its Number type) for every numeric flag the CLI has."""
+    import argparse
+
+    from scale_render.cli import Number, build_parser
+
+    found = []
+    for action in build_parser()._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, child in action.choices.items():
+                for flag in child._actions:
+                    if isinstance(flag.type, Number):
+                        found.append((name, flag.option_strings[0] if flag.option_strings else flag.dest, flag.type))
+                    else:
+                        assert flag.type not in (int, float), (name, flag.dest)  # every number is bounded
+    return found
+
+
+def bad_numbers(kind) -> list[str]:
+    values = ["nan", "inf", "-inf", "-1", "1e12" if kind.kind is float else "1000000000000"]
+    if kind.low > 0:
+        values.append("0")
+    return values
+
+
+@pytest.mark.parametrize(
+    "command,flag,value",
+    [(c, f, v) for c, f, kind in numeric_flags() for v in bad_numbers(kind)],
+    ids=lambda x: str(x),
+)
+def test_every_numeric_flag_refuses_nan_infinity_and_out_of_range_values(command, flag, value, capsys):
+    assert main([command, f"{flag}={value}"]) == 2  # "=": argparse reads a bare -1 as an option
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"scale-render: error: {command}: argument {flag}"), err
+    assert "expected" in err[0] and repr(value) in err[0]
+
+
+def test_the_numeric_table_covers_every_sub_command_that_takes_numbers():
+    commands = {c for c, _, _ in numeric_flags()}
+    assert {
+        "render",
+        "render-batch",
+        "train",
+        "train-renderer",
+        "synth",
+        "prepare",
+        "view",
+        "demo",
+        "bench",
+    } <= commands
+    assert len(numeric_flags()) >= 40
