@@ -79,8 +79,8 @@ def get_array(data: Mapping[str, Any], key: str, path: str) -> np.ndarray:
     members) or declares more than :data:`MAX_ARRAY_BYTES`."""
     try:
         size = declared_bytes(data, key)
-    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:
-        raise InputError(path, f"key {key!r}: unreadable array header ({exc})") from None
+    except Exception as exc:  # an untrusted header: numpy's parser may raise anything (SyntaxError, TokenError, ...)
+        raise InputError(path, f"key {key!r}: unreadable array header ({type(exc).__name__}: {exc})") from None
     if size is not None and size > MAX_ARRAY_BYTES:
         raise InputError(
             path,
@@ -91,9 +91,11 @@ def get_array(data: Mapping[str, Any], key: str, path: str) -> np.ndarray:
         value = data[key]
     except KeyError:
         raise InputError(path, f"missing key {key!r} (keys found: {', '.join(sorted(data)) or 'none'})") from None
-    except (ValueError, OSError, EOFError, zipfile.BadZipFile, RuntimeError) as exc:
-        # np.load raises ValueError for object arrays when pickles are off, and others for bad zip members.
-        raise InputError(path, f"key {key!r} cannot be read without unpickling or is corrupt ({exc})") from None
+    except Exception as exc:
+        # np.load raises ValueError for object arrays when pickles are off, and anything else for corrupt members
+        raise InputError(
+            path, f"key {key!r} cannot be read without unpickling or is corrupt ({type(exc).__name__}: {exc})"
+        ) from None
     try:
         return np.asarray(value)
     except (ValueError, TypeError) as exc:
@@ -143,6 +145,8 @@ def canonical_poses(poses: np.ndarray, path: str, key: str = "poses") -> tuple[n
             f"key {key!r}: expected F×72 (SMPL), F×156 (SMPL-H) or F×165 (SMPL-X) "
             f"axis-angle values, got {_shape(poses)}",
         )
+    if poses.shape[0] == 0:
+        raise InputError(path, f"key {key!r}: no frames (shape {_shape(poses)})")
     poses = _numeric(poses, key, path).reshape(poses.shape[0], -1, 3)
     if model != "SMPL":
         hands = np.zeros((poses.shape[0], NUM_JOINTS - _BODY_JOINTS, 3))
