@@ -56,9 +56,9 @@ def bench_scale(
     """
     from scale_render.body import load_body
     from scale_render.geometry import interpolate, sample_surface
-    from scale_render.model.config import ScaleModelConfig
+    from scale_render.model.config import LossWeights, ScaleModelConfig
     from scale_render.model.decoder_kernel import kernel_name
-    from scale_render.model.losses import LossWeights, nearest_indices, scale_losses
+    from scale_render.model.losses import nearest_indices, scale_losses
     from scale_render.model.scale import ScaleModel, body_inputs
     from scale_render.reference_scale import ReferenceScale
     from scale_render.uv.info import body_uv_layout
@@ -246,8 +246,9 @@ def _standing_cloud(num_points: int):
 def bench_render(threads: int | None = None, renderer_run: str | None = None) -> dict:
     """Rasteriser backends and the renderer network, in ms per frame (see ``scale-render bench render``)."""
     from scale_render.neural import frame_camera
+    from smplpix.config import RendererConfig
     from smplpix.raster_select import RasteriserUnavailable, make_rasteriser
-    from smplpix.unet import RendererConfig, RendererUNet
+    from smplpix.unet import RendererUNet
 
     if threads:
         torch.set_num_threads(threads)
@@ -311,7 +312,8 @@ def bench_pipeline(frames: int = 24, threads: int | None = None, raster: str = "
     from pathlib import Path
 
     from scale_render.assets import DEFAULT_MOTION
-    from scale_render.render import RenderConfig, load_render_scale_run, render_motion
+    from scale_render.render import load_render_scale_run, render_motion
+    from scale_render.render_config import RenderConfig
 
     if threads:
         torch.set_num_threads(threads)

@@ -70,7 +70,8 @@ def cmd_demo(args) -> int:
     import time
 
     from scale_render.assets import DEFAULT_MOTION
-    from scale_render.render import DEFAULT_OUTFIT, RenderConfig, load_render_scale_run, render_motion
+    from scale_render.render import load_render_scale_run, render_motion
+    from scale_render.render_config import DEFAULT_OUTFIT, RenderConfig
     from scale_render.viz import contact_sheet
 
     began = time.perf_counter()
@@ -107,7 +108,8 @@ def cmd_demo(args) -> int:
 
 
 def cmd_synth(args) -> int:
-    from scale_render.synth.dataset import SynthConfig, generate
+    from scale_render.synth.config import SynthConfig
+    from scale_render.synth.dataset import generate
 
     config = SynthConfig(
         outfit=args.outfit,
@@ -274,7 +276,7 @@ def cmd_eval_renderer(args) -> int:
 
 
 def _render_config(args, motion: str, out: str | None):
-    from scale_render.render import RenderConfig
+    from scale_render.render_config import RenderConfig
 
     return RenderConfig(
         motion=motion,
@@ -467,8 +469,7 @@ def _add_training_options(p) -> None:
     import dataclasses
     import typing
 
-    from smplpix.runs import LOOP_FLAGS, LoopConfig
-    from smplpix.runs.loop import LR_SCHEDULES
+    from smplpix.runs.config import LOOP_FLAGS, LR_SCHEDULES, LoopConfig
 
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
     kinds = typing.get_type_hints(LoopConfig)
@@ -484,7 +485,7 @@ def _add_training_options(p) -> None:
 
 
 def _add_render_options(p) -> None:
-    from scale_render.render import DEFAULT_OUTFIT, MODES
+    from scale_render.render_config import DEFAULT_OUTFIT, MODES
 
     p.add_argument("--outfit", default=DEFAULT_OUTFIT, help="shipped SCALE model to use")
     p.add_argument("--scale-run", help="a SCALE run folder instead of a shipped outfit")
@@ -564,7 +565,18 @@ DEFAULT_RANGES = {int: (0, 10**9), float: (0, 1e9)}
 
 
 class OneLineParser(argparse.ArgumentParser):
-    """argparse with the project's error form: one line on stderr and exit code 2 (not the usage)."""
+    """argparse with the project's error form: one line on stderr and exit code 2 (not the usage).
+    ``epilog_factory``: a function that writes the epilog when help is shown (config tables
+    import their modules, and torch, only then)."""
+
+    def __init__(self, *args, epilog_factory=None, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.epilog_factory = epilog_factory
+
+    def format_help(self) -> str:
+        if self.epilog_factory is not None:
+            self.epilog, self.epilog_factory = self.epilog_factory(), None
+        return super().format_help()
 
     def error(self, message: str):
         print(f"scale-render: error: {self.prog.split(' ', 1)[-1]}: {message}", file=sys.stderr)
@@ -610,7 +622,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_body_options(p)
     p.set_defaults(func=cmd_preview)
 
-    from scale_render.synth.dataset import SynthConfig
+    from scale_render.synth.config import SynthConfig
 
     synth_default = SynthConfig(outfit="", out="")
     p = sub.add_parser(
@@ -711,13 +723,16 @@ def build_parser() -> argparse.ArgumentParser:
     _add_render_options(p)
     p.set_defaults(func=cmd_render_batch)
 
-    from smplpix.train import RendererTrainConfig
+    def renderer_config_help() -> str:
+        from smplpix.config import RendererTrainConfig
+
+        return "config (JSON keys of --config; the run saves it as config.json):\n" + _config_help(RendererTrainConfig)
 
     p = sub.add_parser(
         "train-renderer",
         help="train the SMPLpix-style renderer on projections of a SCALE run",
         formatter_class=argparse.RawDescriptionHelpFormatter,
-        epilog="config (JSON keys of --config; the run saves it as config.json):\n" + _config_help(RendererTrainConfig),
+        epilog_factory=renderer_config_help,
     )
     p.add_argument("--scale-run", nargs="+", help="SCALE run folder(s) whose predictions are the inputs")
     p.add_argument("--data", nargs="+", help="packed dataset of each SCALE run (their train/ frames give the pairs)")
@@ -835,13 +850,15 @@ def main(argv: list[str] | None = None) -> int:
     _terminate_like_interrupt()
     try:  # from the first moment: a Ctrl-C while the parser's imports load is one line too
         from smplpix.errors import UserError
-        from smplpix.runs import keep_freed_memory
 
         try:
             args = build_parser().parse_args(argv)
         except SystemExit as exit_:  # --help (0) or a bad flag (2, said in one line)
             return int(exit_.code or 0)
-        keep_freed_memory()  # every command allocates large activations: keep freed memory mapped
+        if args.command != "motion-info":  # torch's import is the cost; motion-info needs none
+            from smplpix.runs import keep_freed_memory
+
+            keep_freed_memory()  # every command allocates large activations: keep freed memory mapped
     except KeyboardInterrupt:
         print("scale-render: interrupted", file=sys.stderr)
         return 130

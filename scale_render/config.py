@@ -10,8 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from scale_render.errors import InputError
-from scale_render.model.config import ScaleModelConfig
-from scale_render.model.losses import LossWeights
+from scale_render.model.config import LossWeights, ScaleModelConfig
 from smplpix.runs.config import LoopConfig
 
 

@@ -300,8 +300,9 @@ def train_renderer_run(
     stop_after_steps: int | None = None,
 ) -> dict:
     """Make (or reuse) the run's training pairs, then train the renderer in ``out``."""
+    from smplpix.config import ConfigError, renderer_config_from_dict
     from smplpix.runs import atomic_write_text, resumed_settings
-    from smplpix.train import ConfigError, renderer_config_from_dict, train_renderer
+    from smplpix.train import train_renderer
 
     out = Path(out)
     pairs_json = out / "pairs.json"

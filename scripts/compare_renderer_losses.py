@@ -35,8 +35,9 @@ def main() -> None:
     args = parser.parse_args()
     sys.path.insert(0, str(REPO))
     from scale_render.neural import evaluate_renderer
+    from smplpix.config import renderer_config_from_dict
     from smplpix.pairs import FIELDS, ImagePairs
-    from smplpix.train import renderer_config_from_dict, train_renderer
+    from smplpix.train import train_renderer
 
     source = Path(args.pairs_run)
     out = Path(args.out)

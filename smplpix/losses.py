@@ -12,24 +12,14 @@ took 14.9 s on this CPU against 0.3–0.7 s for this separable one.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import torch
 from kornia.filters import filter2d_separable, get_gaussian_kernel1d, spatial_gradient
 from kornia.geometry.transform import build_laplacian_pyramid
 from torch.nn import functional as F
 
+from smplpix.config import ImageLossWeights
+
 MS_SSIM_WEIGHTS = (0.0448, 0.2856, 0.3001, 0.2363, 0.1333)
-
-
-@dataclass
-class ImageLossWeights:
-    """Weights of the terms (0 switches one off)."""
-
-    l1: float = 1.0
-    ms_ssim: float = 0.5
-    gradient: float = 0.5
-    laplacian: float = 0.0
 
 
 def ms_ssim(prediction: torch.Tensor, target: torch.Tensor, window: int = 11, sigma: float = 1.5) -> torch.Tensor:

@@ -7,13 +7,13 @@ the loss terms and ``torchrun`` data parallelism (the global batch is split over
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
 
+from smplpix.config import ConfigError, RendererTrainConfig, renderer_config_from_dict
 from smplpix.fill import target_holes
-from smplpix.losses import ImageLoss, ImageLossWeights
+from smplpix.losses import ImageLoss
 from smplpix.pairs import ImagePairs
 from smplpix.runs import (
     RESUMABLE_CHANGES,
@@ -29,60 +29,7 @@ from smplpix.runs import (
     start_process,
     start_run,
 )
-from smplpix.runs.config import LoopConfig
-from smplpix.unet import RendererConfig, RendererUNet
-
-
-class ConfigError(RunError):
-    """A renderer config names an unknown setting or an impossible value."""
-
-
-@dataclass
-class RendererTrainConfig(LoopConfig):
-    """A renderer training run (saved as ``config.json`` in the run folder): the loop settings of
-    :class:`~smplpix.runs.LoopConfig` (``init_from``: a renderer run) plus:
-
-    Attributes:
-        pairs: the training pairs file (:class:`~smplpix.pairs.ImagePairs`). out: run folder.
-        network: the architecture. loss: weights of the image loss terms.
-        augment: random flips and brightness gains (drawn from the seed).
-        crop: train on random crop×crop windows of the pairs (0: whole pairs): 512² pairs at
-            the cost of 256² ones.
-        ignore_target_holes: the loss takes the network's own colour (no gradient) at the
-            target's holes (:func:`smplpix.fill.target_holes`), so it is not taught to paint the
-            background where the ground-truth sample happened to leave a gap.
-    """
-
-    pairs: str = ""
-    out: str = ""
-    network: RendererConfig = field(default_factory=RendererConfig)
-    loss: ImageLossWeights = field(default_factory=ImageLossWeights)
-    augment: bool = True
-    crop: int = 0
-    ignore_target_holes: bool = True
-
-    def __post_init__(self) -> None:
-        from smplpix.runs.config import check_loop_values
-
-        try:
-            check_loop_values(self, "renderer config")
-        except RunError as err:
-            raise ConfigError(str(err)) from None
-        if self.crop < 0 or self.crop % 16:
-            raise ConfigError(
-                f"crop: expected 0 or a positive multiple of 16 (the network halves it 4 times), got {self.crop}"
-            )
-
-
-def renderer_config_from_dict(values: dict) -> RendererTrainConfig:
-    """Build the config from plain values (nested dicts for ``network`` and ``loss``), naming
-    unknown keys and wrongly typed values."""
-    from smplpix.runs.config import from_dict
-
-    try:
-        return from_dict(RendererTrainConfig, values, "renderer config")
-    except RunError as err:
-        raise ConfigError(str(err)) from None
+from smplpix.unet import RendererUNet
 
 
 def train_renderer(

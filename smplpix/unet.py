@@ -10,49 +10,12 @@ artefacts) and concatenated skips. The width and depth are configurable: SMPLpix
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import torch
 from torch import nn
 from torch.nn import functional as F
 
+from smplpix.config import RendererConfig
 from smplpix.fill import pull_push
-
-
-@dataclass
-class RendererConfig:
-    """Architecture of the renderer network.
-
-    Attributes:
-        width: channels of the first level (SMPLpix: 32). levels: number of resolutions (SMPLpix: 5).
-        max_width: channel cap per level (SMPLpix: 512). use_mask: feed the coverage mask.
-        prefill: also feed the pull-push filled RGB (SMPLpix: no).
-        unshuffle: the UNet runs at 1/unshuffle of the image size on space-to-depth folded
-            pixels (``pixel_unshuffle``), and ``pixel_shuffle`` unfolds its output: the same
-            receptive field and every input pixel seen, for 1/unshuffle² of the FLOPs (SMPLpix: 1).
-        in_channels: RGB + depth (+ mask) (+ filled RGB).
-    """
-
-    width: int = 16
-    levels: int = 4
-    max_width: int = 128
-    use_mask: bool = True
-    prefill: bool = True
-    unshuffle: int = 2
-
-    @property
-    def in_channels(self) -> int:
-        return 4 + int(self.use_mask) + 3 * int(self.prefill)
-
-    @classmethod
-    def smplpix(cls) -> "RendererConfig":
-        """The official SMPLpix size and inputs (for comparisons)."""
-        return cls(width=32, levels=5, max_width=512, prefill=False, unshuffle=1)
-
-    @property
-    def size_multiple(self) -> int:
-        """Image sides must be multiples of this."""
-        return self.unshuffle * 2 ** (self.levels - 1)
 
 
 def conv_block(in_channels: int, out_channels: int) -> nn.Sequential:

@@ -50,3 +50,20 @@ def test_preview_writes_a_contact_sheet(anny_body, cmu_clips, tmp_path):
     image = Image.open(out)
     assert image.size[0] == 4 * 240
     assert not list(tmp_path.glob(".*.tmp"))
+
+
+def test_help_does_not_import_torch():
+    """The parser and every sub-command's --help stay light: torch loads only for real work."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, contextlib, io\n"
+        "from scale_render.cli import main\n"
+        "for argv in (['--help'], ['train', '--help'], ['render', '--help'], ['view', '--help']):\n"
+        "    with contextlib.redirect_stdout(io.StringIO()):\n"
+        "        assert main(argv) == 0, argv\n"
+        "assert 'torch' not in sys.modules, 'the CLI imported torch for --help'\n"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr[-2000:]

@@ -8,20 +8,20 @@ import argparse
 
 def register(sub) -> None:
     """Add ``view`` to the CLI's subparsers."""
-    from scale_render.render import DEFAULT_OUTFIT
-    from viewer import app
+    from scale_render.render_config import DEFAULT_OUTFIT
+    from viewer import state
 
     p = sub.add_parser(
         "view",
         help="a window: play a motion, orbit, switch modes, pose joints by hand",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
-        description=app.__doc__,
+        description=state.__doc__,
     )
     p.add_argument("--motion", help="motion file (default: the shipped CMU 131_01 clip)")
     p.add_argument("--outfit", default=DEFAULT_OUTFIT, help="shipped SCALE model to use")
     p.add_argument("--scale-run", help="a SCALE run folder instead of a shipped outfit")
     p.add_argument("--renderer-run", help="a renderer run folder (default: the shipped renderer)")
-    p.add_argument("--mode", default="points", choices=app.MODE_KEYS, help="mode at start")
+    p.add_argument("--mode", default="points", choices=state.MODE_KEYS, help="mode at start")
     p.add_argument("--size", type=int, default=512, help="window side in pixels")
     p.add_argument("--fps", type=float, default=30.0, help="playback rate of the motion")
     p.add_argument("--screenshot-dir", default=".", help="where P saves screenshots")
@@ -34,7 +34,8 @@ def run(args) -> int:
 
     from scale_render.assets import DEFAULT_MOTION
     from scale_render.errors import InputError
-    from viewer.app import ViewerOptions, display_problem, run_viewer
+    from viewer.app import run_viewer
+    from viewer.state import ViewerOptions, display_problem
 
     problem = display_problem()
     if problem:

@@ -22,8 +22,6 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-COLOR_MODELS = ("mlp", "fourier", "texture")
-
 
 def surface_uv(
     pixel_uv: torch.Tensor, patch_index: torch.Tensor, positions: torch.Tensor, resolution: int

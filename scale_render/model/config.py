@@ -6,9 +6,20 @@ import math
 from dataclasses import dataclass
 
 from scale_render.errors import InputError
-from scale_render.model.color import COLOR_MODELS
 
 ENCODERS = ("unet", "pointnet", "global")
+COLOR_MODELS = ("mlp", "fourier", "texture")
+"""How points get their colour (:mod:`scale_render.model.color`)."""
+
+
+@dataclass
+class LossWeights:
+    """λ of each term (paper: λ_d = 2e4, λ_r = 2e3, λ_n = λ_c = 0 then 0.1)."""
+
+    chamfer: float = 2e4
+    residual: float = 2e3
+    normal: float = 0.0
+    color: float = 0.0
 
 
 @dataclass

@@ -8,11 +8,11 @@ the predicted (and gathered) points.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 import torch
 from scipy.spatial import cKDTree
+
+from scale_render.model.config import LossWeights
 
 
 def nearest_indices(queries: torch.Tensor, targets: torch.Tensor, chunk: int = 4096) -> torch.Tensor:
@@ -32,16 +32,6 @@ def nearest_indices(queries: torch.Tensor, targets: torch.Tensor, chunk: int = 4
         for start in range(0, queries.shape[0], chunk):
             out.append(torch.cdist(queries[start : start + chunk].float(), targets.float()).argmin(dim=1))
         return torch.cat(out)
-
-
-@dataclass
-class LossWeights:
-    """λ of each term (paper: λ_d = 2e4, λ_r = 2e3, λ_n = λ_c = 0 then 0.1)."""
-
-    chamfer: float = 2e4
-    residual: float = 2e3
-    normal: float = 0.0
-    color: float = 0.0
 
 
 def frame_errors(

@@ -12,69 +12,58 @@ lowest layer, as a sub-package of its own that imports nothing of the renderer. 
 ``config.json``, ``checkpoint.safetensors`` (+ ``checkpoint.json``; the one before it as
 ``checkpoint.previous.*``) and ``log.csv``; final
 weights ``model.safetensors`` (+ ``model.json``) sit beside them.
+
+Its names load lazily (PEP 562): the command line reads :class:`LoopConfig` to build its
+flags without importing torch, which the checkpoint and loop modules need.
 """
 
-from smplpix.errors import RunError
-from smplpix.runs.checkpoints import (
-    CHECKPOINT_VERSION,
-    check_run_folder,
-    init_weights,
-    load_checkpoint,
-    load_weights,
-    optimizer_tensors,
-    restore_optimizer,
-    save_checkpoint,
-)
-from smplpix.runs.config import LOOP_FLAGS, LoopConfig
-from smplpix.runs.distributed import (
-    Distributed,
-    init_distributed,
-    keep_freed_memory,
-    shutdown_distributed,
-    start_process,
-)
-from smplpix.runs.files import (
-    RESUMABLE_CHANGES,
-    atomic_write,
-    atomic_write_text,
-    load_config_dict,
-    resumed_settings,
-    save_config,
-    save_image,
-)
-from smplpix.runs.log import CSVLog
-from smplpix.runs.loop import LR_SCHEDULES, LoopState, epoch_order, lr_factor, run_epochs, start_run, steps_per_epoch
+from __future__ import annotations
 
-__all__ = [
-    "CHECKPOINT_VERSION",
-    "CSVLog",
-    "RESUMABLE_CHANGES",
-    "resumed_settings",
-    "Distributed",
-    "LOOP_FLAGS",
-    "LR_SCHEDULES",
-    "LoopConfig",
-    "LoopState",
-    "RunError",
-    "atomic_write",
-    "atomic_write_text",
-    "check_run_folder",
-    "epoch_order",
-    "init_distributed",
-    "init_weights",
-    "keep_freed_memory",
-    "load_checkpoint",
-    "load_config_dict",
-    "load_weights",
-    "lr_factor",
-    "optimizer_tensors",
-    "restore_optimizer",
-    "run_epochs",
-    "save_checkpoint",
-    "save_config",
-    "save_image",
-    "shutdown_distributed",
-    "start_process",
-    "start_run",
-    "steps_per_epoch",
-]
+import importlib
+
+_HOMES = {
+    "smplpix.errors": ("RunError",),
+    "smplpix.runs.checkpoints": (
+        "CHECKPOINT_VERSION",
+        "check_run_folder",
+        "init_weights",
+        "load_checkpoint",
+        "load_weights",
+        "optimizer_tensors",
+        "restore_optimizer",
+        "save_checkpoint",
+    ),
+    "smplpix.runs.config": ("LOOP_FLAGS", "LR_SCHEDULES", "LoopConfig"),
+    "smplpix.runs.distributed": (
+        "Distributed",
+        "init_distributed",
+        "keep_freed_memory",
+        "shutdown_distributed",
+        "start_process",
+    ),
+    "smplpix.runs.files": (
+        "RESUMABLE_CHANGES",
+        "atomic_write",
+        "atomic_write_text",
+        "load_config_dict",
+        "resumed_settings",
+        "save_config",
+        "save_image",
+    ),
+    "smplpix.runs.log": ("CSVLog",),
+    "smplpix.runs.loop": ("LoopState", "epoch_order", "lr_factor", "run_epochs", "start_run", "steps_per_epoch"),
+}
+_MODULE_OF = {name: module for module, names in _HOMES.items() for name in names}
+__all__ = sorted(_MODULE_OF)
+
+
+def __getattr__(name: str):
+    if name not in _MODULE_OF:
+        raise AttributeError(f"module 'smplpix.runs' has no attribute {name!r}")
+    value = getattr(importlib.import_module(_MODULE_OF[name]), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return __all__

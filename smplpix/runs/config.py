@@ -21,6 +21,8 @@ from typing import Any, TypeVar
 from smplpix.errors import RunError
 
 T = TypeVar("T")
+LR_SCHEDULES = ("constant", "cosine")
+"""Learning-rate schedules after the warm-up (:func:`smplpix.runs.loop.lr_factor`)."""
 
 
 def _setting(default: Any, help: str) -> Any:
@@ -136,8 +138,6 @@ def check_loop_values(config: Any, where: str) -> None:
         raise RunError(f"{where}: lr: expected a positive learning rate, got {lr}")
     schedule = getattr(config, "lr_schedule", None)
     if schedule is not None:
-        from smplpix.runs.loop import LR_SCHEDULES
-
         if schedule not in LR_SCHEDULES:
             raise RunError(f"{where}: lr_schedule: expected one of {', '.join(LR_SCHEDULES)}, got '{schedule}'")
     warmup = getattr(config, "warmup", None)

@@ -34,9 +34,6 @@ class LoopState:
     global_step: int = 0
 
 
-LR_SCHEDULES = ("constant", "cosine")
-
-
 def lr_factor(schedule: str, warmup: float):
     """``fraction done -> learning-rate factor``: a linear warm-up over ``warmup``, then constant
     or a cosine to zero. The warm-up matters most for warm starts: Adam's first steps move every

@@ -63,7 +63,8 @@ def test_an_smpl_layout_body_goes_through_train_and_render(tmp_path, cmu_clips):
 
     with pytest.raises(InputError, match=r"made with the body smpl .* not anny \(neutral\)"):
         load_scale_run(tmp_path / "run", AnnyBody())
-    from scale_render.render import RenderConfig, render_motion
+    from scale_render.render import render_motion
+    from scale_render.render_config import RenderConfig
 
     clip = next(iter(cmu_clips.values()))
     result = render_motion(

@@ -5,9 +5,9 @@ import math
 import pytest
 import torch
 
-from scale_render.model.config import ScaleModelConfig
+from scale_render.model.config import LossWeights, ScaleModelConfig
 from scale_render.model.decoder import PatchDecoder, grid_pairs, patch_grid
-from scale_render.model.losses import LossWeights, nearest_indices, scale_losses
+from scale_render.model.losses import nearest_indices, scale_losses
 from scale_render.model.scale import ScaleModel, body_inputs
 from scale_render.uv.info import body_uv_layout
 

@@ -13,9 +13,10 @@ import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from smplpix.config import renderer_config_from_dict
 from smplpix.errors import UserError
 from smplpix.pairs import ImagePairs
-from smplpix.train import load_renderer, renderer_config_from_dict, train_renderer
+from smplpix.train import load_renderer, train_renderer
 from tests.smplpix.test_renderer_train import sphere_pair
 
 JSON_VALUES = st.recursive(

@@ -8,13 +8,13 @@ import pytest
 import torch
 
 from smplpix.camera import frame_bounds
+from smplpix.config import RendererConfig, RendererTrainConfig, renderer_config_from_dict
 from smplpix.fill import pull_push, target_holes
 from smplpix.metrics import psnr, ssim
 from smplpix.pairs import ImagePairs
 from smplpix.raster import rasterise_points
 from smplpix.runs import CSVLog
-from smplpix.train import RendererTrainConfig, load_renderer, renderer_config_from_dict, train_renderer
-from smplpix.unet import RendererConfig
+from smplpix.train import load_renderer, train_renderer
 
 
 def sphere_pair(size: int = 64, dense: int = 20000, sparse: int = 1200, seed: int = 0):

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from scale_render.data.packed import list_samples, read_meta, read_sample
-from scale_render.synth.dataset import SynthConfig, generate
+from scale_render.synth.config import SynthConfig
+from scale_render.synth.dataset import generate
 
 
 def config(out, outfit="shortlong", **kw) -> SynthConfig:

@@ -1,0 +1,77 @@
+"""What ``scale-render render`` draws (:class:`RenderConfig`) and its modes, apart from the
+renderer so that the command line reads them without importing torch."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from scale_render.errors import InputError
+
+MODES = ("neural", "points", "normals", "patches", "mesh", "body")
+DEFAULT_OUTFIT = "blazerlong"
+
+
+@dataclass
+class RenderConfig:
+    """What ``scale-render render`` draws.
+
+    Attributes:
+        motion: motion file. out: output .mp4 (None: frames only, with ``frames_dir``).
+        outfit: a shipped SCALE model (ignored with ``scale_run``). scale_run: a SCALE run folder.
+        renderer_run: a renderer run folder (default: the shipped one).
+        modes: one mode, or several side by side (``--grid``).
+        size: image side. fps: video frame rate (the motion is resampled to it).
+        turntable: seconds per camera turn (0: fixed camera). frames: (start, stop) at ``fps``.
+        raster: auto, gl or cpu. frames_dir: also write PNG frames there. device: cpu or cuda.
+        elevation: camera elevation in degrees.
+        neural_size: 0 (default): the renderer network paints natively at ``size``, on SCALE's
+            points upsampled with the image area (``neural.native_density``; points, normals and
+            patches modes get the same points). N: it paints at N² on the model's own points
+            and the result is upsampled to ``size`` (the fast path; never larger than ``size``).
+        bf16: run SCALE and the renderer network under bfloat16 autocast.
+    """
+
+    motion: str
+    out: str | None = None
+    outfit: str = DEFAULT_OUTFIT
+    scale_run: str | None = None
+    renderer_run: str | None = None
+    modes: list[str] = field(default_factory=lambda: ["neural"])
+    size: int = 512
+    fps: float = 30.0
+    turntable: float = 8.0
+    frames: tuple[int, int] | None = None
+    raster: str = "auto"
+    frames_dir: str | None = None
+    device: str = "cpu"
+    elevation: float = 8.0
+    neural_size: int = 0
+    bf16: bool = False
+
+    def __post_init__(self) -> None:
+        for mode in self.modes:
+            if mode not in MODES:
+                raise InputError("--mode", f"expected one of {', '.join(MODES)}, got '{mode}'")
+        if not MIN_SIZE <= self.size <= MAX_SIZE or self.size % 16:
+            raise InputError("--size", f"expected a multiple of 16 from {MIN_SIZE} to {MAX_SIZE}, got {self.size}")
+        if self.neural_size and (not MIN_SIZE <= self.neural_size <= MAX_SIZE or self.neural_size % 16):
+            raise InputError(
+                "--neural-size", f"expected 0 or a multiple of 16 from {MIN_SIZE} to {MAX_SIZE}, got {self.neural_size}"
+            )
+        if self.out is None and self.frames_dir is None:
+            raise InputError("--out", "give an output video (or --frames-dir for PNG frames)")
+        if self.out is not None and Path(self.out).suffix.lower() != ".mp4":
+            raise InputError("--out", f"expected a .mp4 file name, got '{self.out}'")
+        for flag, value, low, high in (
+            ("--fps", self.fps, 1e-3, 240.0),
+            ("--turntable", self.turntable, 0.0, 1e6),
+            ("--elevation", self.elevation, -89.0, 89.0),
+        ):
+            if not (math.isfinite(value) and low <= value <= high):  # NaN fails every comparison
+                raise InputError(flag, f"expected a number from {low:g} to {high:g}, got {value}")
+
+
+MIN_SIZE, MAX_SIZE = 64, 4096
+"""Image sides ``render`` accepts (4096²: a 48 MB frame; beyond that a typo, not a wish)."""
