@@ -32,6 +32,8 @@ class LoopState:
     epoch: int = 0
     step_in_epoch: int = 0
     global_step: int = 0
+    trained_seconds: float = 0.0
+    """Step time so far: a resumed time budget (and its learning-rate schedule) goes on from it."""
 
 
 def lr_factor(schedule: str, warmup: float):
@@ -64,7 +66,11 @@ def start_run(
     else from zero with ``config.json`` written beside it (by the main process)."""
     if resume:
         info = load_run_checkpoint(Path(out), model, optimizer, device)
-        return LoopState(info["epoch"], info["step_in_epoch"], info["global_step"])
+        seconds = info.get("trained_seconds")
+        if seconds is None:  # checkpoints before it was recorded: the log's step times up to the checkpoint
+            by_step = {int(r["step"]): float(r["step_seconds"]) for r in CSVLog(Path(out) / "log.csv").rows()}
+            seconds = sum(t for step, t in by_step.items() if step <= info["global_step"])
+        return LoopState(info["epoch"], info["step_in_epoch"], info["global_step"], float(seconds))
     if dist_info.is_main:
         save_config(Path(out), config)
     return LoopState()
@@ -129,6 +135,7 @@ def run_epochs(
     bar = (
         tqdm(
             total=round(60 * max_minutes),
+            initial=min(round(state.trained_seconds), round(60 * max_minutes)),
             unit="s",
             bar_format="{l_bar}{bar}| {n:.0f}/{total_fmt} s of the budget [{elapsed}<{remaining}{postfix}]",
             **bar_options,
@@ -139,7 +146,7 @@ def run_epochs(
         )
     )
     global_step = state.global_step
-    trained_seconds = 0.0  # the time budget counts step time only (not start-up, checkpoints or pauses)
+    trained_seconds = state.trained_seconds  # the budget counts step time only (not start-up, checkpoints, pauses)
     base_lrs = [group.setdefault("initial_lr", group["lr"]) for group in optimizer.param_groups]
     total_steps = max(1, epochs * per_epoch)
 
@@ -157,6 +164,7 @@ def run_epochs(
             "epoch": epoch,
             "step_in_epoch": step_in_epoch,
             "global_step": global_step,
+            "trained_seconds": round(trained_seconds, 3),
             "config": dataclasses.asdict(config),
         }
         if final:

@@ -234,3 +234,33 @@ def test_a_corrupt_newest_checkpoint_falls_back_to_the_previous_one(tmp_path, ca
         path.write_bytes(b"not a checkpoint")
     with pytest.raises(RunError, match="cannot read this checkpoint"):
         train_renderer(cut, resume=True, progress=False)
+
+
+def test_a_resumed_time_budget_goes_on_from_the_time_already_trained(tmp_path):
+    import json
+
+    ImagePairs.concat([sphere_pair(seed=s) for s in range(4)]).save(tmp_path / "pairs.safetensors")
+    config = renderer_config_from_dict(
+        {
+            "pairs": str(tmp_path / "pairs.safetensors"),
+            "out": str(tmp_path / "r"),
+            "network": {"width": 4, "levels": 3, "max_width": 8},
+            "epochs": 50,
+            "batch_size": 2,
+            "max_minutes": 60.0,
+            "lr_schedule": "cosine",
+            "checkpoint_minutes": 0.0,
+        }
+    )
+    train_renderer(config, progress=False, stop_after_steps=3)
+    info_path = tmp_path / "r" / "checkpoint.json"
+    first = json.loads(info_path.read_text())["trained_seconds"]
+    logged = sum(float(r["step_seconds"]) for r in CSVLog(tmp_path / "r" / "log.csv").rows())
+    assert first > 0 and abs(first - logged) < 1e-2
+    info = json.loads(info_path.read_text())
+    del info["trained_seconds"]  # a checkpoint from before it was recorded: the log tells
+    info_path.write_text(json.dumps(info))
+    train_renderer(config, resume=True, progress=False, stop_after_steps=1)
+    second = json.loads(info_path.read_text())["trained_seconds"]
+    last_step = float(CSVLog(tmp_path / "r" / "log.csv").rows()[-1]["step_seconds"])
+    assert abs(second - (first + last_step)) < 1e-2  # the budget was not restarted
