@@ -26,7 +26,10 @@ def nearest_indices(queries: torch.Tensor, targets: torch.Tensor, chunk: int = 4
     with torch.no_grad():
         if queries.device.type == "cpu":
             tree = cKDTree(targets.detach().double().numpy())
-            _, index = tree.query(queries.detach().double().numpy(), k=1, workers=-1)
+            # as many threads as torch may use (a run's --threads): side-by-side runs on few
+            # cores then neither oversubscribe them nor start threads on every query
+            workers = max(1, torch.get_num_threads())
+            _, index = tree.query(queries.detach().double().numpy(), k=1, workers=workers)
             return torch.from_numpy(np.asarray(index, dtype=np.int64))
         out = []
         for start in range(0, queries.shape[0], chunk):
