@@ -14,7 +14,7 @@ import numpy as np
 import torch
 
 from scale_render.motion.skeleton import SMPL_JOINTS
-from viewer.state import HELP, MODE_KEYS, NEURAL_MAX_SIZE, ROTATE_STEP, ViewerOptions, ViewState, rotate_joint
+from viewer.state import HELP, MODE_KEYS, NEURAL_MAX_SIZE, ViewerOptions, ViewState, rotate_joint
 
 
 def overlay(image: np.ndarray, lines: list[str]) -> np.ndarray:
@@ -70,7 +70,7 @@ def run_viewer(options: ViewerOptions) -> int:
             from scale_render.render import FramePainter
             from smplpix.raster_gl import GLPointRasteriser
 
-            self.state = ViewState(mode=options.mode)
+            self.state = ViewState(mode=options.mode, num_frames=motion.num_frames)
             self.rasteriser = GLPointRasteriser(self.ctx)
             self.timings: dict[str, float] = {}
             self.painter = FramePainter(config, scale_run, self.rasteriser, self.timings)
@@ -99,9 +99,7 @@ def run_viewer(options: ViewerOptions) -> int:
 
         def on_render(self, time_now: float, frame_time: float) -> None:
             s = self.state
-            if s.playing:
-                s.frame = (s.frame + s.speed * frame_time * options.fps) % motion.num_frames
-            index = int(s.frame) % motion.num_frames
+            index = s.advance(frame_time, options.fps)
             painter = self.painter
             size = min(options.size, NEURAL_MAX_SIZE) if s.mode == "neural" else options.size
             camera = self.camera(size)
@@ -146,42 +144,21 @@ def run_viewer(options: ViewerOptions) -> int:
             keys = self.wnd.keys
             if action != keys.ACTION_PRESS:
                 return
-            s = self.state
-            numbers = [keys.NUMBER_1, keys.NUMBER_2, keys.NUMBER_3, keys.NUMBER_4, keys.NUMBER_5]
-            if key == keys.SPACE:
-                s.playing = not s.playing
-            elif key == keys.RIGHT:
-                s.playing, s.frame = False, (int(s.frame) + 1) % motion.num_frames
-            elif key == keys.LEFT:
-                s.playing, s.frame = False, (int(s.frame) - 1) % motion.num_frames
-            elif key == keys.RIGHT_BRACKET:
-                s.speed = min(8.0, s.speed * 2)
-            elif key == keys.LEFT_BRACKET:
-                s.speed = max(0.125, s.speed / 2)
-            elif key in numbers:
-                s.mode = MODE_KEYS[numbers.index(key)]
-            elif key == keys.J:
-                s.joint = (s.joint + 1) % 24
-            elif key == keys.K:
-                s.joint = (s.joint - 1) % 24
-            elif key == keys.R:
-                s.pose_offsets[:] = 0
-            elif key == keys.H:
-                s.show_help = not s.show_help
-            elif key == keys.P:
+            names = {
+                keys.SPACE: "space",
+                keys.LEFT: "left",
+                keys.RIGHT: "right",
+                keys.LEFT_BRACKET: "[",
+                keys.RIGHT_BRACKET: "]",
+                keys.NUMBER_1: "1",
+                keys.NUMBER_2: "2",
+                keys.NUMBER_3: "3",
+                keys.NUMBER_4: "4",
+                keys.NUMBER_5: "5",
+            }
+            names.update({getattr(keys, letter.upper()): letter for letter in "jkrhpqawsed"})
+            if self.state.press(names.get(key, "")) == "screenshot":
                 self.screenshot()
-            else:
-                axes = {
-                    keys.Q: (0, 1),
-                    keys.A: (0, -1),
-                    keys.W: (1, 1),
-                    keys.S: (1, -1),
-                    keys.E: (2, 1),
-                    keys.D: (2, -1),
-                }
-                if key in axes:
-                    axis, sign = axes[key]
-                    s.pose_offsets[s.joint, axis] += sign * ROTATE_STEP
 
         def screenshot(self) -> None:
             from smplpix.runs import save_image
@@ -196,26 +173,17 @@ def run_viewer(options: ViewerOptions) -> int:
             print(f"view: screenshot {path}", flush=True)
 
         def on_mouse_drag_event(self, x, y, dx, dy) -> None:
-            buttons = self.wnd.mouse_states
-            if buttons.right:
-                self.state.pan += np.array([dx, dy]) * 0.004
-            else:
-                self.state.azimuth = (self.state.azimuth - 0.4 * dx) % 360
-                self.state.elevation = float(np.clip(self.state.elevation + 0.3 * dy, -60, 80))
+            self.state.drag(dx, dy, pan=bool(self.wnd.mouse_states.right))
 
         def on_mouse_scroll_event(self, x_offset, y_offset) -> None:
-            self.state.zoom = float(np.clip(self.state.zoom * (0.9**y_offset), 0.3, 3.0))
+            self.state.scroll(y_offset)
 
         def on_mouse_press_event(self, x, y, button) -> None:
             if button != 1 or self.last_camera is None or self.last_joints is None:
                 return
             scale = self.last_camera.width / options.size
             uv, depth = self.last_camera.project(self.last_joints)
-            distance = ((uv - torch.tensor([x * scale, y * scale])) ** 2).sum(-1).sqrt()
-            distance[depth <= 0] = float("inf")
-            nearest = int(distance.argmin())
-            if float(distance[nearest]) < 25 * scale:
-                self.state.joint = nearest
+            self.state.pick(uv.numpy(), depth.numpy(), (x * scale, y * scale), 25 * scale)
 
         def on_close(self) -> None:
             self.rasteriser.release()

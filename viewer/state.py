@@ -26,6 +26,8 @@ HELP = (
 NEURAL_MAX_SIZE = 256
 """Neural mode paints at most this size and is scaled up, to stay interactive on a CPU."""
 ROTATE_STEP = math.radians(10)
+ROTATION_KEYS = {"q": (0, 1), "a": (0, -1), "w": (1, 1), "s": (1, -1), "e": (2, 1), "d": (2, -1)}
+"""Key → (axis, sign) of a joint rotation by :data:`ROTATE_STEP`."""
 
 
 @dataclass
@@ -58,6 +60,64 @@ class ViewState:
     joint: int = 18
     pose_offsets: np.ndarray = field(default_factory=lambda: np.zeros((24, 3)))
     show_help: bool = True
+    num_frames: int = 1
+
+    def press(self, key: str) -> str | None:
+        """Apply a key by name (``space``, ``left``, ``right``, ``[``, ``]``, ``1``–``5``, ``j``,
+        ``k``, ``r``, ``h``, ``q``/``a``, ``w``/``s``, ``e``/``d``); returns what only the window
+        can do (``"screenshot"`` for ``p``), else None. Unknown keys change nothing."""
+        if key == "space":
+            self.playing = not self.playing
+        elif key in ("left", "right"):
+            step = 1 if key == "right" else -1
+            self.playing, self.frame = False, (int(self.frame) + step) % self.num_frames
+        elif key == "]":
+            self.speed = min(8.0, self.speed * 2)
+        elif key == "[":
+            self.speed = max(0.125, self.speed / 2)
+        elif key in ("1", "2", "3", "4", "5"):
+            self.mode = MODE_KEYS[int(key) - 1]
+        elif key in ("j", "k"):
+            self.joint = (self.joint + (1 if key == "j" else -1)) % 24
+        elif key == "r":
+            self.pose_offsets[:] = 0
+        elif key == "h":
+            self.show_help = not self.show_help
+        elif key == "p":
+            return "screenshot"
+        elif key in ROTATION_KEYS:
+            axis, sign = ROTATION_KEYS[key]
+            self.pose_offsets[self.joint, axis] += sign * ROTATE_STEP
+        return None
+
+    def advance(self, seconds: float, fps: float) -> int:
+        """Move the playhead by ``seconds`` of wall time when playing; returns the frame to show."""
+        if self.playing:
+            self.frame = (self.frame + self.speed * seconds * fps) % self.num_frames
+        return int(self.frame) % self.num_frames
+
+    def drag(self, dx: float, dy: float, pan: bool) -> None:
+        """A mouse drag of (dx, dy) pixels: orbit (left button) or pan (right)."""
+        if pan:
+            self.pan += np.array([dx, dy]) * 0.004
+        else:
+            self.azimuth = (self.azimuth - 0.4 * dx) % 360
+            self.elevation = float(np.clip(self.elevation + 0.3 * dy, -60, 80))
+
+    def scroll(self, steps: float) -> None:
+        """Wheel steps zoom in (positive) or out, within 0.3–3×."""
+        self.zoom = float(np.clip(self.zoom * (0.9**steps), 0.3, 3.0))
+
+    def pick(self, joints_uv: np.ndarray, joints_depth: np.ndarray, click: tuple[float, float], radius: float) -> bool:
+        """Select the joint nearest a click (pixels; joints J×2 projected, J depths) if one lies
+        within ``radius`` pixels in front of the camera; returns whether one was."""
+        distance = np.sqrt(((joints_uv - np.asarray(click)) ** 2).sum(-1))
+        distance[joints_depth <= 0] = np.inf
+        nearest = int(distance.argmin())
+        if distance[nearest] < radius:
+            self.joint = nearest
+            return True
+        return False
 
 
 def display_problem() -> str | None:
