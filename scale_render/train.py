@@ -27,7 +27,6 @@ from smplpix.runs import (
     RESUMABLE_CHANGES,
     check_run_folder,
     init_weights,
-    lr_factor,
     resumed_settings,
     run_epochs,
     shutdown_distributed,
@@ -232,11 +231,6 @@ def train(
             out=out,
             config=config,
             num_items=len(data),
-            epochs=config.epochs,
-            batch_size=config.batch_size,
-            micro_batches=config.micro_batches,
-            seed=config.seed,
-            checkpoint_minutes=config.checkpoint_minutes,
             dist_info=dist_info,
             state=state,
             step_losses=step_losses,
@@ -244,8 +238,6 @@ def train(
             desc="train SCALE",
             progress=progress,
             stop_after_steps=stop_after_steps,
-            max_minutes=config.max_minutes,
-            lr_factor=lr_factor(config.lr_schedule, config.warmup),
             after_step=after_step,
         )
     finally:

@@ -22,7 +22,6 @@ from smplpix.runs import (
     init_weights,
     load_config_dict,
     load_weights,
-    lr_factor,
     resumed_settings,
     run_epochs,
     shutdown_distributed,
@@ -88,11 +87,6 @@ def train_renderer(
             out=out,
             config=config,
             num_items=len(pairs),
-            epochs=config.epochs,
-            batch_size=config.batch_size,
-            micro_batches=config.micro_batches,
-            seed=config.seed,
-            checkpoint_minutes=config.checkpoint_minutes,
             dist_info=dist_info,
             state=state,
             step_losses=step_losses,
@@ -100,8 +94,6 @@ def train_renderer(
             desc="train renderer",
             progress=progress,
             stop_after_steps=stop_after_steps,
-            max_minutes=config.max_minutes,
-            lr_factor=lr_factor(config.lr_schedule, config.warmup),
         )
     finally:
         shutdown_distributed(dist_info)  # this trainer joined the group (start_process)

@@ -10,6 +10,7 @@ from typing import Any
 import torch
 
 from smplpix.runs.checkpoints import load_run_checkpoint, save_checkpoint, save_run_checkpoint
+from smplpix.runs.config import LoopConfig
 from smplpix.runs.distributed import Distributed
 from smplpix.runs.files import save_config
 from smplpix.runs.log import CSVLog
@@ -81,13 +82,8 @@ def run_epochs(
     model: torch.nn.Module,
     optimizer: torch.optim.Optimizer,
     out: Path,
-    config: Any,
+    config: LoopConfig,
     num_items: int,
-    epochs: int,
-    batch_size: int,
-    micro_batches: int,
-    seed: int,
-    checkpoint_minutes: float,
     dist_info: Distributed,
     state: LoopState,
     step_losses,
@@ -95,8 +91,6 @@ def run_epochs(
     desc: str,
     progress: bool = True,
     stop_after_steps: int | None = None,
-    max_minutes: float = 0.0,
-    lr_factor=None,
     after_step=None,
 ) -> dict:
     """The training loop both trainers share: seeded epochs, global batches split over processes
@@ -104,16 +98,17 @@ def run_epochs(
     ``checkpoint_minutes`` and when stopping early) and the final ``model.safetensors``.
 
     Args:
+        config: the run's :class:`~smplpix.runs.LoopConfig` (a trainer's config): epochs, batch
+            size, micro-batches, seed, checkpoint interval, time budget and learning-rate
+            schedule come from it, and it is saved in every checkpoint.
         step_losses: ``(indices, epoch, micro_index, global_step) -> (total, {name: term})`` for
             one micro-batch of item indices; the loop backpropagates ``total / micro_batches``.
         postfix: ``{name: mean term} -> dict`` shown on the progress bar.
         state: where to start (from the checkpoint when resuming).
-        max_minutes: a training-time budget (0: none), summed over this call's steps. When it is
-            spent the run ends as if its epochs were done (final weights written), for
-            equal-time comparisons.
-        lr_factor: ``fraction of the run done -> factor`` of every parameter group's base
-            learning rate (None: constant). The fraction is of the time budget when there is
-            one, else of the steps of all epochs.
+        The time budget (``max_minutes``, 0: none) counts step time, resumes included; when it
+        is spent the run ends as if its epochs were done (final weights written). The
+        learning-rate factor (:func:`lr_factor` of the schedule and warm-up) is of the fraction
+        of the budget spent when there is one, else of the steps of all epochs.
         after_step: ``(summary row, trained seconds, last) -> None`` on the main process after
             each step (``last``: the run ends after it), e.g. a held-out evaluation; it must
             leave the model in training mode.
@@ -121,6 +116,10 @@ def run_epochs(
         the last step's summary row.
     """
     from tqdm import tqdm
+
+    epochs, batch_size, micro_batches, seed = config.epochs, config.batch_size, config.micro_batches, config.seed
+    checkpoint_minutes, max_minutes = config.checkpoint_minutes, config.max_minutes
+    schedule = lr_factor(config.lr_schedule, config.warmup)
 
     out = Path(out)
     log = CSVLog(out / "log.csv")
@@ -151,10 +150,8 @@ def run_epochs(
     total_steps = max(1, epochs * per_epoch)
 
     def set_lr() -> None:
-        if lr_factor is None:
-            return
         done = trained_seconds / (60 * max_minutes) if max_minutes > 0 else global_step / total_steps
-        factor = lr_factor(min(1.0, done))
+        factor = schedule(min(1.0, done))
         for group, base in zip(optimizer.param_groups, base_lrs):
             group["lr"] = base * factor
 

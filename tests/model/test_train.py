@@ -116,7 +116,7 @@ def test_a_budgeted_run_ends_with_weights_and_a_held_out_curve(fake_data, tmp_pa
 
 
 def test_cosine_schedule_warms_up_then_decays_to_zero():
-    from scale_render.train import lr_factor
+    from smplpix.runs import lr_factor
 
     f = lr_factor("cosine", 0.1)
     assert f(0.05) == pytest.approx(0.5) and f(0.1) == pytest.approx(1.0)
