@@ -98,7 +98,10 @@ def bench_scale(
         for _ in range(products):
             a @ b
 
-    for fn in (infer, lambda: infer(torch.bfloat16), infer_reference, matmuls):  # warm-up
+    from smplpix.hardware import machine_info, native_bf16
+
+    bf16 = native_bf16()  # emulated bf16 is ~28× slower than fp32 on AVX2: not worth timing
+    for fn in (infer, *((lambda: infer(torch.bfloat16),) if bf16 else ()), infer_reference, matmuls):  # warm-up
         fn()
     per_round: dict[str, list[float]] = {"ours": [], "bf16": [], "reference": [], "rate": []}
     for _ in range(rounds):
@@ -106,7 +109,8 @@ def bench_scale(
         per_round["ours"].append(median_ms(infer, repeats=3, warmup=0))
         per_round["rate"].append(products * product_flops / median_ms(matmuls, repeats=3, warmup=0) / 1e6)
         per_round["reference"].append(median_ms(infer_reference, repeats=1, warmup=0))
-        per_round["bf16"].append(median_ms(lambda: infer(torch.bfloat16), repeats=3, warmup=0))
+        if bf16:
+            per_round["bf16"].append(median_ms(lambda: infer(torch.bfloat16), repeats=3, warmup=0))
     ms, rate = _median(per_round["ours"]), _median(per_round["rate"])
     ratio = _median([t / (flops / (r * 1e9) * 1000) for t, r in zip(per_round["ours"], per_round["rate"])])
     speedup = _median([ref / t for ref, t in zip(per_round["reference"], per_round["ours"])])
@@ -193,7 +197,9 @@ def bench_scale(
         "floor_ms": round(flops / (rate * 1e9) * 1000, 2),
         "ratio_to_floor": round(ratio, 3),
         "decoder_kernel": kernel_name(),
-        "bf16_ms_per_frame": round(_median(per_round["bf16"]), 2),
+        "bf16_ms_per_frame": round(_median(per_round["bf16"]), 2) if bf16 else None,
+        "bf16": "native" if bf16 else "not native on this CPU",
+        "machine": machine_info(),
         "reference_ms_per_frame": round(_median(per_round["reference"]), 2),
         "speedup_vs_reference": round(speedup, 3),
         "train_step_ms": round(step_ms, 1),
@@ -247,6 +253,7 @@ def bench_render(threads: int | None = None, renderer_run: str | None = None) ->
     """Rasteriser backends and the renderer network, in ms per frame (see ``scale-render bench render``)."""
     from scale_render.neural import frame_camera
     from smplpix.config import RendererConfig
+    from smplpix.hardware import machine_info, native_bf16
     from smplpix.raster_select import RasteriserUnavailable, make_rasteriser
     from smplpix.unet import RendererUNet
 
@@ -290,8 +297,11 @@ def bench_render(threads: int | None = None, renderer_run: str | None = None) ->
 
                 flops = count_flops(forward)
                 figures[f"ms_{size}"] = round(median_ms(forward, repeats=5), 1)
-                with torch.autocast("cpu", dtype=torch.bfloat16):
-                    figures[f"bf16_ms_{size}"] = round(median_ms(forward, repeats=5), 1)
+                if native_bf16():
+                    with torch.autocast("cpu", dtype=torch.bfloat16):
+                        figures[f"bf16_ms_{size}"] = round(median_ms(forward, repeats=5), 1)
+                else:
+                    figures[f"bf16_ms_{size}"] = None
             figures[f"gflop_{size}"] = round(flops / 1e9, 3)
         figures["ratio_to_floor"] = round(figures["ms_512"] / (figures["gflop_512"] / rate * 1000), 3)
         network[name] = figures
@@ -299,6 +309,8 @@ def bench_render(threads: int | None = None, renderer_run: str | None = None) ->
         "raster": raster,
         "network": {**network.pop("network"), "smplpix_size": network["smplpix_size"], "conv_gflops": round(rate, 1)},
         "threads": torch.get_num_threads(),
+        "bf16": "native" if native_bf16() else "not native on this CPU",
+        "machine": machine_info(),
         "reference": {"official_smplpix_ms_256": 210.0, "official_smplpix_ms_512": 1100.0},
     }
     result["network"]["speedup_512_vs_official_smplpix"] = round(1100.0 / result["network"]["ms_512"], 2)

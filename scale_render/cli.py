@@ -365,7 +365,8 @@ def cmd_bench(args) -> int:
     result = bench_scale(threads=args.threads)
     print(
         f"SCALE inference (paper size, {result['points']} points, decoder kernel: {result['decoder_kernel']}): "
-        f"{result['ms_per_frame']} ms/frame fp32, {result['bf16_ms_per_frame']} ms bf16"
+        f"{result['ms_per_frame']} ms/frame fp32, "
+        + (f"{result['bf16_ms_per_frame']} ms bf16" if result["bf16_ms_per_frame"] else f"bf16 {result['bf16']}")
     )
     print(
         f"  {result['gflop_per_frame']} GFLOP/frame, matmul {result['matmul_gflops']} GFLOP/s measured now, "

@@ -53,6 +53,9 @@ def evaluate_run(
 
     With ``bf16`` the network runs under bfloat16 autocast (the fast inference path).
     """
+    from smplpix.hardware import use_bf16
+
+    bf16 = use_bf16(bf16, device)
     from scale_render.body.spec import check_same_body, dataset_body
     from scale_render.data.packed import read_meta
     from scale_render.scale_run import load_scale_run

@@ -358,6 +358,9 @@ def evaluate_renderer(
     The ground truth is splatted ``target_supersample`` times larger and averaged down
     (:func:`smplpix.raster.supersampled_splat`): the colour each pixel sees, not one point's.
     """
+    from smplpix.hardware import use_bf16
+
+    bf16 = use_bf16(bf16)
     from tqdm import tqdm
 
     from scale_render.data.packed import list_samples, read_sample

@@ -290,6 +290,9 @@ def render_motion(config: RenderConfig, progress: bool = True, scale_run=None, k
         check_output(config.out, "--out")
     if config.frames_dir:
         check_output(config.frames_dir, "--frames-dir", folder=True)
+    from smplpix.hardware import use_bf16
+
+    config = dataclasses.replace(config, bf16=use_bf16(config.bf16, config.device))
     scale_run = scale_run or load_render_scale_run(config.outfit, config.scale_run, config.device)
     body = scale_run.body
     motion = load_motion(config.motion, fps=config.fps)
