@@ -247,6 +247,7 @@ def cmd_train_renderer(args) -> int:
             datas=args.data,
             size=args.size,
             views=args.views,
+            frame_step=args.frame_step,
             color_source=args.color_source,
             raster=args.raster,
         )
@@ -551,6 +552,7 @@ NUMBER_RANGES: dict[str, tuple[float, float]] = {
     "batch_size": (1, 10**6),
     "micro_batches": (1, 4096),
     "views": (1, 64),
+    "frame_step": (1, 10**6),
     "frames": (1, 10**6),
     "frames_per_seq": (1, 10**6),
     "max_frames": (1, 10**9),
@@ -740,6 +742,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="renderer run folder")
     p.add_argument("--size", type=int, default=256, help="image side in pixels")
     p.add_argument("--views", type=int, default=2, help="random cameras per training frame")
+    p.add_argument("--frame-step", type=int, default=1, help="use every N-th training frame for the pairs")
     p.add_argument(
         "--color-source",
         default="rgb",

@@ -56,7 +56,8 @@ class PairConfig:
     Attributes:
         scale_runs, datas: SCALE run folders and the packed dataset of each (paired; one
             renderer learns from all of them). size: image side in pixels.
-        views: cameras per training frame. per_patch: SCALE points per patch (0: the model's M
+        views: cameras per training frame. frame_step: use every this many-th training frame
+            (consecutive frames look alike: larger pairs cost less to make). per_patch: SCALE points per patch (0: the model's M
             times ``density``). density: the model's M times this (0: :func:`native_density` of
             ``size``, which is 1 up to 256²).
         input_dropout: largest share of SCALE points dropped from a training input (uniform in [0, it]).
@@ -71,6 +72,7 @@ class PairConfig:
     datas: list[str] = dataclasses.field(default_factory=list)
     size: int = 256
     views: int = 2
+    frame_step: int = 1
     per_patch: int = 0
     density: float = 0.0
     input_dropout: float = 0.3
@@ -89,6 +91,8 @@ class PairConfig:
             )
         if self.size % 16:
             raise InputError("--size", f"expected a multiple of 16 (the network halves it 4 times), got {self.size}")
+        if self.frame_step < 1:
+            raise InputError("--frame-step", f"expected a positive integer, got {self.frame_step}")
         if not 1 <= self.target_supersample <= 4:
             raise InputError("--target-supersample", f"expected 1 to 4, got {self.target_supersample}")
         if self.color_source not in ("rgb", "normals"):
@@ -273,7 +277,7 @@ def make_pairs(config: PairConfig, split: str = "train", progress: bool = True) 
     inputs, targets = [], []
     with make_rasteriser(config.raster) as rasteriser:
         for scale_run, data in zip(config.scale_runs, config.datas):
-            paths = list_samples(data, split)
+            paths = list_samples(data, split)[:: config.frame_step]
             if not paths:
                 raise InputError(data, f"no {split} frames")
             maker = PairMaker(config, scale_run, rasteriser)
