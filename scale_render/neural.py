@@ -57,9 +57,9 @@ class PairConfig:
         scale_runs, datas: SCALE run folders and the packed dataset of each (paired; one
             renderer learns from all of them). size: image side in pixels.
         views: cameras per training frame. frame_step: use every this many-th training frame
-            (consecutive frames look alike: larger pairs cost less to make). per_patch: SCALE points per patch (0: the model's M
-            times ``density``). density: the model's M times this (0: :func:`native_density` of
-            ``size``, which is 1 up to 256²).
+            (consecutive frames look alike: larger pairs cost less to make).
+        per_patch: SCALE points per patch (0: the model's M times ``density``).
+        density: the model's M times this (0: :func:`native_density` of ``size``, which is 1 up to 256²).
         input_dropout: largest share of SCALE points dropped from a training input (uniform in [0, it]).
         target_radius: ground-truth splat radius as a multiple of its median point spacing.
         target_supersample: the ground truth is splatted this many times larger and averaged
