@@ -7,6 +7,7 @@ rasteriser borrowed from the window's own context), shown as a texture with a te
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 
@@ -64,6 +65,7 @@ def run_viewer(options: ViewerOptions) -> int:
         aspect_ratio = None
         vsync = False
         resizable = False
+        log_level = 30  # logging.WARNING: moderngl-window's INFO lines are not the user's business
 
         def __init__(self, **kwargs):
             super().__init__(**kwargs)
@@ -188,7 +190,18 @@ def run_viewer(options: ViewerOptions) -> int:
         def on_close(self) -> None:
             self.rasteriser.release()
 
-    mglw.run_window_config(Viewer, args=["--window", options.window])
+    try:
+        mglw.run_window_config(Viewer, args=["--window", options.window])
+    except Exception as err:  # the window never opened (an unreachable DISPLAY, no GL 3.3 there)
+        from scale_render.errors import InputError
+
+        display = os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY") or "unset"
+        reason = " ".join(str(err).split())[:200]
+        raise InputError(
+            f"DISPLAY={display}",
+            f"cannot open a window ({type(err).__name__}: {reason}); start an X server there, "
+            "or run it headless with xvfb-run -a scale-render view ...",
+        ) from None
     return 0
 
 

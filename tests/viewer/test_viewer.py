@@ -107,3 +107,17 @@ def test_without_a_display_it_says_how_to_get_one():
     assert result.returncode == 2
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and "xvfb-run" in lines[0]
+
+
+def test_an_unreachable_display_is_one_line():
+    env = {**os.environ, "DISPLAY": ":93"}  # set, but no X server answers there
+    result = subprocess.run(
+        [sys.executable, "-m", "scale_render", "view", "--size", "64"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert result.returncode == 2, result.stderr[-2000:]
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "DISPLAY=:93" in lines[0] and "xvfb-run" in lines[0], lines
