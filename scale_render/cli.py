@@ -57,6 +57,7 @@ def cmd_motion_info(args) -> int:
 def cmd_preview(args) -> int:
     from scale_render.motion import load_motion
     from scale_render.viz import motion_contact_sheet
+    from smplpix.runs import save_image
 
     motion = load_motion(args.motion, fps=None)
     body = _load_body(args)
@@ -73,6 +74,7 @@ def cmd_demo(args) -> int:
     from scale_render.render import load_render_scale_run, render_motion
     from scale_render.render_config import DEFAULT_OUTFIT, RenderConfig
     from scale_render.viz import contact_sheet
+    from smplpix.runs import save_image
 
     began = time.perf_counter()
     out = Path(args.out)
@@ -132,6 +134,7 @@ def cmd_synth(args) -> int:
 
 def cmd_show_data(args) -> int:
     from scale_render.data.show import data_contact_sheet
+    from smplpix.runs import save_image
 
     save_image(data_contact_sheet(args.data, args.frames), Path(args.out))
     print(f"wrote {args.out}")
@@ -430,12 +433,6 @@ def _bench_render(args) -> int:
     )
     _write_json(args.json, result)
     return 0
-
-
-def save_image(image, path) -> None:
-    from smplpix.runs import save_image as write
-
-    write(image, path)
 
 
 def _config_help(cls, indent: str = "  ") -> str:

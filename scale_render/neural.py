@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from scale_render.errors import InputError
-from smplpix.camera import Camera, frame_bounds
+from smplpix.camera import Camera, frame_bounds, normal_colors
 from smplpix.pairs import ImagePairs
 from smplpix.raster import RasterOutput, supersampled_splat
 
@@ -142,11 +142,6 @@ def median_spacing(points: np.ndarray) -> float:
 
     distances, _ = cKDTree(points).query(points, k=2)
     return float(np.median(distances[:, 1]))
-
-
-def normal_colors(normals: torch.Tensor, camera: Camera) -> torch.Tensor:
-    """Unit normals N×3 (world) → colours (n_cam + 1) / 2 in the camera frame."""
-    return ((normals @ camera.R.T) + 1) / 2
 
 
 class PairMaker:

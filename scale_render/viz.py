@@ -8,6 +8,7 @@ from PIL import Image, ImageDraw
 
 from scale_render.geometry import face_normals, interpolate, sample_surface
 from smplpix.camera import Camera, frame_bounds
+from smplpix.pairs import to_uint8
 from smplpix.raster import rasterise_points
 
 SKIN = torch.tensor([0.80, 0.66, 0.56])
@@ -80,7 +81,7 @@ def render_shaded_mesh(
         points = torch.cat([points, floor_points])
         colors = torch.cat([colors, floor_colors])
     out = rasterise_points(points, colors, camera, point_size=2.0, background=(1.0, 1.0, 1.0))
-    return (out.rgb.numpy() * 255 + 0.5).astype(np.uint8)
+    return to_uint8(out.rgb).numpy()
 
 
 def contact_sheet(

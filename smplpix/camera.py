@@ -51,6 +51,17 @@ class Camera:
         return -self.R.T @ self.t
 
 
+def normal_colors(normals: torch.Tensor, camera: "Camera", viewer_frame: bool = False) -> torch.Tensor:
+    """Unit normals N×3 (world) → colours (n + 1) / 2 of the normals in the camera frame: OpenCV's
+    axes (x right, y down, z forward; the renderer's ``normals`` colour source), or with
+    ``viewer_frame`` the usual normal-map look (x right → red, y up → green, towards the camera →
+    blue)."""
+    n_cam = normals @ camera.R.T
+    if viewer_frame:
+        n_cam = n_cam * torch.tensor([1.0, -1.0, -1.0])
+    return (n_cam + 1) / 2
+
+
 def intrinsics(width: int, height: int, fov_y_degrees: float = 30.0) -> torch.Tensor:
     """3×3 intrinsics with square pixels and the principal point at the image centre."""
     f = 0.5 * height / math.tan(math.radians(fov_y_degrees) / 2)

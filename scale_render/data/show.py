@@ -11,15 +11,9 @@ from PIL import Image
 from scale_render.data.packed import SPLITS, read_meta, read_sample
 from scale_render.errors import InputError
 from scale_render.viz import contact_sheet
-from smplpix.camera import frame_bounds
+from smplpix.camera import frame_bounds, normal_colors
+from smplpix.pairs import to_uint8
 from smplpix.raster import rasterise_points
-
-
-def normal_colors(normals: torch.Tensor, camera) -> torch.Tensor:
-    """The usual normal-map colouring in camera space: x right → red, y up → green, towards the
-    camera → blue, each (n + 1) / 2."""
-    n_cam = normals @ camera.R.T * torch.tensor([1.0, -1.0, -1.0])  # OpenCV (y down, z forward) → (y up, z to viewer)
-    return (n_cam + 1) / 2
 
 
 def render_points_view(
@@ -42,9 +36,9 @@ def render_points_view(
         margin=1.05,
     )
     if normals is not None:
-        colors = normal_colors(normals, camera)
+        colors = normal_colors(normals, camera, viewer_frame=True)
     out = rasterise_points(points, colors, camera, point_size=point_size, background=(1.0, 1.0, 1.0))
-    return (out.rgb.numpy() * 255 + 0.5).astype(np.uint8)
+    return to_uint8(out.rgb).numpy()
 
 
 def data_contact_sheet(root: str | Path, num_frames: int = 8, azimuth_degrees: float = 20.0) -> Image.Image:

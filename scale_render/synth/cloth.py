@@ -44,6 +44,7 @@ from scipy.spatial import ConvexHull, cKDTree
 from scale_render.body.base import BODY_PARTS, BodyModel, PosedBody
 from scale_render.geometry import face_areas, face_normals
 from scale_render.motion.skeleton import JOINT_INDEX
+from scale_render.synth.outfit import standing_pose
 
 GRAVITY = 9.81
 """m/s², along −Z."""
@@ -648,16 +649,6 @@ CAPSULE_BONES: tuple[tuple[str, str, str], ...] = (
 
 TRUNK_SLABS: tuple[tuple[str, float], ...] = (("hips", 0.0), ("abdomen", 0.10))
 """Trunk capsules: (name, height of the fitted cross-section above the pelvis joint, m)."""
-
-
-def standing_pose(num_frames: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
-    """The reference pose garments are built in: all joints at rest, Z up, feet on the floor.
-    → (poses n×24×3, trans n×3)."""
-    poses = torch.zeros(num_frames, 24, 3)
-    poses[:, 0, 0] = math.pi / 2
-    trans = torch.zeros(num_frames, 3)
-    trans[:, 2] = 0.93
-    return poses, trans
 
 
 def vertex_parts(body: BodyModel) -> torch.Tensor:

@@ -37,9 +37,8 @@ from scipy.spatial import ConvexHull
 from scale_render.body.base import BODY_PARTS, BodyModel, PosedBody
 from scale_render.geometry import vertex_normals
 from scale_render.motion.skeleton import JOINT_INDEX
-from scale_render.synth.outfit import Outfit, Pattern, SurfacePiece
+from scale_render.synth.outfit import Outfit, Pattern, SurfacePiece, standing_pose
 
-STANDING_ROOT = (math.pi / 2, 0.0, 0.0)
 """Root axis-angle of an upright body in the Z-up world (SMPL's Y-up rest turned +90° about X)."""
 
 REFINE_LEVELS = 2
@@ -90,13 +89,6 @@ class CanonicalBody:
         return self.joints[_J[name]]
 
 
-def standing_pose(num_frames: int = 1) -> torch.Tensor:
-    """F×24×3 canonical pose of an upright T-pose (all joints at rest, root turned to Z-up)."""
-    poses = torch.zeros(num_frames, 24, 3)
-    poses[:, 0] = torch.tensor(STANDING_ROOT)
-    return poses
-
-
 def plane_section(vertices: np.ndarray, edges: np.ndarray, z: float) -> np.ndarray:
     """Where the mesh edges cross the horizontal plane at height ``z``. V×3, E×2 → K×3."""
     a, b = vertices[edges[:, 0]], vertices[edges[:, 1]]
@@ -132,7 +124,7 @@ def canonical_body(body: BodyModel) -> CanonicalBody:
     if body in _CANONICAL:
         return _CANONICAL[body]
     with torch.no_grad():
-        posed = body.pose(standing_pose(), torch.zeros(1, 3))
+        posed = body.pose(*standing_pose(height=0.0))
     vertices, joints = posed.vertices[0].float(), posed.joints[0].float()
     surface = body.faces[~body.internal_face_mask]
     pelvis_z, spine3_z = float(joints[_J["pelvis"], 2]), float(joints[_J["spine3"], 2])
@@ -1549,7 +1541,7 @@ class HemmedOutfit(TightOutfit):
         pelvis_z = float(self.canon.joint("pelvis")[2])
         self.hem_attach_height = float(top.canonical_points[self.hem_ring_vertices, 2].mean()) - pelvis_z
         with torch.no_grad():
-            canonical = body.pose(standing_pose(), torch.zeros(1, 3))
+            canonical = body.pose(*standing_pose(height=0.0))
         _, offsets = self.garment_surfaces(canonical)[-1]
         self.hem_attach_offset = float(offsets[self.hem_ring_vertices].mean())
 

@@ -9,6 +9,7 @@ point density and every visible surface is part of the ground truth.
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import Callable
@@ -17,6 +18,18 @@ import torch
 
 from scale_render.body.base import BodyModel, PosedBody
 from scale_render.geometry import face_areas, face_normals, random_barycentrics
+
+
+def standing_pose(num_frames: int = 1, height: float = 0.93) -> tuple[torch.Tensor, torch.Tensor]:
+    """The reference pose garments are built in: all joints at rest, root turned to Z up.
+    → (poses F×24×3, trans F×3 with the pelvis ``height`` m above the origin: 0.93 puts the
+    feet on the floor, 0 the pelvis at the origin)."""
+    poses = torch.zeros(num_frames, 24, 3)
+    poses[:, 0, 0] = math.pi / 2
+    trans = torch.zeros(num_frames, 3)
+    trans[:, 2] = height
+    return poses, trans
+
 
 Pattern = Callable[[torch.Tensor], torch.Tensor]
 """Material coordinates N×2 (metres) → colours N×3 in [0, 1]."""

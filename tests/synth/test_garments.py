@@ -19,13 +19,13 @@ STANDING_TRANS = torch.tensor([[0.0, 0.0, 0.93]])
 
 def pose_with(**joints: tuple[float, float, float]) -> torch.Tensor:
     """An upright pose with some joints bent (axis-angle per SMPL joint name)."""
-    poses = G.standing_pose()
+    poses, _ = G.standing_pose()
     for name, rotvec in joints.items():
         poses[0, G.JOINT_INDEX[name]] = torch.tensor(rotvec)
     return poses
 
 
-STAND = G.standing_pose()
+STAND = G.standing_pose()[0]
 BENT = pose_with(
     left_elbow=(0.0, -math.pi / 2, 0.0),
     right_elbow=(0.0, math.pi / 2, 0.0),
