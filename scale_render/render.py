@@ -293,14 +293,14 @@ def render_motion(config: RenderConfig, progress: bool = True, scale_run=None, k
     from smplpix.hardware import use_bf16
 
     config = dataclasses.replace(config, bf16=use_bf16(config.bf16, config.device))
-    scale_run = scale_run or load_render_scale_run(config.outfit, config.scale_run, config.device)
-    body = scale_run.body
-    motion = load_motion(config.motion, fps=config.fps)
+    motion = load_motion(config.motion, fps=config.fps)  # a bad file is refused before any model loads
     start, stop = config.frames or (0, motion.num_frames)
     if not (0 <= start < stop <= motion.num_frames):
         raise InputError(
             "--frames", f"expected START:END within 0:{motion.num_frames} (at {config.fps:g} fps), got {start}:{stop}"
         )
+    scale_run = scale_run or load_render_scale_run(config.outfit, config.scale_run, config.device)
+    body = scale_run.body
     poses = motion.poses[start:stop]
     trans, aims = grounded_clip(body, poses, motion.trans[start:stop], config.fps)
     timings: dict[str, float] = {s: 0.0 for s in STAGES}
