@@ -299,6 +299,10 @@ def render_motion(config: RenderConfig, progress: bool = True, scale_run=None, k
         raise InputError(
             "--frames", f"expected START:END within 0:{motion.num_frames} (at {config.fps:g} fps), got {start}:{stop}"
         )
+    if "neural" in config.modes:  # a damaged renderer run is refused before the SCALE model and body load
+        from smplpix.train import load_renderer
+
+        load_renderer(renderer_run_for(config.renderer_run))
     scale_run = scale_run or load_render_scale_run(config.outfit, config.scale_run, config.device)
     body = scale_run.body
     poses = motion.poses[start:stop]

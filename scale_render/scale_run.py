@@ -118,13 +118,14 @@ def load_scale_run(run: str | Path, body=None, device: str = "cpu") -> ScaleRun:
     (it must be the one the run was trained on); default: the run's recorded body, built.
     """
     from scale_render.body.spec import check_same_body, run_body
-    from smplpix.runs import load_config_dict, load_weights
+    from smplpix.runs import check_weights_readable, load_config_dict, load_weights
 
     path = resolve_scale_run(run)
     try:
         config = config_from_dict(load_config_dict(path))
     except FileNotFoundError:
         raise InputError(path, "not a SCALE run folder (no config.json)") from None
+    check_weights_readable(path)  # a damaged file is refused before the body is built for it
     recorded = run_body(path)
     if body is None:
         body = recorded.load(path)

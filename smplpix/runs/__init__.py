@@ -26,6 +26,7 @@ _HOMES = {
     "smplpix.runs.checkpoints": (
         "CHECKPOINT_VERSION",
         "check_run_folder",
+        "check_weights_readable",
         "init_weights",
         "load_checkpoint",
         "load_weights",

@@ -147,7 +147,25 @@ def check_run_folder(out: Path, resume: bool) -> None:
         raise RunError(f"{out}: already holds a run: pass --resume to continue it, or choose another --out")
 
 
+def weights_path(run: Path) -> Path:
+    """A run's final weights (``model.safetensors``), else its last checkpoint."""
+    weights = Path(run) / "model.safetensors"
+    return weights if weights.exists() else Path(run) / CHECKPOINT
+
+
+def check_weights_readable(run: Path) -> None:
+    """Read the header of a run's weights (cheap, nothing allocated): a missing, truncated or
+    foreign file is one :class:`RunError` before anything heavy (a body build) is done for it."""
+    from safetensors import SafetensorError, safe_open
+
+    path = weights_path(run)
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            f.keys()
+    except (SafetensorError, OSError, ValueError) as err:
+        raise RunError(f"{path}: cannot read this checkpoint ({str(err).splitlines()[0][:200]})") from None
+
+
 def load_weights(run: Path, model: torch.nn.Module, device: str = "cpu") -> dict:
     """Load a run's final weights (``model.safetensors``), else its last checkpoint; returns the metadata."""
-    weights = Path(run) / "model.safetensors"
-    return load_checkpoint(weights if weights.exists() else Path(run) / CHECKPOINT, model, None, device)
+    return load_checkpoint(weights_path(run), model, None, device)
