@@ -88,10 +88,22 @@ def body_camera(aim: np.ndarray, size: int, azimuth: float, elevation: float, fo
     return orbit_camera(center, distance, size, size, azimuth, elevation, fov_y_degrees)
 
 
-class FramePainter:
-    """Turns one posed, dressed frame into the image of each mode (H×W×3 float in [0, 1])."""
+def load_render_network(config: RenderConfig):
+    """The renderer network of a neural render (``renderer_run``, else the shipped one), channels-last."""
+    from smplpix.train import load_renderer
 
-    def __init__(self, config: RenderConfig, scale_run, rasteriser, timings: dict[str, float]):
+    network, _ = load_renderer(renderer_run_for(config.renderer_run), config.device)
+    return network.to(memory_format=torch.channels_last)
+
+
+class FramePainter:
+    """Turns one posed, dressed frame into the image of each mode (H×W×3 float in [0, 1]).
+
+    ``network``: the renderer network, already loaded (default: :func:`load_render_network`
+    when the config asks for neural mode).
+    """
+
+    def __init__(self, config: RenderConfig, scale_run, rasteriser, timings: dict[str, float], network=None):
         from scale_render.infer import patch_palette
 
         self.config = config
@@ -104,12 +116,9 @@ class FramePainter:
             from scale_render.infer import require_open3d
 
             require_open3d("--mode mesh")
-        self.network = None
-        if "neural" in config.modes:
-            from smplpix.train import load_renderer
-
-            self.network, self.renderer_config = load_renderer(renderer_run_for(config.renderer_run), config.device)
-            self.network = self.network.to(memory_format=torch.channels_last)
+        self.network = network
+        if self.network is None and "neural" in config.modes:
+            self.network = load_render_network(config)
         from scale_render.neural import native_density
 
         self.neural_size = config.neural_size
@@ -299,10 +308,8 @@ def render_motion(config: RenderConfig, progress: bool = True, scale_run=None, k
         raise InputError(
             "--frames", f"expected START:END within 0:{motion.num_frames} (at {config.fps:g} fps), got {start}:{stop}"
         )
-    if "neural" in config.modes:  # a damaged renderer run is refused before the SCALE model and body load
-        from smplpix.train import load_renderer
-
-        load_renderer(renderer_run_for(config.renderer_run))
+    # the renderer first: a damaged renderer run is refused before the SCALE model and body load
+    network = load_render_network(config) if "neural" in config.modes else None
     scale_run = scale_run or load_render_scale_run(config.outfit, config.scale_run, config.device)
     body = scale_run.body
     poses = motion.poses[start:stop]
@@ -315,7 +322,7 @@ def render_motion(config: RenderConfig, progress: bool = True, scale_run=None, k
     began = time.perf_counter()
     try:
         with make_rasteriser(config.raster) as rasteriser:
-            painter = FramePainter(config, scale_run, rasteriser, timings)
+            painter = FramePainter(config, scale_run, rasteriser, timings, network)
             bar = tqdm(
                 range(stop - start),
                 desc=f"render {Path(config.motion).name}",
