@@ -30,6 +30,22 @@ def sphere_pair(size: int = 64, dense: int = 20000, sparse: int = 1200, seed: in
     return ImagePairs.from_rasters([source], [target])
 
 
+def tiny_run(tmp_path, out: str, **settings):
+    """The config of a tiny renderer run in ``tmp_path/out`` on four sphere pairs (written once
+    per test folder), batch 2, a checkpoint at each epoch end; ``settings`` over that."""
+    pairs = tmp_path / "pairs.safetensors"
+    if not pairs.exists():
+        ImagePairs.concat([sphere_pair(seed=s) for s in range(4)]).save(pairs)
+    base = {
+        "pairs": str(pairs),
+        "out": str(tmp_path / out),
+        "network": {"width": 4, "levels": 3, "max_width": 8},
+        "batch_size": 2,
+        "checkpoint_minutes": 0.0,
+    }
+    return renderer_config_from_dict({**base, **settings})
+
+
 def test_pull_push_keeps_covered_pixels_and_fills_smooth_holes():
     y, x = torch.meshgrid(torch.linspace(0, 1, 48), torch.linspace(0, 1, 40), indexing="ij")
     image = torch.stack([x, y, x * y])[None]
@@ -75,18 +91,8 @@ def test_tiny_renderer_learns_one_pair(tmp_path):
 
 
 def test_resume_equals_a_clean_run(tmp_path):
-    pairs = ImagePairs.concat([sphere_pair(seed=s) for s in range(4)])
-    pairs.save(tmp_path / "pairs.safetensors")
-    base = dict(
-        pairs=str(tmp_path / "pairs.safetensors"),
-        network={"width": 4, "levels": 3, "max_width": 8},
-        epochs=2,
-        batch_size=2,
-        checkpoint_minutes=0.0,
-    )
-    clean = renderer_config_from_dict({**base, "out": str(tmp_path / "clean")})
-    train_renderer(clean, progress=False)
-    cut = renderer_config_from_dict({**base, "out": str(tmp_path / "cut")})
+    train_renderer(tiny_run(tmp_path, "clean", epochs=2), progress=False)
+    cut = tiny_run(tmp_path, "cut", epochs=2)
     train_renderer(cut, progress=False, stop_after_steps=3)
     train_renderer(cut, resume=True, progress=False)
     a, _ = load_renderer(tmp_path / "clean")
@@ -101,19 +107,7 @@ def test_unknown_setting_is_named():
 
 
 def test_a_time_budget_ends_the_run_with_final_weights(tmp_path):
-    ImagePairs.concat([sphere_pair(seed=s) for s in range(4)]).save(tmp_path / "pairs.safetensors")
-    config = renderer_config_from_dict(
-        {
-            "pairs": str(tmp_path / "pairs.safetensors"),
-            "out": str(tmp_path / "r"),
-            "network": {"width": 4, "levels": 3, "max_width": 8},
-            "epochs": 50,
-            "batch_size": 2,
-            "max_minutes": 1e-9,
-            "checkpoint_minutes": 0.0,
-        }
-    )
-    summary = train_renderer(config, progress=False)
+    summary = train_renderer(tiny_run(tmp_path, "r", epochs=50, max_minutes=1e-9), progress=False)
     assert summary["step"] == 1 and (tmp_path / "r" / "model.safetensors").exists()
 
 
@@ -208,17 +202,8 @@ def test_the_loss_ignores_the_holes_of_the_target(tmp_path):
 def test_a_corrupt_newest_checkpoint_falls_back_to_the_previous_one(tmp_path, capsys):
     from smplpix.errors import RunError
 
-    pairs = ImagePairs.concat([sphere_pair(seed=s) for s in range(4)])
-    pairs.save(tmp_path / "pairs.safetensors")
-    base = dict(
-        pairs=str(tmp_path / "pairs.safetensors"),
-        network={"width": 4, "levels": 3, "max_width": 8},
-        epochs=3,
-        batch_size=2,
-        checkpoint_minutes=0.0,
-    )
-    train_renderer(renderer_config_from_dict({**base, "out": str(tmp_path / "clean")}), progress=False)
-    cut = renderer_config_from_dict({**base, "out": str(tmp_path / "cut")})
+    train_renderer(tiny_run(tmp_path, "clean", epochs=3), progress=False)
+    cut = tiny_run(tmp_path, "cut", epochs=3)
     train_renderer(cut, progress=False, stop_after_steps=4)  # checkpoints after epochs 1 and 2
     newest = tmp_path / "cut" / "checkpoint.safetensors"
     assert (tmp_path / "cut" / "checkpoint.previous.safetensors").exists()
@@ -239,19 +224,7 @@ def test_a_corrupt_newest_checkpoint_falls_back_to_the_previous_one(tmp_path, ca
 def test_a_resumed_time_budget_goes_on_from_the_time_already_trained(tmp_path):
     import json
 
-    ImagePairs.concat([sphere_pair(seed=s) for s in range(4)]).save(tmp_path / "pairs.safetensors")
-    config = renderer_config_from_dict(
-        {
-            "pairs": str(tmp_path / "pairs.safetensors"),
-            "out": str(tmp_path / "r"),
-            "network": {"width": 4, "levels": 3, "max_width": 8},
-            "epochs": 50,
-            "batch_size": 2,
-            "max_minutes": 60.0,
-            "lr_schedule": "cosine",
-            "checkpoint_minutes": 0.0,
-        }
-    )
+    config = tiny_run(tmp_path, "r", epochs=50, max_minutes=60.0, lr_schedule="cosine")
     train_renderer(config, progress=False, stop_after_steps=3)
     info_path = tmp_path / "r" / "checkpoint.json"
     first = json.loads(info_path.read_text())["trained_seconds"]
