@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from scale_render.errors import InputError
+from scale_render.render_config import FPS_RANGE, MAX_SIZE, MIN_SIZE, TURNTABLE_RANGE
 
 
 def _add_body_options(parser: argparse.ArgumentParser) -> None:
@@ -537,10 +538,10 @@ class Number:
 
 # The range of every numeric flag, by its name; flags not named take the default of their kind.
 NUMBER_RANGES: dict[str, tuple[float, float]] = {
-    "size": (64, 4096),
-    "neural_size": (0, 4096),
-    "fps": (0.001, 240),
-    "turntable": (0, 1e6),
+    "size": (MIN_SIZE, MAX_SIZE),
+    "neural_size": (0, MAX_SIZE),
+    "fps": FPS_RANGE,
+    "turntable": TURNTABLE_RANGE,
     "lr": (1e-12, 10),
     "warmup": (0, 0.99),
     "test_fraction": (0, 0.99),

@@ -65,8 +65,8 @@ class RenderConfig:
         if self.out is not None and Path(self.out).suffix.lower() != ".mp4":
             raise InputError("--out", f"expected a .mp4 file name, got '{self.out}'")
         for flag, value, low, high in (
-            ("--fps", self.fps, 1e-3, 240.0),
-            ("--turntable", self.turntable, 0.0, 1e6),
+            ("--fps", self.fps, *FPS_RANGE),
+            ("--turntable", self.turntable, *TURNTABLE_RANGE),
             ("--elevation", self.elevation, -89.0, 89.0),
         ):
             if not (math.isfinite(value) and low <= value <= high):  # NaN fails every comparison
@@ -75,3 +75,7 @@ class RenderConfig:
 
 MIN_SIZE, MAX_SIZE = 64, 4096
 """Image sides ``render`` accepts (4096²: a 48 MB frame; beyond that a typo, not a wish)."""
+FPS_RANGE = (1e-3, 240.0)
+"""Frame rates (frames/s) a video or motion may be resampled to."""
+TURNTABLE_RANGE = (0.0, 1e6)
+"""Seconds per camera turn (0: a fixed camera)."""
