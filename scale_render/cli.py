@@ -87,25 +87,23 @@ def cmd_demo(args) -> int:
         f"demo: the shipped '{DEFAULT_OUTFIT}' SCALE model and neural renderer on {DEFAULT_MOTION.name} "
         "(CMU 131_01, start walk stop)"
     )
-    neural = render_motion(
-        RenderConfig(out=str(out / "neural_turntable.mp4"), modes=["neural"], size=args.size, **common),
+    videos = [out / "neural_turntable.mp4", out / "points.mp4"]
+    result = render_motion(  # one SCALE pass per frame feeds both videos
+        RenderConfig(outs=[str(v) for v in videos], modes=["neural", "points"], size=args.size, **common),
         scale_run=scale_run,
         keep=8,
     )
-    points = render_motion(
-        RenderConfig(out=str(out / "points.mp4"), modes=["points"], size=args.size, **common), scale_run=scale_run
-    )
     sheet = contact_sheet(
-        [image for _, image in neural["kept"]],
-        [f"frame {i}" for i, _ in neural["kept"]],
+        [image for _, image in result["kept"]],
+        [f"frame {i}" for i, _ in result["kept"]],
         columns=4,
         title=f"scale-render demo: {DEFAULT_MOTION.name}, neural renderer",
     )
     save_image(sheet, out / "contact_sheet.png")
+    stages = ", ".join(f"{k} {v:.0f}" for k, v in result["stages_ms"].items())
     print(
-        f"demo: wrote {out / 'neural_turntable.mp4'} ({neural['frames']} frames, {neural['fps']} fps), "
-        f"{out / 'points.mp4'} ({points['fps']} fps) and {out / 'contact_sheet.png'} "
-        f"in {time.perf_counter() - began:.0f} s"
+        f"demo: wrote {videos[0]} and {videos[1]} ({result['frames']} frames each, {result['fps']} frames/s; "
+        f"ms per frame: {stages}) and {out / 'contact_sheet.png'} in {time.perf_counter() - began:.0f} s"
     )
     return 0
 
@@ -280,16 +278,25 @@ def cmd_eval_renderer(args) -> int:
     return 0
 
 
-def _render_config(args, motion: str, out: str | None):
+def _render_config(args, motion: str, outs: list[str] | None):
+    """The render of ``motion`` the flags ask for: ``--grid`` (or one mode) into one video, else
+    one video per ``--mode``."""
     from scale_render.render_config import RenderConfig
 
+    if args.grid and len(args.mode) > 1:
+        raise InputError("--grid", "give the modes of a grid with --grid alone (not with several --mode)")
+    modes = args.grid or args.mode
+    one_video = args.grid or len(modes) == 1
+    if one_video and outs and len(outs) > 1:
+        raise InputError("--out", f"expected one video for {' '.join(modes)}, got {len(outs)}")
     return RenderConfig(
         motion=motion,
-        out=out,
+        out=outs[0] if one_video and outs else None,
+        outs=None if one_video else outs or [],
         outfit=args.outfit,
         scale_run=args.scale_run,
         renderer_run=args.renderer_run,
-        modes=args.grid or [args.mode],
+        modes=modes,
         size=args.size,
         fps=args.fps,
         turntable=0.0 if args.camera == "fixed" else args.turntable,
@@ -305,7 +312,9 @@ def _render_config(args, motion: str, out: str | None):
 def cmd_render_batch(args) -> int:
     from scale_render.render import batch_table, render_batch
 
-    base = _render_config(args, motion="", out=str(Path(args.out) / "placeholder.mp4"))
+    if len(args.mode) > 1:
+        raise InputError("--mode", "render-batch writes one video per motion: give one mode, or several with --grid")
+    base = _render_config(args, motion="", outs=[str(Path(args.out) / "placeholder.mp4")])
     result = render_batch(args.motions, args.out, base)
     print(batch_table(result))
     print(
@@ -320,7 +329,7 @@ def cmd_render(args) -> int:
 
     config = _render_config(args, args.motion, args.out)
     result = render_motion(config)
-    where = config.out or config.frames_dir
+    where = " ".join(config.videos_out()) or config.frames_dir
     stages = ", ".join(f"{k} {v:.0f}" for k, v in result["stages_ms"].items())
     print(f"render: {result['frames']} frames in {result['seconds']} s ({result['fps']} fps) → {where}")
     print(f"  ms per frame: {stages}")
@@ -490,8 +499,15 @@ def _add_render_options(p) -> None:
     p.add_argument("--outfit", default=DEFAULT_OUTFIT, help="shipped SCALE model to use")
     p.add_argument("--scale-run", help="a SCALE run folder instead of a shipped outfit")
     p.add_argument("--renderer-run", help="a renderer run folder (default: the shipped renderer)")
-    p.add_argument("--mode", default="neural", choices=MODES, help="what to draw")
-    p.add_argument("--grid", nargs="+", choices=MODES, metavar="MODE", help="several modes side by side")
+    p.add_argument(
+        "--mode",
+        nargs="+",
+        default=["neural"],
+        choices=MODES,
+        metavar="MODE",
+        help=f"what to draw ({', '.join(MODES)}); several modes with one --out each share one SCALE pass",
+    )
+    p.add_argument("--grid", nargs="+", choices=MODES, metavar="MODE", help="several modes side by side in one video")
     p.add_argument("--size", type=int, default=512, help="image side in pixels")
     p.add_argument(
         "--neural-size",
@@ -708,7 +724,9 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     p.add_argument("--motion", required=True, help="motion file (BVH, AMASS .npz, SMPL params, ...)")
-    p.add_argument("--out", help="output .mp4 (written when complete)")
+    p.add_argument(
+        "--out", nargs="+", metavar="OUT", help="output .mp4 (written when complete); one per --mode for several"
+    )
     _add_render_options(p)
     p.add_argument("--frames", help="START:END frame range (at --fps)")
     p.add_argument("--frames-dir", help="also write PNG frames here")

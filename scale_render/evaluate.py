@@ -82,7 +82,7 @@ def evaluate_model(
 ) -> dict:
     """The metrics of an eval-mode model on loaded frames (``train.FrameTensors``), averaged
     over ``seeds`` rounds of random positions p and over the frames."""
-    from tqdm import tqdm
+    from smplpix.runs import progress_bar
 
     sums: dict[str, float] = {}
     count = 0
@@ -90,7 +90,9 @@ def evaluate_model(
     with torch.no_grad():
         for seed in range(seeds):
             grid = random_patch_grid(points_per_patch, seed).to(device)
-            for start in tqdm(range(0, len(frames), batch_size), desc=f"eval seed {seed}", disable=not progress):
+            for start in progress_bar(
+                range(0, len(frames), batch_size), desc=f"eval seed {seed}", disable=not progress
+            ):
                 index = torch.arange(start, min(start + batch_size, len(frames)))
                 inputs, gt_p, gt_n, gt_c = frames.batch(index, device)
                 with torch.autocast(device.split(":")[0], dtype=torch.bfloat16, enabled=bf16):

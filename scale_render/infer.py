@@ -183,11 +183,10 @@ def infer_motion(
     progress: bool = True,
 ) -> dict:
     """Run a motion through a trained model and write one PLY per frame (world coordinates)."""
-    from tqdm import tqdm
-
     from scale_render.data.prepare import export_scan_ply
     from scale_render.motion import load_motion
     from scale_render.scale_run import load_scale_run
+    from smplpix.runs import progress_bar
 
     scale_run = load_scale_run(run)
     motion = load_motion(motion_path, fps=fps)
@@ -198,7 +197,7 @@ def infer_motion(
     palette = patch_palette(scale_run.num_patches)
     written = 0
     with torch.no_grad():
-        for f in tqdm(range(start, stop), desc="infer", unit="frame", disable=not progress):
+        for f in progress_bar(range(start, stop), desc="infer", unit="frame", disable=not progress):
             dressed = scale_run.dress(
                 motion.poses[f : f + 1], motion.trans[f : f + 1], per_patch, points, adaptive, seed=f
             )

@@ -263,10 +263,9 @@ def matching_scale_run(config: PairConfig, data: str) -> str:
 
 def make_pairs(config: PairConfig, split: str = "train", progress: bool = True) -> ImagePairs:
     """Training pairs for every frame of a split (``views`` random cameras each)."""
-    from tqdm import tqdm
-
     from scale_render.data.packed import list_samples, read_sample
     from smplpix.raster_select import make_rasteriser
+    from smplpix.runs import progress_bar
 
     generator = torch.Generator().manual_seed(config.seed)
     inputs, targets = [], []
@@ -276,7 +275,7 @@ def make_pairs(config: PairConfig, split: str = "train", progress: bool = True) 
             if not paths:
                 raise InputError(data, f"no {split} frames")
             maker = PairMaker(config, scale_run, rasteriser)
-            for path in tqdm(
+            for path in progress_bar(
                 paths, desc=f"renderer pairs ({Path(data).name}, {split})", unit="frame", disable=not progress
             ):
                 for images in maker.frame(read_sample(path), None, generator):
@@ -360,12 +359,11 @@ def evaluate_renderer(
     from smplpix.hardware import use_bf16
 
     bf16 = use_bf16(bf16)
-    from tqdm import tqdm
-
     from scale_render.data.packed import list_samples, read_sample
     from scale_render.scale_run import resolve_scale_run
     from smplpix.metrics import psnr, ssim
     from smplpix.raster_select import make_rasteriser
+    from smplpix.runs import progress_bar
     from smplpix.train import load_renderer
     from smplpix.unet import paint
 
@@ -396,7 +394,9 @@ def evaluate_renderer(
     frames = [(scale_run, path) for scale_run, paths in sources for path in paths]
     makers: dict[str, PairMaker] = {}
     with make_rasteriser(pair_config.raster) as rasteriser, torch.no_grad():
-        for i, (scale_run, path) in enumerate(tqdm(frames, desc="eval renderer", unit="frame", disable=not progress)):
+        for i, (scale_run, path) in enumerate(
+            progress_bar(frames, desc="eval renderer", unit="frame", disable=not progress)
+        ):
             if scale_run not in makers:
                 makers[scale_run] = PairMaker(
                     pair_config, scale_run, rasteriser, body=next(iter(makers.values())).body if makers else None

@@ -231,6 +231,14 @@ def to_uint8(image: torch.Tensor) -> np.ndarray:
     return tensor_uint8(image).numpy()
 
 
+def side_by_side(images: dict[str, torch.Tensor]) -> np.ndarray:
+    """One frame (uint8) of the images of several modes, left to right, each labelled when more than one."""
+    tiles = [to_uint8(image) for image in images.values()]
+    if len(tiles) > 1:
+        tiles = [label(tile, mode) for tile, mode in zip(tiles, images)]
+    return np.concatenate(tiles, axis=1)
+
+
 def label(image: np.ndarray, text: str) -> np.ndarray:
     """Write ``text`` in the top-left corner (for --grid)."""
     from PIL import Image, ImageDraw
@@ -289,14 +297,12 @@ def render_motion(config: RenderConfig, progress: bool = True, scale_run=None, k
     (default: :func:`load_render_scale_run`). With ``keep`` = N, the result also holds N evenly
     spread frames (``kept``: (index, H×W×3 uint8)).
     """
-    from tqdm import tqdm
-
     from scale_render.motion import load_motion
     from smplpix.raster_select import make_rasteriser
-    from smplpix.runs import save_image
+    from smplpix.runs import progress_bar, save_image
 
-    if config.out:
-        check_output(config.out, "--out")
+    for out in config.videos_out():
+        check_output(out, "--out")
     if config.frames_dir:
         check_output(config.frames_dir, "--frames-dir", folder=True)
     from smplpix.hardware import use_bf16
@@ -316,41 +322,43 @@ def render_motion(config: RenderConfig, progress: bool = True, scale_run=None, k
     trans, aims = grounded_clip(body, poses, motion.trans[start:stop], config.fps)
     timings: dict[str, float] = {s: 0.0 for s in STAGES}
     frames_dir = Path(config.frames_dir) if config.frames_dir else None
-    writer = VideoWriter(Path(config.out), config.fps) if config.out else None
+    outputs = config.outputs()
+    writers: list[VideoWriter | None] = [None] * len(outputs)
     kept_at = set(np.linspace(0, stop - start - 1, keep).round().astype(int).tolist()) if keep else set()
     kept: list[tuple[int, np.ndarray]] = []
     began = time.perf_counter()
     try:
+        writers = [VideoWriter(Path(out), config.fps) if out else None for _, out in outputs]
         with make_rasteriser(config.raster) as rasteriser:
             painter = FramePainter(config, scale_run, rasteriser, timings, network)
-            bar = tqdm(
+            bar = progress_bar(
                 range(stop - start),
                 desc=f"render {Path(config.motion).name}",
                 unit="frame",
                 disable=not progress,
-                dynamic_ncols=True,
             )
             for i in bar:
                 azimuth = 360.0 * (i / config.fps) / config.turntable if config.turntable else 0.0
                 camera = body_camera(aims[i], config.size, azimuth, config.elevation)
                 images = painter.paint(poses[i], trans[i], camera)
                 started = time.perf_counter()
-                tiles = [to_uint8(images[m]) for m in config.modes]
-                if len(tiles) > 1:
-                    tiles = [label(t, m) for t, m in zip(tiles, config.modes)]
-                frame = np.concatenate(tiles, axis=1)
-                if i in kept_at:
-                    kept.append((start + i, frame))
-                if writer:
-                    writer.append(frame)
-                if frames_dir:
-                    save_image(frame, frames_dir / f"frame_{start + i:05d}.png")
+                for index, ((modes, _), writer) in enumerate(zip(outputs, writers)):
+                    frame = side_by_side({m: images[m] for m in modes})
+                    if index == 0 and i in kept_at:
+                        kept.append((start + i, frame))
+                    if writer:
+                        writer.append(frame)
+                    if frames_dir:
+                        suffix = f"_{modes[0]}" if len(outputs) > 1 else ""
+                        save_image(frame, frames_dir / f"frame_{start + i:05d}{suffix}.png")
                 timings["encode"] += time.perf_counter() - started
-        if writer:
-            writer.close()
+        for writer in writers:
+            if writer:
+                writer.close()
     except BaseException:
-        if writer:
-            writer.abort()
+        for writer in writers:
+            if writer:
+                writer.abort()
         raise
     seconds = time.perf_counter() - began
     frames = stop - start
@@ -358,7 +366,7 @@ def render_motion(config: RenderConfig, progress: bool = True, scale_run=None, k
         "frames": frames,
         "seconds": round(seconds, 2),
         "fps": round(frames / seconds, 3),
-        "out": config.out,
+        "outs": config.videos_out(),
         "stages_ms": {k: round(1000 * v / frames, 2) for k, v in timings.items()},
         "config": dataclasses.asdict(config),
         "kept": kept,

@@ -18,10 +18,13 @@ class RenderConfig:
     """What ``scale-render render`` draws.
 
     Attributes:
-        motion: motion file. out: output .mp4 (None: frames only, with ``frames_dir``).
+        motion: motion file. out: output .mp4 (None: frames only, with ``frames_dir``); with
+            several modes, they sit side by side in it (a grid).
+        outs: instead of ``out``, one .mp4 per mode (in the order of ``modes``): the clip is posed
+            and dressed once per frame for all of them.
         outfit: a shipped SCALE model (ignored with ``scale_run``). scale_run: a SCALE run folder.
         renderer_run: a renderer run folder (default: the shipped one).
-        modes: one mode, or several side by side (``--grid``).
+        modes: one mode, or several (side by side in ``out``, or one each in ``outs``).
         size: image side. fps: video frame rate (the motion is resampled to it).
         turntable: seconds per camera turn (0: fixed camera). frames: (start, stop) at ``fps``.
         raster: auto, gl or cpu. frames_dir: also write PNG frames there. device: cpu or cuda.
@@ -35,6 +38,7 @@ class RenderConfig:
 
     motion: str
     out: str | None = None
+    outs: list[str] | None = None
     outfit: str = DEFAULT_OUTFIT
     scale_run: str | None = None
     renderer_run: str | None = None
@@ -60,10 +64,18 @@ class RenderConfig:
             raise InputError(
                 "--neural-size", f"expected 0 or a multiple of 16 from {MIN_SIZE} to {MAX_SIZE}, got {self.neural_size}"
             )
-        if self.out is None and self.frames_dir is None:
+        if self.outs is not None:
+            if self.out is not None:
+                raise InputError("--out", "give one video for all modes (a grid) or one per mode, not both")
+            if len(self.outs) != len(self.modes) or len(set(self.modes)) != len(self.modes):
+                raise InputError("--out", f"expected one video per mode ({' '.join(self.modes)}), got {len(self.outs)}")
+            if len({str(Path(o).resolve()) for o in self.outs}) != len(self.outs):
+                raise InputError("--out", f"expected a different file for each mode, got {' '.join(self.outs)}")
+        if self.out is None and not self.outs and self.frames_dir is None:
             raise InputError("--out", "give an output video (or --frames-dir for PNG frames)")
-        if self.out is not None and Path(self.out).suffix.lower() != ".mp4":
-            raise InputError("--out", f"expected a .mp4 file name, got '{self.out}'")
+        for out in self.videos_out():
+            if Path(out).suffix.lower() != ".mp4":
+                raise InputError("--out", f"expected a .mp4 file name, got '{out}'")
         for flag, value, low, high in (
             ("--fps", self.fps, *FPS_RANGE),
             ("--turntable", self.turntable, *TURNTABLE_RANGE),
@@ -71,6 +83,16 @@ class RenderConfig:
         ):
             if not (math.isfinite(value) and low <= value <= high):  # NaN fails every comparison
                 raise InputError(flag, f"expected a number from {low:g} to {high:g}, got {value}")
+
+    def videos_out(self) -> list[str]:
+        """The videos this render writes (``out``, else ``outs``; none for frames only)."""
+        return list(self.outs) if self.outs else [self.out] if self.out else []
+
+    def outputs(self) -> list[tuple[list[str], str | None]]:
+        """What each output shows: (modes side by side, video path or None for frames only)."""
+        if self.outs:
+            return [([mode], out) for mode, out in zip(self.modes, self.outs)]
+        return [(list(self.modes), self.out)]
 
 
 MIN_SIZE, MAX_SIZE = 64, 4096

@@ -97,10 +97,9 @@ def load_split(
     may use another atlas or resolution than the one stored), and ground truth is root-normalised.
     ``max_frames``: read only that many frames, evenly spaced over the split.
     """
-    from tqdm import tqdm
-
     from scale_render.data.packed import list_samples, read_sample
     from scale_render.uv.posmap import normalise_by_root
+    from smplpix.runs import progress_bar
 
     paths = list_samples(data, split)
     if not paths:
@@ -112,7 +111,7 @@ def load_split(
         k: [] for k in ("posmap", "body_points", "frames", "gt_points", "gt_normals", "gt_colors")
     }
     names = []
-    for path in tqdm(paths, desc=f"load {split}", unit="frame", disable=not progress):
+    for path in progress_bar(paths, desc=f"load {split}", unit="frame", disable=not progress):
         sample = read_sample(path)
         if sample.body_verts.shape[0] != body.num_vertices:
             raise InputError(

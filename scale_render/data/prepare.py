@@ -550,6 +550,8 @@ def prepare_scans(
     """
     from tqdm import tqdm
 
+    from smplpix.runs import progress_bar
+
     if not (isinstance(uv_res, int) and uv_res >= 4):
         raise InputError("--uv-res", f"expected an integer of at least 4, got {uv_res}")
     if not (isinstance(num_points, int) and num_points >= 1):
@@ -603,7 +605,7 @@ def prepare_scans(
     total = sum(len(p.scans) for p in plans)
     written = skipped = moved = 0
     warnings: list[str] = []
-    bar = tqdm(total=total, unit="scan", desc="prepare", disable=not progress, dynamic_ncols=True)
+    bar = progress_bar(total=total, unit="scan", desc="prepare", disable=not progress)
 
     def warn(path: Path, message: str) -> None:
         if message == NO_COLOURS:  # said once: a whole uncoloured set would repeat it per scan

@@ -79,13 +79,12 @@ def generate(config: SynthConfig, progress: bool = True, stop_after: int | None 
     Returns:
         A summary: frames written now, frames in all, seconds, frames per second.
     """
-    from tqdm import tqdm
-
     from scale_render.body import load_body
     from scale_render.body.spec import BodySpec
     from scale_render.synth.outfit import sample_pieces
     from scale_render.synth.outfits import make_outfit
     from scale_render.uv.info import body_uv_layout, normalised_posmap
+    from smplpix.runs import progress_bar
 
     out = Path(config.out)
     sequences = plan_sequences(config)
@@ -115,9 +114,7 @@ def generate(config: SynthConfig, progress: bool = True, stop_after: int | None 
     done = sum(path_of(s, f).exists() for s in sequences for f in range(s.poses.shape[0]))
     written = 0
     started = time.perf_counter()
-    bar = tqdm(
-        total=total, initial=done, unit="frame", desc=f"synth {config.outfit}", disable=not progress, dynamic_ncols=True
-    )
+    bar = progress_bar(total=total, initial=done, unit="frame", desc=f"synth {config.outfit}", disable=not progress)
     for index, seq in enumerate(sequences):
         num_frames = seq.poses.shape[0]
         if all(path_of(seq, f).exists() for f in range(num_frames)):

@@ -4,7 +4,8 @@
 - :mod:`~smplpix.runs.checkpoints`: safetensors checkpoints, warm starts, resume checks;
 - :mod:`~smplpix.runs.log`: the CSV log;
 - :mod:`~smplpix.runs.distributed`: torchrun's process group (torn down only by whoever made it);
-- :mod:`~smplpix.runs.loop`: the epoch loop with budgets, schedules and checkpoints.
+- :mod:`~smplpix.runs.loop`: the epoch loop with budgets, schedules and checkpoints;
+- :mod:`~smplpix.runs.progress`: progress bars, live in a terminal and plain lines in a log.
 
 Why here: the layers run one way (``smplpix`` knows nothing of SCALE; ``scale_render`` uses
 ``smplpix``), and this machinery serves both the renderer's trainer and SCALE's, so it sits in the
@@ -52,6 +53,7 @@ _HOMES = {
         "save_image",
     ),
     "smplpix.runs.log": ("CSVLog",),
+    "smplpix.runs.progress": ("progress_bar",),
     "smplpix.runs.loop": ("LoopState", "epoch_order", "lr_factor", "run_epochs", "start_run", "steps_per_epoch"),
 }
 _MODULE_OF = {name: module for module, names in _HOMES.items() for name in names}

@@ -115,7 +115,7 @@ def run_epochs(
     Returns:
         the last step's summary row.
     """
-    from tqdm import tqdm
+    from smplpix.runs.progress import progress_bar
 
     epochs, batch_size, micro_batches, seed = config.epochs, config.batch_size, config.micro_batches, config.seed
     checkpoint_minutes, max_minutes = config.checkpoint_minutes, config.max_minutes
@@ -130,17 +130,18 @@ def run_epochs(
     summary: dict = {}
     steps_done = 0
     by_time = max_minutes > 0  # a budgeted run: the bar counts its seconds (it may end before, with its epochs)
-    bar_options = dict(desc=desc, disable=not (progress and dist_info.is_main), dynamic_ncols=True)
+    bar_options = dict(desc=desc, disable=not (progress and dist_info.is_main))
     bar = (
-        tqdm(
+        progress_bar(
             total=round(60 * max_minutes),
             initial=min(round(state.trained_seconds), round(60 * max_minutes)),
             unit="s",
-            bar_format="{l_bar}{bar}| {n:.0f}/{total_fmt} s of the budget [{elapsed}<{remaining}{postfix}]",
+            bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.0f}/{total_fmt} s of the budget"
+            " [{elapsed}<{remaining}{postfix}]",
             **bar_options,
         )
         if by_time
-        else tqdm(
+        else progress_bar(
             total=epochs * per_epoch, initial=state.epoch * per_epoch + state.step_in_epoch, unit="step", **bar_options
         )
     )

@@ -54,6 +54,32 @@ def test_grid_video_shows_the_body(tmp_path, capsys):
     assert "fps" in capsys.readouterr().out
 
 
+def test_several_modes_one_video_each_from_one_scale_pass(tmp_path, monkeypatch):
+    from scale_render.scale_run import ScaleRun
+
+    calls = {"dress": 0}
+    dress_posed = ScaleRun.dress_posed
+
+    def counted(self, *args, **kwargs):
+        calls["dress"] += 1
+        return dress_posed(self, *args, **kwargs)
+
+    monkeypatch.setattr(ScaleRun, "dress_posed", counted)
+    common = ["render", "--motion", str(CLIP), "--frames", "0:4", "--size", "64", "--raster", "cpu"]
+    points, normals, grid = tmp_path / "points.mp4", tmp_path / "normals.mp4", tmp_path / "grid.mp4"
+    assert main([*common, "--mode", "points", "normals", "--out", str(points), str(normals)]) == 0
+    assert calls["dress"] == 4  # once per frame, for both videos
+    assert main([*common, "--grid", "points", "normals", "--out", str(grid)]) == 0
+    separate = [read_video(points), read_video(normals)]
+    together = read_video(grid)
+    assert [len(v) for v in separate] == [4, 4] and separate[0][0].shape == (64, 64, 3)
+    # each video is its mode's tile of the grid (the grid's tiles carry a label in the top-left corner)
+    for k, video in enumerate(separate):
+        tile = together[2][16:, 64 * k : 64 * (k + 1)].astype(int)
+        assert np.abs(video[2][16:].astype(int) - tile).mean() < 3.0
+    assert np.abs(separate[0][2].astype(int) - separate[1][2].astype(int)).mean() > 5.0  # not the same picture
+
+
 def test_turntable_moves_the_camera(tmp_path):
     out = tmp_path / "t.mp4"
     assert (
