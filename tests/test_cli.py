@@ -52,11 +52,18 @@ def test_preview_writes_a_contact_sheet(anny_body, cmu_clips, tmp_path):
     assert not list(tmp_path.glob(".*.tmp"))
 
 
-def test_help_does_not_import_torch():
-    """The parser and every sub-command's --help stay light: torch loads only for real work."""
+def test_help_and_motion_info_do_not_import_torch(tmp_path):
+    """The parser, every sub-command's --help and motion-info stay light: torch loads only for real work."""
     import subprocess
     import sys
 
+    import numpy as np
+
+    from tests.clips import clip_path
+
+    npz = tmp_path / "amass.npz"
+    rng = np.random.default_rng(0)
+    np.savez(npz, poses=0.3 * rng.standard_normal((40, 156)), trans=np.zeros((40, 3)), mocap_framerate=np.array(60.0))
     code = (
         "import sys, contextlib, io\n"
         "from scale_render.cli import main\n"
@@ -64,6 +71,10 @@ def test_help_does_not_import_torch():
         "    with contextlib.redirect_stdout(io.StringIO()):\n"
         "        assert main(argv) == 0, argv\n"
         "assert 'torch' not in sys.modules, 'the CLI imported torch for --help'\n"
+        f"for clip in ({str(clip_path('02_04.bvh'))!r}, {str(npz)!r}):\n"
+        "    with contextlib.redirect_stdout(io.StringIO()):\n"
+        "        assert main(['motion-info', clip, '--fps', '30']) == 0\n"
+        "assert 'torch' not in sys.modules, 'motion-info imported torch'\n"
     )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr[-2000:]

@@ -132,13 +132,9 @@ def display_problem() -> str | None:
 
 def rotate_joint(pose: np.ndarray, offset: np.ndarray) -> np.ndarray:
     """Apply a hand-set axis-angle offset (24×3) on top of a motion pose (24×3): R = R_offset · R_pose."""
-    import torch
-
-    from scale_render.rotations import rotmat_to_rotvec, rotvec_to_rotmat
+    from scipy.spatial.transform import Rotation
 
     if not offset.any():
         return pose
-    rotation = rotvec_to_rotmat(torch.as_tensor(offset, dtype=torch.float32)) @ rotvec_to_rotmat(
-        torch.as_tensor(pose, dtype=torch.float32)
-    )
-    return rotmat_to_rotvec(rotation).numpy()
+    rotation = Rotation.from_rotvec(offset.astype(np.float64)) * Rotation.from_rotvec(pose.astype(np.float64))
+    return rotation.as_rotvec().astype(np.float32)

@@ -41,9 +41,8 @@ from pathlib import Path
 from typing import Iterable, Mapping
 
 import numpy as np
-import torch
+from scipy.spatial.transform import Rotation
 
-from scale_render import rotations
 from scale_render.errors import InputError, read_user_bytes
 from scale_render.motion.motion import Motion
 from scale_render.motion.skeleton import JOINT_INDEX, NUM_JOINTS, SMPL_JOINTS, SMPL_PARENTS
@@ -636,7 +635,7 @@ def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         axis = np.cross(a, np.eye(3)[np.argmin(np.abs(a))])
         sin, cos = 0.0, -1.0
     rotvec = axis / np.linalg.norm(axis) * math.atan2(sin, cos)
-    return rotations.rotvec_to_rotmat(torch.from_numpy(rotvec)).numpy()
+    return Rotation.from_rotvec(rotvec).as_matrix()
 
 
 # ---------------------------------------------------------------------------------------------
@@ -722,7 +721,8 @@ def global_to_local_smpl(global_rot: np.ndarray, root_to_world: np.ndarray) -> n
 
 def rotmat_to_axis_angle(R: np.ndarray) -> np.ndarray:
     """...×3×3 rotation matrices → ...×3 float32 axis-angle (radians)."""
-    return rotations.rotmat_to_rotvec(torch.from_numpy(np.ascontiguousarray(R))).numpy().astype(np.float32)
+    shape = R.shape[:-2]
+    return Rotation.from_matrix(R.reshape(-1, 3, 3)).as_rotvec().reshape(*shape, 3).astype(np.float32)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -15,9 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import torch
 
-from scale_render import rotations
 from scale_render.errors import InputError
 from scale_render.motion.skeleton import NUM_JOINTS
 
@@ -112,11 +110,13 @@ def resample_poses(
     t = np.arange(num_out) * (fps_in / fps_out)
     i0 = np.clip(np.floor(t).astype(np.int64), 0, num_in - 1)
     i1 = np.clip(i0 + 1, 0, num_in - 1)
-    w = torch.from_numpy((t - i0).astype(np.float32))
+    from scipy.spatial.transform import Rotation
 
-    quats = rotations.rotvec_to_unitquat(torch.from_numpy(poses).double())  # F×J×4
-    q = rotations.slerp_unitquat(quats[i0], quats[i1], w.double()[:, None, None])
-    out_poses = rotations.unitquat_to_rotvec(q).float().numpy()
+    # slerp from frame i0 towards i1: R = R0 · exp(w · log(R0ᵀ R1)), the shorter way round
+    r0 = Rotation.from_rotvec(poses[i0].reshape(-1, 3).astype(np.float64))
+    r1 = Rotation.from_rotvec(poses[i1].reshape(-1, 3).astype(np.float64))
+    w = np.repeat(t - i0, poses.shape[1])[:, None]
+    out_poses = (r0 * Rotation.from_rotvec(w * (r0.inv() * r1).as_rotvec())).as_rotvec().reshape(num_out, -1, 3)
     wn = (t - i0)[:, None]
     out_trans = (1 - wn) * trans[i0] + wn * trans[i1]
     return out_poses.astype(np.float32), out_trans.astype(np.float32)
