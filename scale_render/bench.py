@@ -43,6 +43,35 @@ def median_ms(fn, repeats: int = 7, warmup: int = 2) -> float:
     return _median(times)
 
 
+def relative_spread(values: list[float]) -> float:
+    """The interquartile range of ``values`` over their median (0: all equal)."""
+    ordered = sorted(values)
+    n = len(ordered)
+    low, high = ordered[n // 4], ordered[(3 * n) // 4 if n > 1 else 0]
+    middle = _median(ordered)
+    return (high - low) / middle if middle else 0.0
+
+
+def interleaved_rounds(
+    measures: dict, min_rounds: int = 5, max_rounds: int = 15, budget_s: float = 60.0, settled: float = 0.05
+) -> dict[str, list[float]]:
+    """Call every measure (``name -> () -> value``) once per round, round after round.
+
+    Rounds stop after ``max_rounds``, or once there are ``min_rounds`` and either the first
+    measure's :func:`relative_spread` is below ``settled`` or ``budget_s`` seconds have passed: a
+    quiet machine needs few rounds, a noisy one gets more but never runs away.
+    """
+    values: dict[str, list[float]] = {name: [] for name in measures}
+    first = next(iter(measures))
+    began = time.perf_counter()
+    for done in range(1, max_rounds + 1):
+        for name, measure in measures.items():
+            values[name].append(measure())
+        if done >= min_rounds and (relative_spread(values[first]) < settled or time.perf_counter() - began > budget_s):
+            break
+    return values
+
+
 def bench_scale(
     threads: int | None = None, batch: int = 4, gt_points: int = 40000, rounds: int = 15, train_rounds: int = 5
 ) -> dict:
@@ -51,8 +80,10 @@ def bench_scale(
 
     This CPU's speed drifts by ±30 % within seconds, so every figure is measured in interleaved
     rounds (three frames of ours, three times a frame's FLOPs of the decoder's matrix product,
-    a frame of the reference, three bf16 frames; then again), each the median of its calls, and
-    ratios are medians of per-round ratios.
+    a frame of the reference, three bf16 frames where bf16 is native; then again), each the
+    median of its calls, and ratios are medians of per-round ratios. Rounds go on up to
+    ``rounds``, fewer when our time has settled (:func:`interleaved_rounds`); the JSON's
+    ``spread`` gives each figure's relative interquartile range over the rounds.
     """
     from scale_render.body import load_body
     from scale_render.geometry import interpolate, sample_surface
@@ -103,14 +134,15 @@ def bench_scale(
     bf16 = native_bf16()  # emulated bf16 is ~28× slower than fp32 on AVX2: not worth timing
     for fn in (infer, *((lambda: infer(torch.bfloat16),) if bf16 else ()), infer_reference, matmuls):  # warm-up
         fn()
-    per_round: dict[str, list[float]] = {"ours": [], "bf16": [], "reference": [], "rate": []}
-    for _ in range(rounds):
-        # three calls each (one of the slow reference); the first warms the caches after the other work
-        per_round["ours"].append(median_ms(infer, repeats=3, warmup=0))
-        per_round["rate"].append(products * product_flops / median_ms(matmuls, repeats=3, warmup=0) / 1e6)
-        per_round["reference"].append(median_ms(infer_reference, repeats=1, warmup=0))
-        if bf16:
-            per_round["bf16"].append(median_ms(lambda: infer(torch.bfloat16), repeats=3, warmup=0))
+    # three calls each (one of the slow reference); the first warms the caches after the other work
+    measures = {
+        "ours": lambda: median_ms(infer, repeats=3, warmup=0),
+        "rate": lambda: products * product_flops / median_ms(matmuls, repeats=3, warmup=0) / 1e6,
+        "reference": lambda: median_ms(infer_reference, repeats=1, warmup=0),
+    }
+    if bf16:
+        measures["bf16"] = lambda: median_ms(lambda: infer(torch.bfloat16), repeats=3, warmup=0)
+    per_round = interleaved_rounds(measures, max_rounds=rounds)
     ms, rate = _median(per_round["ours"]), _median(per_round["rate"])
     ratio = _median([t / (flops / (r * 1e9) * 1000) for t, r in zip(per_round["ours"], per_round["rate"])])
     speedup = _median([ref / t for ref, t in zip(per_round["reference"], per_round["ours"])])
@@ -211,8 +243,13 @@ def bench_scale(
         "nn_share": round(mean["nn"] / step_ms, 3),
         "reference_train_step_ms": round(_median(reference_steps), 1),
         "train_speedup_vs_reference": round(train_speedup, 3),
-        "rounds": rounds,
+        "rounds": len(per_round["ours"]),
         "train_rounds": train_rounds,
+        "spread": {
+            **{k: round(relative_spread(v), 3) for k, v in per_round.items()},
+            "train_step": round(relative_spread([s["step"] for s in steps]), 3),
+            "reference_train_step": round(relative_spread(reference_steps), 3),
+        },
         "per_round": {k: [round(v, 2) for v in vs] for k, vs in per_round.items()},
         "threads": torch.get_num_threads(),
         "reference": {
@@ -352,5 +389,46 @@ def bench_pipeline(frames: int = 24, threads: int | None = None, raster: str = "
                 result["runs"][f"{mode}_{size}"] = run
                 result[f"{mode}_fps_{size}"] = run["fps"]
     result["stages_ms"] = result["runs"]["neural_256"]["stages_ms"]
+    result["peer"] = peer_frame_ms(result["runs"]["neural_512"]["stages_ms"])
+    result["speedup_512_vs_peer"] = round(result["peer"]["ms_per_frame"] / (1000 / result["neural_fps_512"]), 2)
     result["targets"] = {"points_fps_512": 8.0, "neural_fps_256": 3.0, "neural_fps_512": 1.0}
+    from smplpix.hardware import machine_info
+
+    result["machine"] = machine_info()
     return result
+
+
+def peer_frame_ms(our_stages_ms: dict[str, float], size: int = 512, repeats: int = 5) -> dict:
+    """A neural frame of the research code, timed here: the official SCALE network
+    (:class:`~scale_render.reference_scale.ReferenceScale`, one frame) and an SMPLpix-size UNet at
+    ``size``², plus the stages any pipeline shares with ours (posing, rasterising, encoding:
+    ours, from ``our_stages_ms``). The peer's two networks are timed in interleaved rounds."""
+    from scale_render.reference_scale import ReferenceScale
+    from smplpix.config import RendererConfig
+    from smplpix.unet import RendererUNet
+
+    torch.manual_seed(0)
+    scale = ReferenceScale().eval()
+    scale_inputs = scale.example_inputs(1)
+    unet = RendererUNet(RendererConfig.smplpix()).eval().to(memory_format=torch.channels_last)
+    image = torch.rand(1, unet.config.in_channels, size, size).to(memory_format=torch.channels_last)
+    with torch.no_grad():
+        rounds = interleaved_rounds(
+            {
+                "scale": lambda: median_ms(lambda: scale(*scale_inputs), repeats=1, warmup=1),
+                "unet": lambda: median_ms(lambda: unet(image), repeats=1, warmup=1),
+            },
+            min_rounds=3,
+            max_rounds=repeats,
+        )
+    shared = {k: our_stages_ms[k] for k in ("body", "raster", "encode")}
+    scale_ms, unet_ms = _median(rounds["scale"]), _median(rounds["unet"])
+    return {
+        "what": f"official SCALE network (one frame) + SMPLpix-size UNet at {size}², plus our body, raster and "
+        "encode stages",
+        "scale_ms": round(scale_ms, 1),
+        "unet_ms": round(unet_ms, 1),
+        "shared_ms": round(sum(shared.values()), 1),
+        "ms_per_frame": round(scale_ms + unet_ms + sum(shared.values()), 1),
+        "spread": {k: round(relative_spread(v), 3) for k, v in rounds.items()},
+    }

@@ -415,6 +415,12 @@ def _bench_pipeline(args) -> int:
     for key, target in result["targets"].items():
         print(f"{key}: {result[key]} (target ≥ {target})")
     print(f"points_fps_256: {result['points_fps_256']}")
+    peer = result["peer"]
+    print(
+        f"neural frame at 512²: ours {1000 / result['neural_fps_512']:.0f} ms; the research code's networks in this "
+        f"run {peer['ms_per_frame']:.0f} ms (official SCALE {peer['scale_ms']:.0f} + SMPLpix-size UNet "
+        f"{peer['unet_ms']:.0f} + shared stages {peer['shared_ms']:.0f}) → {result['speedup_512_vs_peer']}× faster"
+    )
     for name, run in result["runs"].items():
         print(f"  {name}: " + ", ".join(f"{k} {v:.0f}" for k, v in run["stages_ms"].items()) + " ms per frame")
     _write_json(args.json, result)
