@@ -4,11 +4,18 @@ emulated, which on an AVX2-only CPU makes it about 28× slower than float32.
 
 No torch at import: the flags come from ``/proc/cpuinfo`` (Linux; elsewhere they are unknown and
 bf16 counts as not native on the CPU).
+
+``SCALE_RENDER_CPU=avx2`` makes a fast machine take the slow machine's path, to check and time
+it there: these flags drop AVX-512 and the bf16 features (so bf16 counts as not native and the
+decoder kernel is built with ``-mno-avx512f``), and :data:`AVX2_ENVIRONMENT` holds the variables
+that cap torch, MKL and oneDNN at AVX2 as well (they must be set before torch loads:
+``scripts/bench_doc.py --cpu avx2`` sets them for its benchmark processes).
 """
 
 from __future__ import annotations
 
 import functools
+import os
 import platform
 import sys
 from pathlib import Path
@@ -16,6 +23,18 @@ from pathlib import Path
 BF16_FLAGS = ("amx_bf16", "avx512_bf16", "bf16")
 """CPU flags (x86 ``flags``, Arm ``Features``) that mean native bfloat16 products."""
 REPORTED_FLAGS = ("avx2", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile", "fma", "bf16", "asimd")
+AVX2_ENVIRONMENT = {
+    "SCALE_RENDER_CPU": "avx2",
+    "ATEN_CPU_CAPABILITY": "avx2",
+    "MKL_ENABLE_INSTRUCTIONS": "AVX2",
+    "ONEDNN_MAX_CPU_ISA": "AVX2",
+}
+"""The environment of a process that runs as on an AVX2-only CPU (see the module docstring)."""
+
+
+def forced_avx2() -> bool:
+    """Whether ``SCALE_RENDER_CPU=avx2`` asks for the AVX2-only path on this machine."""
+    return os.environ.get("SCALE_RENDER_CPU", "").lower() == "avx2"
 
 
 @functools.lru_cache(maxsize=1)
@@ -28,7 +47,10 @@ def cpu_flags() -> frozenset[str]:
     for line in text.splitlines():
         key, _, value = line.partition(":")
         if key.strip() in ("flags", "Features"):
-            return frozenset(value.split())
+            flags = frozenset(value.split())
+            if forced_avx2():
+                flags = frozenset(f for f in flags if not f.startswith(("avx512", "amx")) and f != "bf16")
+            return flags
     return frozenset()
 
 
@@ -68,5 +90,11 @@ def use_bf16(requested: bool, device: str = "cpu", flag: str = "--bf16") -> bool
 
 
 def machine_info() -> dict:
-    """What a benchmark figure was measured on: the CPU, the flags that matter, native bf16."""
-    return {"cpu": cpu_model(), "flags": sorted(cpu_flags() & set(REPORTED_FLAGS)), "native_bf16": native_bf16()}
+    """What a benchmark figure was measured on: the CPU, the flags that matter, native bf16, and
+    whether it ran the forced AVX2-only path."""
+    return {
+        "cpu": cpu_model(),
+        "flags": sorted(cpu_flags() & set(REPORTED_FLAGS)),
+        "native_bf16": native_bf16(),
+        "forced_avx2": forced_avx2(),
+    }

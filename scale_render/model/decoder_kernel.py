@@ -44,6 +44,10 @@ if platform.machine().lower() in ("x86_64", "amd64"):
     _FLAGS.insert(2, "-mprefer-vector-width=512")  # GCC's default 256 halves AVX-512's width (an x86 flag)
 
 
+PORTABLE_FLAGS = ("-mno-avx512f",)
+"""The kernel as an AVX2-only CPU builds it (GCC's -march=native there has no AVX-512)."""
+
+
 def _torch_openmp_dir() -> Path | None:
     """The folder holding the libgomp torch runs on, when torch's parallel backend is OpenMP."""
     lib = Path(torch.__file__).parent / "lib"
@@ -74,10 +78,13 @@ def _compile_command(
 
 @lru_cache(maxsize=1)
 def load_kernel() -> ctypes.CDLL | None:
-    """The compiled kernel (built on first use and cached), or None when it cannot be built or is disabled."""
+    """The compiled kernel (built on first use and cached), or None when it cannot be built or is disabled.
+    Under ``SCALE_RENDER_CPU=avx2`` (:func:`smplpix.hardware.forced_avx2`) it is the portable AVX2 build."""
+    from smplpix.hardware import forced_avx2
+
     if os.environ.get("SCALE_RENDER_KERNEL", "").lower() == "torch" or sys.platform != "linux":
         return None
-    return build_kernel(cache_dir() / "kernels")
+    return build_kernel(cache_dir() / "kernels", PORTABLE_FLAGS if forced_avx2() else ())
 
 
 def build_kernel(folder: Path, extra_flags: tuple[str, ...] = ()) -> ctypes.CDLL | None:

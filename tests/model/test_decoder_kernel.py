@@ -189,7 +189,7 @@ def test_adding_patch_rows_on_the_grid_is_the_indexed_add_with_its_gradients():
 @pytest.mark.skipif(platform.machine().lower() not in ("x86_64", "amd64"), reason="an x86 flag")
 def test_the_portable_build_without_avx512_gives_the_same_values(tmp_path, monkeypatch):
     """Machines without AVX-512 read the same table through plain loads (the other branch of decoder_kernel.c)."""
-    portable = kernel.build_kernel(tmp_path, ("-mno-avx512f",))
+    portable = kernel.build_kernel(tmp_path, kernel.PORTABLE_FLAGS)
     assert portable is not None
     monkeypatch.setattr(kernel, "load_kernel", lambda: portable)
     x = edge_values()

@@ -25,3 +25,22 @@ def test_the_machine_record_names_the_cpu_and_the_flags_that_matter(monkeypatch)
     monkeypatch.setattr(hardware, "cpu_flags", lambda: frozenset({"avx2", "sse2", "avx512_bf16"}))
     info = hardware.machine_info()
     assert info["flags"] == ["avx2", "avx512_bf16"] and info["native_bf16"] is True and info["cpu"]
+
+
+def test_the_forced_avx2_path_drops_avx512_and_bf16_and_builds_the_portable_kernel(monkeypatch):
+    from scale_render.model import decoder_kernel
+
+    monkeypatch.setenv("SCALE_RENDER_CPU", "avx2")
+    hardware.cpu_flags.cache_clear()
+    try:
+        flags = hardware.cpu_flags()
+        assert not any(f.startswith(("avx512", "amx")) for f in flags)
+        assert not hardware.native_bf16("cpu") and hardware.machine_info()["forced_avx2"] is True
+        built = {}
+        monkeypatch.setattr(decoder_kernel, "build_kernel", lambda folder, flags=(): built.setdefault("flags", flags))
+        decoder_kernel.load_kernel.cache_clear()
+        decoder_kernel.load_kernel()
+        assert built["flags"] == decoder_kernel.PORTABLE_FLAGS
+    finally:
+        hardware.cpu_flags.cache_clear()
+        decoder_kernel.load_kernel.cache_clear()
