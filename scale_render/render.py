@@ -148,7 +148,7 @@ class FramePainter:
         started = self._time("body", started)
         dressed = None
         if any(m != "body" for m in modes):
-            dressed = self.scale_run.dress_posed(posed, per_patch=self.per_patch, bf16=self.config.bf16)
+            dressed = self.dress(posed)
             started = self._time("scale", started)
             points = dressed.points[0]
             if self.point_radius is None:
@@ -198,6 +198,11 @@ class FramePainter:
                 images[mode] = self.rasteriser.rasterise(points, cols, camera, radius_m=self.point_radius).rgb
                 started = self._time("raster", started)
         return images
+
+    def dress(self, posed):
+        """SCALE's points of one posed body (:class:`~scale_render.infer.DressedBodies`), at the
+        painter's density. The viewer overrides it to answer frames it has seen from a cache."""
+        return self.scale_run.dress_posed(posed, per_patch=self.per_patch, bf16=self.config.bf16)
 
     def _body_points(self, vertices: torch.Tensor, camera) -> tuple[torch.Tensor, torch.Tensor]:
         from scale_render.geometry import sample_surface

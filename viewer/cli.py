@@ -26,6 +26,12 @@ def register(sub) -> None:
     p.add_argument("--fps", type=float, default=30.0, help="playback rate of the motion")
     p.add_argument("--screenshot-dir", default=".", help="where P saves screenshots")
     p.add_argument("--window", default="pyglet", choices=["pyglet", "glfw"], help="window backend")
+    p.add_argument(
+        "--cache-mb",
+        type=float,
+        default=512.0,
+        help="memory (MB) for SCALE's output of frames already seen, so they replay without SCALE; 0: none",
+    )
     p.set_defaults(func=run)
 
 
@@ -43,6 +49,8 @@ def run(args) -> int:
         return 2
     if args.size < 64 or args.size % 16:
         raise InputError("--size", f"expected a multiple of 16 of at least 64, got {args.size}")
+    if not args.cache_mb >= 0:
+        raise InputError("--cache-mb", f"expected 0 or more megabytes, got {args.cache_mb:g}")
     return run_viewer(
         ViewerOptions(
             motion=args.motion or str(DEFAULT_MOTION),
@@ -54,5 +62,6 @@ def run(args) -> int:
             fps=args.fps,
             screenshot_dir=args.screenshot_dir,
             window=args.window,
+            cache_mb=args.cache_mb,
         )
     )

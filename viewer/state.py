@@ -1,5 +1,10 @@
-"""What the viewer shows and what its keys and mouse change, in plain code (no window, no
-torch at import): the options, the state, and the joint rotation.
+"""What the viewer shows and what its keys, mouse and GUI panels change, in plain code (no
+window, no torch at import): the options, the state, and the joint rotation.
+
+Panels (right of the picture): Playback (play/pause, timeline, speed, loop range), Look (mode),
+Pose (the 24 joints; x/y/z sliders in degrees for the selected one, reset), Camera (presets,
+follow the pelvis), Motion (open a file; or drop one on the window), Output (screenshot,
+record an MP4), Stats (milliseconds per stage, cache) and Help.
 
 Mouse: left-drag orbits, right-drag pans, wheel zooms, a click near a joint selects it.
 Keys (H shows them on screen): Space play/pause · ←/→ one frame · [ ] speed ÷2/×2 ·
@@ -9,10 +14,12 @@ rotate the selected joint about its x, y, z · R reset the pose · P screenshot 
 
 from __future__ import annotations
 
+import hashlib
 import math
 import os
 import sys
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -20,8 +27,11 @@ from scale_render.render_config import DEFAULT_OUTFIT
 
 MODE_KEYS = ("points", "normals", "patches", "neural", "body")
 HELP = (
-    "Space play/pause   <- -> step   [ ] speed   1-5 mode   drag orbit   right-drag pan   wheel zoom",
-    "click/J/K pick joint   Q/A W/S E/D rotate it   R reset pose   P screenshot   H help   Esc quit",
+    "Space play/pause   Left/Right step a frame   [ ] speed /2 x2",
+    "1-5 mode: points, normals, patches, neural, body",
+    "drag orbit   right-drag pan   wheel zoom",
+    "click or J/K pick a joint   Q/A W/S E/D rotate it about x, y, z",
+    "R reset the pose   P screenshot   H this help   Esc quit",
 )
 NEURAL_MAX_SIZE = 256
 """Neural mode paints at most this size and is scaled up, to stay interactive on a CPU."""
@@ -43,11 +53,30 @@ class ViewerOptions:
     fps: float = 30.0
     screenshot_dir: str = "."
     window: str = "pyglet"
+    cache_mb: float = 512.0
+
+
+CAMERA_PRESETS: dict[str, tuple[float, float]] = {
+    "front": (0.0, 5.0),
+    "side": (90.0, 5.0),
+    "back": (180.0, 5.0),
+    "top": (0.0, 80.0),
+}
+"""Preset name → (azimuth, elevation) in degrees; 80° is the highest the orbit goes."""
+ROTATION_LIMIT_DEGREES = 180.0
+"""Each joint-rotation slider spans ±this many degrees."""
 
 
 @dataclass
 class ViewState:
-    """Everything the keys and the mouse change."""
+    """Everything the keys, the mouse and the GUI panels change.
+
+    ``frame`` is the playhead (a float: playback advances by wall time). ``loop_start`` and
+    ``loop_end`` (inclusive; None: the last frame) bound playback. ``pose_offsets`` holds one
+    hand-set rotation per joint as x, y, z Euler angles in radians, applied on top of the clip
+    (:func:`rotate_joint`). With ``follow`` off the camera stays aimed where the body was at
+    ``held_frame``.
+    """
 
     frame: float = 0.0
     playing: bool = True
@@ -61,6 +90,20 @@ class ViewState:
     pose_offsets: np.ndarray = field(default_factory=lambda: np.zeros((24, 3)))
     show_help: bool = True
     num_frames: int = 1
+    loop_start: int = 0
+    loop_end: int | None = None
+    follow: bool = True
+    held_frame: int = 0
+    recording: bool = False
+    recording_path: Path | None = None
+    recorded_frames: int = 0
+    open_error: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.loop_end is None:
+            self.loop_end = self.num_frames - 1
+
+    # playback
 
     def press(self, key: str) -> str | None:
         """Apply a key by name (``space``, ``left``, ``right``, ``[``, ``]``, ``1``–``5``, ``j``,
@@ -69,18 +112,17 @@ class ViewState:
         if key == "space":
             self.playing = not self.playing
         elif key in ("left", "right"):
-            step = 1 if key == "right" else -1
-            self.playing, self.frame = False, (int(self.frame) + step) % self.num_frames
+            self.step(1 if key == "right" else -1)
         elif key == "]":
-            self.speed = min(8.0, self.speed * 2)
+            self.set_speed(self.speed * 2)
         elif key == "[":
-            self.speed = max(0.125, self.speed / 2)
+            self.set_speed(self.speed / 2)
         elif key in ("1", "2", "3", "4", "5"):
-            self.mode = MODE_KEYS[int(key) - 1]
+            self.set_mode(MODE_KEYS[int(key) - 1])
         elif key in ("j", "k"):
-            self.joint = (self.joint + (1 if key == "j" else -1)) % 24
+            self.select_joint(self.joint + (1 if key == "j" else -1))
         elif key == "r":
-            self.pose_offsets[:] = 0
+            self.reset_pose()
         elif key == "h":
             self.show_help = not self.show_help
         elif key == "p":
@@ -90,11 +132,102 @@ class ViewState:
             self.pose_offsets[self.joint, axis] += sign * ROTATE_STEP
         return None
 
+    def loop_length(self) -> int:
+        """How many frames the loop range holds."""
+        return self.loop_end - self.loop_start + 1
+
+    def wrap(self, frame: float) -> float:
+        """``frame`` brought into the loop range, wrapping around its ends."""
+        return self.loop_start + (frame - self.loop_start) % self.loop_length()
+
+    def step(self, frames: int) -> None:
+        """Pause and move the playhead by whole ``frames`` within the loop range."""
+        self.playing = False
+        self.frame = self.wrap(int(self.frame) + frames)
+
     def advance(self, seconds: float, fps: float) -> int:
-        """Move the playhead by ``seconds`` of wall time when playing; returns the frame to show."""
+        """Move the playhead by ``seconds`` of wall time when playing, within the loop range;
+        returns the frame to show.
+
+        It moves at most ``max(1, speed)`` frames per call: a slow (first-pass) paint plays every
+        frame more slowly rather than skipping most of them (so a second pass replays cached
+        frames). While recording it moves exactly ``speed`` frames per call, so the video keeps
+        the clip's timing however long each frame takes to paint.
+        """
         if self.playing:
-            self.frame = (self.frame + self.speed * seconds * fps) % self.num_frames
+            most = max(1.0, self.speed)
+            moved = self.speed if self.recording else min(self.speed * seconds * fps, most)
+            self.frame = self.wrap(self.frame + moved)
+        return self.shown_frame()
+
+    def shown_frame(self) -> int:
+        """The clip frame the playhead is on."""
         return int(self.frame) % self.num_frames
+
+    def scrub(self, frame: float) -> None:
+        """Put the playhead on ``frame`` (clamped to the clip); playing or not stays as it was."""
+        self.frame = float(np.clip(int(frame), 0, self.num_frames - 1))
+
+    def set_loop(self, start: int, end: int) -> None:
+        """Play only frames ``start``..``end`` (inclusive; clamped to the clip, swapped if reversed);
+        the playhead moves into the range if it lies outside."""
+        start, end = (int(np.clip(v, 0, self.num_frames - 1)) for v in (start, end))
+        self.loop_start, self.loop_end = min(start, end), max(start, end)
+        if not self.loop_start <= self.frame < self.loop_end + 1:
+            self.frame = float(self.loop_start)
+
+    def set_speed(self, speed: float) -> None:
+        """Playback speed, within 1/8–8×."""
+        self.speed = float(np.clip(speed, 0.125, 8.0))
+
+    def set_mode(self, mode: str) -> None:
+        """Show ``mode`` (one of :data:`MODE_KEYS`; anything else changes nothing)."""
+        if mode in MODE_KEYS:
+            self.mode = mode
+
+    def motion_opened(self, num_frames: int) -> None:
+        """A new clip of ``num_frames`` replaces the old one: playhead, loop and held camera aim
+        start over (the pose edit and the camera stay)."""
+        self.num_frames = num_frames
+        self.frame, self.loop_start, self.loop_end, self.held_frame = 0.0, 0, num_frames - 1, 0
+        self.open_error = None
+
+    def open_failed(self, reason: str) -> None:
+        """A motion file could not be opened: keep the clip, show ``reason`` (one line)."""
+        self.open_error = " ".join(reason.split())
+
+    # pose
+
+    def select_joint(self, joint: int) -> None:
+        """Select joint ``joint`` (wrapping around the 24)."""
+        self.joint = joint % 24
+
+    def joint_degrees(self, joint: int) -> list[float]:
+        """The hand-set x, y, z rotation of ``joint`` in degrees."""
+        return [math.degrees(v) for v in self.pose_offsets[joint]]
+
+    def set_joint_rotation(self, joint: int, degrees_xyz) -> None:
+        """Set the hand-set x, y, z rotation (degrees, each within ±180) of ``joint``."""
+        degrees = np.clip(np.asarray(degrees_xyz, dtype=np.float64), -ROTATION_LIMIT_DEGREES, ROTATION_LIMIT_DEGREES)
+        self.pose_offsets[joint % 24] = np.radians(degrees)
+
+    def reset_joint(self, joint: int) -> None:
+        """Remove the hand-set rotation of ``joint``."""
+        self.pose_offsets[joint % 24] = 0
+
+    def reset_pose(self) -> None:
+        """Remove every hand-set rotation."""
+        self.pose_offsets[:] = 0
+
+    def pose_edit_key(self) -> bytes:
+        """A short digest of the pose edit (equal edits, equal keys; no edit: ``b""``), for caching."""
+        if not self.pose_offsets.any():
+            return b""
+        return hashlib.blake2b(
+            np.ascontiguousarray(self.pose_offsets, dtype=np.float64).tobytes(), digest_size=8
+        ).digest()
+
+    # camera
 
     def drag(self, dx: float, dy: float, pan: bool) -> None:
         """A mouse drag of (dx, dy) pixels: orbit (left button) or pan (right)."""
@@ -108,6 +241,22 @@ class ViewState:
         """Wheel steps zoom in (positive) or out, within 0.3–3×."""
         self.zoom = float(np.clip(self.zoom * (0.9**steps), 0.3, 3.0))
 
+    def camera_preset(self, name: str) -> None:
+        """Look from a preset (:data:`CAMERA_PRESETS`), centred (no pan); the zoom stays."""
+        if name not in CAMERA_PRESETS:
+            raise ValueError(f"unknown camera preset {name!r}: expected one of {', '.join(CAMERA_PRESETS)}")
+        self.azimuth, self.elevation = CAMERA_PRESETS[name]
+        self.pan = np.zeros(2)
+
+    def toggle_follow(self) -> None:
+        """Follow the pelvis, or stop: the camera then stays aimed where the body is now."""
+        self.follow = not self.follow
+        self.held_frame = self.shown_frame()
+
+    def aim_frame(self) -> int:
+        """The frame whose (smoothed) pelvis the camera aims at."""
+        return self.shown_frame() if self.follow else self.held_frame
+
     def pick(self, joints_uv: np.ndarray, joints_depth: np.ndarray, click: tuple[float, float], radius: float) -> bool:
         """Select the joint nearest a click (pixels; joints J×2 projected, J depths) if one lies
         within ``radius`` pixels in front of the camera; returns whether one was."""
@@ -118,6 +267,31 @@ class ViewState:
             self.joint = nearest
             return True
         return False
+
+    # recording
+
+    def start_recording(self, folder: str | Path) -> Path:
+        """Start recording into the next free ``scale_render_view_NNN.mp4`` of ``folder``; returns it."""
+        self.recording_path = next_free_path(Path(folder), "scale_render_view_", ".mp4")
+        self.recording, self.recorded_frames = True, 0
+        return self.recording_path
+
+    def recorded_frame(self) -> None:
+        """One more frame went into the recording."""
+        self.recorded_frames += 1
+
+    def stop_recording(self) -> tuple[Path | None, int]:
+        """Stop recording; returns the video's path and how many frames it holds."""
+        self.recording = False
+        return self.recording_path, self.recorded_frames
+
+
+def next_free_path(folder: Path, prefix: str, suffix: str) -> Path:
+    """``folder/<prefix>NNN<suffix>`` with the lowest NNN not taken yet."""
+    number = 0
+    while (folder / f"{prefix}{number:03d}{suffix}").exists():
+        number += 1
+    return folder / f"{prefix}{number:03d}{suffix}"
 
 
 def display_problem() -> str | None:
@@ -131,10 +305,11 @@ def display_problem() -> str | None:
 
 
 def rotate_joint(pose: np.ndarray, offset: np.ndarray) -> np.ndarray:
-    """Apply a hand-set axis-angle offset (24×3) on top of a motion pose (24×3): R = R_offset · R_pose."""
+    """Apply hand-set rotations (24×3 x, y, z Euler angles in radians, extrinsic: about the
+    fixed x, then y, then z axes) on top of a motion pose (24×3 axis-angle): R = R_offset · R_pose."""
     from scipy.spatial.transform import Rotation
 
     if not offset.any():
         return pose
-    rotation = Rotation.from_rotvec(offset.astype(np.float64)) * Rotation.from_rotvec(pose.astype(np.float64))
+    rotation = Rotation.from_euler("xyz", offset.astype(np.float64)) * Rotation.from_rotvec(pose.astype(np.float64))
     return rotation.as_rotvec().astype(np.float32)

@@ -1,11 +1,14 @@
-"""The viewer opens a real window under Xvfb; keys (sent with xdotool) take screenshots and switch modes."""
+"""The viewer opens a real window under Xvfb; keys and clicks on its panels (sent with xdotool) take
+screenshots, switch modes and camera presets, scrub the timeline, record a video and open files."""
 
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -26,7 +29,7 @@ def display():
         if not Path(f"/tmp/.X11-unix/X{number}").exists() and not Path(f"/tmp/.X{number}-lock").exists():
             break
     server = subprocess.Popen(
-        ["Xvfb", f":{number}", "-screen", "0", "800x600x24", "-nolisten", "tcp"],
+        ["Xvfb", f":{number}", "-screen", "0", "1280x800x24", "-nolisten", "tcp"],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )
@@ -55,48 +58,135 @@ def wait_for(predicate, timeout: float):
     return None
 
 
-def test_window_screenshots_and_mode_switch(display, tmp_path):
-    shots = tmp_path / "shots"
-    viewer = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "scale_render",
-            "view",
-            "--motion",
-            str(clip_path("02_04.bvh")),
-            "--size",
-            "128",
-            "--screenshot-dir",
-            str(shots),
-        ],
-        env={**os.environ, "DISPLAY": display},
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-    )
+class Viewer:
+    """A ``scale-render view`` process on ``display``, its stdout read as it comes (trace lines on)."""
+
+    def __init__(self, display: str, shots: Path):
+        self.display = display
+        self.process = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "scale_render",
+                "view",
+                "--motion",
+                str(clip_path("02_04.bvh")),
+                "--size",
+                "128",
+                "--screenshot-dir",
+                str(shots),
+            ],
+            env={**os.environ, "DISPLAY": display, "SCALE_RENDER_VIEW_TRACE": "1"},
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
+        self.lines: list[str] = []
+        # read continuously: the per-frame trace lines would otherwise fill the pipe and block it
+        threading.Thread(target=lambda: self.lines.extend(self.process.stdout), daemon=True).start()
+        self.window = wait_for(lambda: xdotool(display, "search", "--name", "scale-render view").split("\n")[0], 90)
+
+    def line(self, pattern: str, after: int = 0, timeout: float = 30, latest: bool = False) -> re.Match | None:
+        """The first (``latest``: the last) output line from line ``after`` on matching ``pattern``,
+        waiting for one."""
+
+        def find():
+            lines = self.lines[after:]
+            for line in reversed(lines) if latest else lines:
+                found = re.match(pattern, line)
+                if found:
+                    return found
+            return None
+
+        return wait_for(find, timeout)
+
+    def widget_centre(self, name: str, fraction: float = 0.5) -> tuple[str, str]:
+        """Where to click a control (as last laid out): ``fraction`` of the way across it, at mid-height."""
+        found = self.line(rf"view: widget {name} (\d+) (\d+) (\d+) (\d+)", latest=True)  # the panel may scroll
+        assert found, f"no widget {name} in {self.lines[-20:]}"
+        x0, y0, x1, y1 = map(int, found.groups())
+        return str(int(x0 + fraction * (x1 - x0))), str((y0 + y1) // 2)
+
+    def key(self, name: str) -> None:
+        xdotool(self.display, "key", "--window", self.window, name)
+
+    def click(self, name: str) -> None:
+        xdotool(self.display, "mousemove", "--window", self.window, *self.widget_centre(name), "click", "1")
+
+    def screenshot(self) -> tuple[np.ndarray, int]:
+        """Press P; the picture saved and the frame it shows."""
+        after = len(self.lines)
+        self.key("p")
+        found = self.line(r"view: screenshot (\S+) \(frame (\d+),", after)
+        assert found, self.lines[-20:]
+        return np.asarray(Image.open(found.group(1))).astype(int), int(found.group(2))
+
+
+def test_window_panels_keys_timeline_and_recording(display, tmp_path):
+    viewer = Viewer(display, tmp_path / "shots")
     try:
-        window = wait_for(lambda: xdotool(display, "search", "--name", "scale-render view").split("\n")[0], 90)
-        assert window, "no window appeared"
-        time.sleep(2)  # a few frames painted
-        xdotool(display, "key", "--window", window, "space")  # pause: both shots show the same frame
+        assert viewer.window, "no window appeared"
+        assert viewer.line(r"view: painted \d+ points", timeout=60)
+        viewer.key("space")  # pause: the next shots show the same frame
         time.sleep(1)
-        xdotool(display, "key", "--window", window, "p")
-        assert wait_for(lambda: len(list(shots.glob("*.png"))) == 1, 30)
-        xdotool(display, "key", "--window", window, "2")  # normals
-        time.sleep(2)
-        xdotool(display, "key", "--window", window, "p")
-        assert wait_for(lambda: len(list(shots.glob("*.png"))) == 2, 30)
-        xdotool(display, "key", "--window", window, "Escape")
-        viewer.wait(timeout=30)
+        front, paused_at = viewer.screenshot()
+        viewer.click("camera back")  # a GUI button
+        time.sleep(1.5)
+        back, frame = viewer.screenshot()
+        assert frame == paused_at
+        viewer.key("2")  # keys still work after a click on the panels: normals
+        time.sleep(1.5)
+        normals, _ = viewer.screenshot()
+
+        start, middle = viewer.widget_centre("timeline", 0.02), viewer.widget_centre("timeline", 0.9)
+        xdotool(display, "mousemove", "--window", viewer.window, *start, "mousedown", "1")
+        xdotool(display, "mousemove", "--window", viewer.window, *middle, "sleep", "0.5", "mouseup", "1")
+        time.sleep(1.5)
+        scrubbed, scrubbed_at = viewer.screenshot()
+        assert front.shape == (128, 128, 3)
+
+        after = len(viewer.lines)
+        viewer.click("record")
+        assert viewer.line(r"view: recording", after)
+        time.sleep(1.0)
+        viewer.click("record")
+        recorded = viewer.line(r"view: recorded (\S+) \((\d+) frames\)", after)
+        assert recorded, viewer.lines[-20:]
+
+        after = len(viewer.lines)
+        xdotool(display, "mousemove", "--window", viewer.window, *viewer.widget_centre("path"), "click", "1")
+        xdotool(display, "key", "--window", viewer.window, "End")
+        xdotool(display, "type", "--window", viewer.window, "_missing.bvh")  # → .../02_04.bvh_missing.bvh
+        viewer.click("open")
+        refused = viewer.line(r"view: cannot open (.*)", after)
+        time.sleep(1)
+        still_open, _ = viewer.screenshot()  # the window stays and still paints
+        viewer.key("Escape")
+        viewer.process.wait(timeout=30)
     finally:
-        if viewer.poll() is None:
-            viewer.kill()
-        output = viewer.communicate()[0]
-    first, second = (np.asarray(Image.open(p)).astype(int) for p in sorted(shots.glob("*.png")))
-    body = slice(40, None)  # below the text overlay
-    assert (first[body].max(-1) > 40).mean() > 0.02, output  # a body is drawn
-    assert np.abs(first[body] - second[body]).mean() > 2.0  # points → normals changed the picture
+        if viewer.process.poll() is None:
+            viewer.process.kill()
+    output = "".join(viewer.lines[-30:])
+    assert viewer.process.returncode == 0, output
+    assert (front.max(-1) > 40).mean() > 0.02, output  # a body is drawn
+    assert np.abs(front - back).mean() > 2.0  # the "back" preset turned the camera
+    assert np.abs(back - normals).mean() > 2.0  # points → normals changed the picture
+    assert scrubbed_at > 0.6 * 121 and np.abs(scrubbed - normals).mean() > 1.0  # the timeline moved the frame
+    frames = list(imageio_frames(Path(recorded.group(1))))
+    # about 1 s of the window's frames (paused: repainted from the last picture, so many of them)
+    assert 3 <= len(frames) == int(recorded.group(2)) <= 600 and frames[0].shape == (128, 128, 3)
+    assert refused and "02_04.bvh_missing.bvh" in refused.group(1) and "no such file" in refused.group(1), "".join(
+        line for line in viewer.lines if "painted" not in line
+    )
+    assert still_open.shape == front.shape
+
+
+def imageio_frames(path: Path):
+    """The decoded frames of a video file."""
+    import imageio.v2 as imageio
+
+    with imageio.get_reader(str(path), format="FFMPEG") as reader:
+        yield from reader
 
 
 def test_without_a_display_it_says_how_to_get_one():
