@@ -188,20 +188,36 @@ def _write_json(path: str | None, result: dict) -> None:
 
 
 def cmd_train(args) -> int:
-    from scale_render.config import make_config
+    from scale_render.config import data_folders, make_config
     from scale_render.train import train
     from smplpix.runs import LOOP_FLAGS
 
     overrides = _config_overrides(args, ("data", "out", "init_from", "eval_data", *LOOP_FLAGS))
     if args.color:
         overrides["model"] = {**overrides.get("model", {}), "color": args.color}
+    if args.outfit_codes and not args.resume:  # one dataset, yet codes: a base for fit-outfit
+        from scale_render.data.packed import read_meta
+        from scale_render.train import dataset_outfits
+
+        datas = data_folders(overrides.get("data", []))
+        overrides["model"] = {
+            **overrides.get("model", {}),
+            "outfits": dataset_outfits(datas, [read_meta(d) for d in datas]),
+        }
     if args.resume:  # the run's config.json, not the preset: only what a resume may change is applied
         from scale_render.config import config_from_dict
         from smplpix.runs import resumed_settings
 
         if args.preset:
             print(f"train: --resume keeps the run's settings; --preset {args.preset} is not used", flush=True)
-        config = config_from_dict(resumed_settings(Path(args.out), {k: v for k, v in overrides.items() if k != "out"}))
+        given = {k: v for k, v in overrides.items() if k != "out"}
+        saved = Path(args.out) / "config.json"
+        if "data" in given and saved.exists():  # a run before multi-outfit training saved one folder as a string
+            from smplpix.runs import load_config_dict
+
+            if data_folders(load_config_dict(Path(args.out)).get("data", [])) == data_folders(given["data"]):
+                del given["data"]
+        config = config_from_dict(resumed_settings(Path(args.out), given))
     else:
         config = make_config(args.preset or "paper", overrides)
     summary = train(config, resume=args.resume)
@@ -212,7 +228,9 @@ def cmd_train(args) -> int:
 def cmd_eval(args) -> int:
     from scale_render.evaluate import evaluate_run
 
-    result = evaluate_run(args.run, args.data, args.split, args.seeds, device=args.device, bf16=args.bf16)
+    result = evaluate_run(
+        args.run, args.data, args.split, args.seeds, device=args.device, bf16=args.bf16, outfit=args.outfit
+    )
     print(f"{result['frames']} {args.split} frames × {result['seeds']} seeds, {result['points_per_frame']} points each")
     print(f"Chamfer-L2   {result['chamfer_l2_1e4']:.3f} ×1e-4 m²")
     if "normal_diff_1e1" in result:
@@ -220,6 +238,28 @@ def cmd_eval(args) -> int:
     if "color_l1" in result:
         print(f"colour L1    {result['color_l1']:.4f}")
     _write_json(args.json, result)
+    return 0
+
+
+def cmd_fit_outfit(args) -> int:
+    from scale_render.train import fit_outfit_config, train
+    from smplpix.runs import LOOP_FLAGS
+
+    overrides = {k: getattr(args, k) for k in ("eval_data", *LOOP_FLAGS) if getattr(args, k) is not None}
+    if args.resume:  # the fit's own config.json: only what a resume may change is applied
+        from scale_render.config import config_from_dict
+        from smplpix.runs import resumed_settings
+
+        config = config_from_dict(resumed_settings(Path(args.out), overrides))
+    else:
+        if not (args.run and args.data and args.name):
+            raise InputError("fit-outfit", "--run, --data and --name are needed to start a fit")
+        config = fit_outfit_config(args.run, args.data, args.name, args.out, overrides)
+    summary = train(config, resume=args.resume)
+    print(
+        f"fit-outfit: '{config.fit_outfit}' fitted to {config.data[0]}, finished at step {summary.get('step')}; "
+        f"run in {config.out} (outfits: {', '.join(config.model.outfits)})"
+    )
     return 0
 
 
@@ -362,6 +402,7 @@ def cmd_infer(args) -> int:
         mesh=args.mesh,
         frames=_frame_range(args.frames),
         fps=args.fps,
+        outfit=args.outfit,
     )
     print(f"infer: {summary['frames']} frames of {summary['points_per_frame']} points in {summary['out']}")
     return 0
@@ -502,7 +543,11 @@ def _add_training_options(p) -> None:
 def _add_render_options(p) -> None:
     from scale_render.render_config import DEFAULT_OUTFIT, MODES
 
-    p.add_argument("--outfit", default=DEFAULT_OUTFIT, help="shipped SCALE model to use")
+    p.add_argument(
+        "--outfit",
+        help=f"shipped SCALE model to use (default: {DEFAULT_OUTFIT}); with a multi-outfit --scale-run, "
+        "its outfit or a blend A:0.5,B:0.5 (default: its first)",
+    )
     p.add_argument("--scale-run", help="a SCALE run folder instead of a shipped outfit")
     p.add_argument("--renderer-run", help="a renderer run folder (default: the shipped renderer)")
     p.add_argument(
@@ -686,9 +731,19 @@ def build_parser() -> argparse.ArgumentParser:
         + "\npresets: "
         + ", ".join(PRESETS),
     )
-    p.add_argument("--data", help="packed dataset folder (train/ is used)")
+    p.add_argument(
+        "--data",
+        nargs="+",
+        metavar="DATA",
+        help="packed dataset folder(s) (train/ is used); several: one model for their outfits (outfit codes)",
+    )
     p.add_argument("--out", required=True, help="run folder")
     p.add_argument("--config", help="JSON file of config values (see below)")
+    p.add_argument(
+        "--outfit-codes",
+        action="store_true",
+        help="give the model outfit codes even with one --data (a base for fit-outfit)",
+    )
     p.add_argument("--preset", choices=list(PRESETS), help="starting values (default: paper; not with --resume)")
     p.add_argument(
         "--init-from",
@@ -700,11 +755,30 @@ def build_parser() -> argparse.ArgumentParser:
     _add_training_options(p)
     p.set_defaults(func=cmd_train)
 
+    p = sub.add_parser(
+        "fit-outfit",
+        help="add an outfit to a multi-outfit SCALE run: fit only its code and texture, the network frozen",
+        description="Add outfit NAME to the multi-outfit run RUN: its code and texture start at the mean of the "
+        "others and are fitted to DATA, every other tensor frozen. The fit keeps RUN's settings but for 100 "
+        "epochs, lr 0.01 and every loss term from the first step; the flags below override them.",
+    )
+    p.add_argument("--run", help="the multi-outfit SCALE run whose network is kept")
+    p.add_argument("--data", help="packed dataset of the new outfit (train/ is used)")
+    p.add_argument("--name", help="the new outfit's name (render --outfit NAME)")
+    p.add_argument("--out", required=True, help="the new run folder (the run's outfits plus NAME)")
+    p.add_argument("--eval-data", help="held-out data of the new outfit, evaluated during the fit (eval_log.csv)")
+    _add_training_options(p)
+    p.set_defaults(func=cmd_fit_outfit)
+
     p = sub.add_parser("eval", help="Chamfer, normal and colour errors of a SCALE run on held-out sequences")
     p.add_argument("--run", required=True, help="SCALE run folder")
     p.add_argument("--data", required=True, help="packed dataset folder")
     p.add_argument("--split", default="test", choices=["train", "test"])
     p.add_argument("--seeds", type=int, default=3, help="sampling rounds to average")
+    p.add_argument(
+        "--outfit",
+        help="a multi-outfit run's outfit (or blend A:0.5,B:0.5) to evaluate (default: the dataset's meta.json outfit)",
+    )
     p.add_argument("--bf16", action="store_true", help="run the network in bfloat16 (the fast inference path)")
     p.add_argument("--json", help="also write the numbers here")
     p.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
@@ -718,6 +792,7 @@ def build_parser() -> argparse.ArgumentParser:
     budget.add_argument("--points", type=int, help="points per frame in all")
     budget.add_argument("--per-patch", type=int, help="points per patch (default: the training M)")
     p.add_argument("--adaptive", action="store_true", help="spread --points over patches in proportion to their area")
+    p.add_argument("--outfit", help="a multi-outfit run's outfit, or a blend A:0.5,B:0.5 (default: its first)")
     p.add_argument("--patch-colors", action="store_true", help="also write clouds coloured by patch")
     p.add_argument("--mesh", action="store_true", help="also write a Poisson mesh per frame (needs scale-render[mesh])")
     p.add_argument("--frames", help="START:END frame range")

@@ -21,7 +21,10 @@ class TrainConfig(LoopConfig):
     run folder or a shipped outfit's name) plus:
 
     Attributes:
-        data: packed dataset folder. out: run folder.
+        data: packed dataset folder(s). Several: a multi-outfit model, one outfit per dataset
+            (named by its meta.json ``outfit``; ``model.outfits``). A config.json of a run before
+            multi-outfit training holds one folder as a string: it reads as a list of one.
+        out: run folder.
         model: the architecture (:class:`ScaleModelConfig`).
         chamfer_weight, residual_weight: λ_d, λ_r (paper 2e4, 2e3).
         normal_weight, color_weight: λ_n, λ_c once enabled (paper 0.1).
@@ -37,12 +40,14 @@ class TrainConfig(LoopConfig):
             curve, ``eval_log.csv``); "" for none.
         eval_minutes: evaluate every this many minutes of training time (and at the end).
         eval_frames: held-out frames per evaluation (evenly spaced over the split).
+        fit_outfit: ``scale-render fit-outfit``: the outfit (among ``model.outfits``) this run
+            fits to ``data``, every other tensor of ``init_from``'s network frozen; "": a normal run.
 
     The learning-rate schedule runs over the time budget when ``max_minutes`` is set, else over
     all epochs.
     """
 
-    data: str = ""
+    data: list[str] = field(default_factory=list)
     out: str = ""
     model: ScaleModelConfig = field(default_factory=ScaleModelConfig)
     epochs: int = 800
@@ -59,11 +64,16 @@ class TrainConfig(LoopConfig):
     eval_data: str = ""
     eval_minutes: float = 5.0
     eval_frames: int = 40
+    fit_outfit: str = ""
 
     def __post_init__(self) -> None:
         from smplpix.runs.config import check_loop_values
 
         check_loop_values(self, "train config")
+        self.data = data_folders(self.data)
+        if self.fit_outfit and self.fit_outfit not in self.model.outfits:
+            outfits = ", ".join(self.model.outfits) or "none"
+            raise InputError("train config", f"fit_outfit: '{self.fit_outfit}' is not among model.outfits ({outfits})")
 
     def weights(self, epoch: int) -> LossWeights:
         late = epoch >= self.normal_color_from
@@ -120,4 +130,13 @@ def config_from_dict(values: dict) -> TrainConfig:
     """Build a TrainConfig from plain values, naming any unknown key or wrongly typed value."""
     from smplpix.runs.config import from_dict
 
+    if isinstance(values, dict) and isinstance(values.get("data"), str):  # a run before multi-outfit training
+        values = {**values, "data": data_folders(values["data"])}
     return from_dict(TrainConfig, values, "train config")
+
+
+def data_folders(data: str | list[str]) -> list[str]:
+    """``data`` as a list of dataset folders: one string (older configs) is a list of one, "" none."""
+    if isinstance(data, str):
+        return [data] if data else []
+    return list(data)

@@ -48,21 +48,26 @@ def evaluate_run(
     progress: bool = True,
     device: str = "cpu",
     bf16: bool = False,
+    outfit: str | None = None,
 ) -> dict:
     """Evaluate a trained run on a split. Returns the paper-scaled numbers (and raw means).
 
-    With ``bf16`` the network runs under bfloat16 autocast (the fast inference path).
+    With ``bf16`` the network runs under bfloat16 autocast (the fast inference path). A
+    multi-outfit run decodes the frames in ``outfit`` (an outfit or a blend), by default in the
+    dataset's own outfit (its meta.json ``outfit``).
     """
     from smplpix.hardware import use_bf16
 
     bf16 = use_bf16(bf16, device)
     from scale_render.body.spec import check_same_body, dataset_body
     from scale_render.data.packed import read_meta
-    from scale_render.scale_run import load_scale_run
+    from scale_render.scale_run import data_outfit_weights, load_scale_run
     from scale_render.train import load_split
 
     scale_run = load_scale_run(run, device=device)
-    check_same_body(dataset_body(read_meta(data), data), scale_run.body, data)
+    meta = read_meta(data)
+    check_same_body(dataset_body(meta, data), scale_run.body, data)
+    weights = data_outfit_weights(scale_run.outfits, meta, data, outfit)
     frames = load_split(
         data,
         split,
@@ -72,9 +77,10 @@ def evaluate_run(
         gt_points=10**9,
         seed=0,
         progress=progress,
+        outfit_weights=weights,
     )
     result = evaluate_model(scale_run.model, frames, seeds, batch_size, progress, device, bf16)
-    return {**result, "run": str(run), "split": split}
+    return {**result, "run": str(run), "split": split, **({"outfit_weights": weights} if weights else {})}
 
 
 def evaluate_model(

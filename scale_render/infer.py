@@ -154,12 +154,15 @@ def dress_posed(
     seed: int = 0,
     frame_mode: str = "paper",
     bf16: bool = False,
+    outfit_weights: torch.Tensor | None = None,
 ) -> DressedBodies:
     """Decode SCALE's points for bodies already posed (a :class:`~scale_render.body.base.PosedBody`),
     back in the world frame (:meth:`scale_render.scale_run.ScaleRun.dress` poses and calls it).
     ``per_patch``, ``points``, ``adaptive``, ``seed``: the point budget (:func:`decode_frame`).
-    ``bf16``: the network (only: the body's geometry stays float32) under bfloat16 autocast."""
+    ``bf16``: the network (only: the body's geometry stays float32) under bfloat16 autocast.
+    ``outfit_weights``: B×O, the blend of outfits of a multi-outfit model (None: its first outfit)."""
     inputs = body_inputs(posed.vertices, faces, layout, posed.root_rotation, posed.root_position, frame_mode)
+    inputs.outfit_weights = outfit_weights
     device = inputs.posmap.device.type
     with torch.no_grad(), torch.autocast(device, dtype=torch.bfloat16, enabled=bf16):
         out, index = decode_frame(model, inputs, per_patch, points, adaptive, seed=seed)
@@ -181,14 +184,16 @@ def infer_motion(
     frames: tuple[int, int] | None = None,
     fps: float | None = None,
     progress: bool = True,
+    outfit: str | None = None,
 ) -> dict:
-    """Run a motion through a trained model and write one PLY per frame (world coordinates)."""
+    """Run a motion through a trained model and write one PLY per frame (world coordinates).
+    ``outfit``: the outfit or blend 'A:0.5,B:0.5' of a multi-outfit model (None: its first)."""
     from scale_render.data.prepare import export_scan_ply
     from scale_render.motion import load_motion
     from scale_render.scale_run import load_scale_run
     from smplpix.runs import progress_bar
 
-    scale_run = load_scale_run(run)
+    scale_run = load_scale_run(run).with_outfit(outfit)
     motion = load_motion(motion_path, fps=fps)
     start, stop = frames if frames else (0, motion.num_frames)
     if not (0 <= start < stop <= motion.num_frames):

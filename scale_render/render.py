@@ -24,7 +24,7 @@ import torch
 
 from scale_render.assets import MODELS, shipped_outfits, shipped_scale_model
 from scale_render.errors import InputError, check_output
-from scale_render.render_config import RenderConfig
+from scale_render.render_config import DEFAULT_OUTFIT, RenderConfig
 from smplpix.errors import UserError
 
 SHIPPED_RENDERER = MODELS / "renderer"
@@ -36,12 +36,17 @@ STAGES = ("body", "scale", "raster", "network", "encode")
 
 
 def scale_run_for(outfit: str | None, scale_run: str | None) -> Path:
-    """The SCALE run folder to use: ``scale_run``, else the shipped model of ``outfit``."""
+    """The SCALE run folder to use: ``scale_run``, else the shipped model of ``outfit``
+    (None: :data:`~scale_render.render_config.DEFAULT_OUTFIT`)."""
+    from scale_render.outfit_choice import check_outfit_flag
+
+    check_outfit_flag(outfit, scale_run)
     if scale_run:
         from scale_render.scale_run import resolve_scale_run
 
         return resolve_scale_run(scale_run, "--scale-run")
-    shipped = shipped_scale_model(outfit or "")
+    outfit = outfit or DEFAULT_OUTFIT
+    shipped = shipped_scale_model(outfit)
     if shipped is None:
         raise InputError(
             "--outfit", f"no shipped model for '{outfit}': shipped: {', '.join(shipped_outfits()) or 'none'}"
@@ -289,10 +294,12 @@ class VideoWriter:
 
 
 def load_render_scale_run(outfit: str | None, scale_run: str | None, device: str = "cpu"):
-    """The SCALE model to render (``scale_run``, else the shipped ``outfit``), with its body."""
+    """The SCALE model to render (``scale_run``, else the shipped ``outfit``), with its body;
+    a multi-outfit ``scale_run`` dresses in ``outfit``, an outfit's name or a blend (None: its first)."""
     from scale_render.scale_run import load_scale_run
 
-    return load_scale_run(scale_run_for(outfit, scale_run), device=device)
+    run = load_scale_run(scale_run_for(outfit, scale_run), device=device)
+    return run.with_outfit(outfit) if scale_run else run
 
 
 def render_motion(config: RenderConfig, progress: bool = True, scale_run=None, keep: int = 0) -> dict:

@@ -22,7 +22,9 @@ class RenderConfig:
             several modes, they sit side by side in it (a grid).
         outs: instead of ``out``, one .mp4 per mode (in the order of ``modes``): the clip is posed
             and dressed once per frame for all of them.
-        outfit: a shipped SCALE model (ignored with ``scale_run``). scale_run: a SCALE run folder.
+        outfit: a shipped SCALE model (None: ``DEFAULT_OUTFIT``); with ``scale_run``, the outfit
+            of a multi-outfit run or a blend 'A:0.5,B:0.5' (:mod:`scale_render.outfit_choice`;
+            None: its first), ignored by a single-outfit run. scale_run: a SCALE run folder.
         renderer_run: a renderer run folder (default: the shipped one).
         modes: one mode, or several (side by side in ``out``, or one each in ``outs``).
         size: image side. fps: video frame rate (the motion is resampled to it).
@@ -39,7 +41,7 @@ class RenderConfig:
     motion: str
     out: str | None = None
     outs: list[str] | None = None
-    outfit: str = DEFAULT_OUTFIT
+    outfit: str | None = None
     scale_run: str | None = None
     renderer_run: str | None = None
     modes: list[str] = field(default_factory=lambda: ["neural"])
@@ -55,6 +57,9 @@ class RenderConfig:
     bf16: bool = False
 
     def __post_init__(self) -> None:
+        from scale_render.outfit_choice import check_outfit_flag
+
+        check_outfit_flag(self.outfit, self.scale_run)
         for mode in self.modes:
             if mode not in MODES:
                 raise InputError("--mode", f"expected one of {', '.join(MODES)}, got '{mode}'")

@@ -8,6 +8,7 @@ by hand, and none of them imports the trainer.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -36,6 +37,8 @@ class ScaleRun:
         path: the run folder. model: the network, in eval mode. config: the run's
         :class:`~scale_render.config.TrainConfig`. layout: its UV layout (K patches).
         body: the body model it was trained on (``body.json``, else the neutral Anny).
+        outfit_weights: the blend of :attr:`outfits` bodies are dressed in (O weights summing
+            to 1; :meth:`with_outfit`); None: the first outfit (a single-outfit model's only one).
     """
 
     path: Path
@@ -43,6 +46,36 @@ class ScaleRun:
     config: TrainConfig
     layout: object
     body: object
+    outfit_weights: list[float] | None = None
+
+    @property
+    def outfits(self) -> list[str]:
+        """The outfits of a multi-outfit model, in code order; [] for a single-outfit model."""
+        return list(self.config.model.outfits)
+
+    def with_outfit(self, choice: str | None, flag: str = "--outfit") -> "ScaleRun":
+        """This run dressing in ``choice``: an outfit's name or a blend 'A:0.5,B:0.5'
+        (:mod:`scale_render.outfit_choice`); None: the first outfit. The network is shared.
+        A single-outfit model takes no blend; an outfit's name is ignored there, as before
+        outfits existed (``--outfit`` then names a shipped model, which ``--scale-run`` overrides)."""
+        from scale_render.outfit_choice import is_blend, outfit_weights
+
+        if choice is None:
+            return dataclasses.replace(self, outfit_weights=None)
+        if not self.outfits:
+            if is_blend(choice):
+                raise InputError(
+                    flag,
+                    f"a blend needs a multi-outfit SCALE run; {self.path} is a single-outfit model, got '{choice}'",
+                )
+            return dataclasses.replace(self, outfit_weights=None)
+        return dataclasses.replace(self, outfit_weights=outfit_weights(choice, self.outfits, flag))
+
+    def outfit_weights_tensor(self, batch: int, device=None) -> torch.Tensor | None:
+        """:attr:`outfit_weights` for ``batch`` bodies: B×O, or None (the first outfit)."""
+        if self.outfit_weights is None:
+            return None
+        return torch.tensor(self.outfit_weights, dtype=torch.float32, device=device)[None].expand(batch, -1)
 
     @property
     def patch_points(self) -> int:
@@ -90,6 +123,7 @@ class ScaleRun:
             seed,
             self.config.model.frame_mode,
             bf16,
+            self.outfit_weights_tensor(posed.vertices.shape[0], posed.vertices.device),
         )
 
 
@@ -134,3 +168,29 @@ def load_scale_run(run: str | Path, body=None, device: str = "cpu") -> ScaleRun:
     model, layout = build_model(config, body)
     load_weights(path, model, device)
     return ScaleRun(path=path, model=model.to(device).eval(), config=config, layout=layout, body=body)
+
+
+def data_outfit_weights(
+    outfits: list[str], meta: dict, source: str | Path, choice: str | None = None
+) -> list[float] | None:
+    """The outfit weights frames of a dataset are decoded with by a model of ``outfits``: those of
+    ``choice`` (an outfit or a blend) when given, else of the dataset's own outfit (its meta.json
+    ``outfit``), which must be among them; None for a single-outfit model."""
+    from scale_render.outfit_choice import is_blend, outfit_weights
+
+    if not outfits:
+        if choice is not None and is_blend(choice):
+            raise InputError(
+                "--outfit", f"a blend needs a multi-outfit SCALE run; this one has one outfit, got '{choice}'"
+            )
+        return None
+    if choice is not None:
+        return outfit_weights(choice, outfits)
+    name = meta.get("outfit", "")
+    if name not in outfits:
+        raise InputError(
+            source,
+            f"its outfit '{name}' (meta.json) is not among the model's outfits ({', '.join(outfits)}): "
+            "name the outfit to decode it in (eval --outfit)",
+        )
+    return [1.0 if o == name else 0.0 for o in outfits]

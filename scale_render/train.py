@@ -12,6 +12,7 @@ is derived from (seed, epoch), so the remaining steps are exactly those a clean 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -53,6 +54,8 @@ class FrameTensors:
 
     Attributes:
         posmap: F×3×R×R. body_points: F×K×3. frames: F×K×3×3. gt_points, gt_normals, gt_colors: F×N×3.
+        outfit_weights: F×O, the outfit (one-hot) or blend each frame is decoded in by a
+            multi-outfit model; None: a single-outfit model's frames.
     """
 
     posmap: torch.Tensor
@@ -62,6 +65,7 @@ class FrameTensors:
     gt_normals: torch.Tensor
     gt_colors: torch.Tensor
     names: list[str]
+    outfit_weights: torch.Tensor | None = None
 
     def __len__(self) -> int:
         return len(self.names)
@@ -70,7 +74,10 @@ class FrameTensors:
         self, index: torch.Tensor, device: str = "cpu"
     ) -> tuple[BodyInputs, torch.Tensor, torch.Tensor, torch.Tensor]:
         inputs = BodyInputs(
-            self.posmap[index].to(device), self.body_points[index].to(device), self.frames[index].to(device)
+            self.posmap[index].to(device),
+            self.body_points[index].to(device),
+            self.frames[index].to(device),
+            None if self.outfit_weights is None else self.outfit_weights[index].to(device),
         )
         return (
             inputs,
@@ -90,12 +97,14 @@ def load_split(
     seed: int = 0,
     progress: bool = False,
     max_frames: int | None = None,
+    outfit_weights: list[float] | None = None,
 ) -> FrameTensors:
     """Read a split of a packed dataset and make SCALE's inputs from each frame's posed body.
 
     The body inputs are recomputed from ``body_verts`` with the model's UV layout (so a model
     may use another atlas or resolution than the one stored), and ground truth is root-normalised.
     ``max_frames``: read only that many frames, evenly spaced over the split.
+    ``outfit_weights``: the O weights every frame is decoded with by a multi-outfit model.
     """
     from scale_render.data.packed import list_samples, read_sample
     from scale_render.uv.posmap import normalise_by_root
@@ -139,7 +148,70 @@ def load_split(
         n = min(sizes)
         for key in ("gt_points", "gt_normals", "gt_colors"):
             fields[key] = [t[:n] for t in fields[key]]
-    return FrameTensors(**{k: torch.stack(v) for k, v in fields.items()}, names=names)
+    weights = None if outfit_weights is None else torch.tensor(outfit_weights).float()[None].expand(len(names), -1)
+    return FrameTensors(**{k: torch.stack(v) for k, v in fields.items()}, names=names, outfit_weights=weights)
+
+
+def concat_frames(parts: list[FrameTensors]) -> FrameTensors:
+    """The frames of several splits as one (several outfits' datasets): each keeps its outfit
+    weights; ground truth is trimmed to the smallest point count among them."""
+    if len(parts) == 1:
+        return parts[0]
+    n = min(part.gt_points.shape[1] for part in parts)
+    tensors = {
+        key: torch.cat([getattr(part, key)[:, :n] if key.startswith("gt_") else getattr(part, key) for part in parts])
+        for key in ("posmap", "body_points", "frames", "gt_points", "gt_normals", "gt_colors")
+    }
+    weights = [part.outfit_weights for part in parts]
+    outfit_weights = None if any(w is None for w in weights) else torch.cat(weights)
+    return FrameTensors(**tensors, names=[name for part in parts for name in part.names], outfit_weights=outfit_weights)
+
+
+def dataset_outfits(datas: list[str], metas: list[dict]) -> list[str]:
+    """The outfit of each dataset of a multi-outfit run (its meta.json ``outfit``): each named,
+    each once."""
+    from scale_render.model.config import check_outfit_name
+
+    names = []
+    for data, meta in zip(datas, metas):
+        name = meta.get("outfit") or ""
+        if not name:
+            raise InputError(
+                Path(data) / "meta.json", "no 'outfit' name: each dataset of a multi-outfit run names its outfit there"
+            )
+        check_outfit_name(name, Path(data) / "meta.json")
+        if name in names:
+            first = datas[names.index(name)]
+            raise InputError("--data", f"{first} and {data} both hold the outfit '{name}': give each outfit once")
+        names.append(name)
+    return names
+
+
+def with_outfits(config: TrainConfig, metas: list[dict]) -> tuple[TrainConfig, list[list[float] | None]]:
+    """The run's config with its outfits, and the outfit weights of each dataset's frames.
+
+    Several datasets make a multi-outfit model, one outfit each (one-hot weights), named by
+    their meta.json (``model.outfits``, when the config already lists them, must be those
+    names: a resume, or a single dataset given codes). A fit run (``fit_outfit``) gives its one
+    dataset the outfit it fits. One dataset and no outfits: a single-outfit model, as ever.
+    """
+    outfits = config.model.outfits
+    if config.fit_outfit:
+        if len(config.data) != 1 or not config.init_from:
+            raise InputError("fit-outfit", "fits one outfit from one --data, starting from a multi-outfit --run")
+        index = outfits.index(config.fit_outfit)
+        return config, [[1.0 if o == index else 0.0 for o in range(len(outfits))]]
+    if len(config.data) == 1 and not outfits:
+        return config, [None]
+    names = dataset_outfits(config.data, metas)
+    if outfits and outfits != names:
+        raise InputError(
+            "--data",
+            f"the datasets hold the outfits {', '.join(names)}; the config's model.outfits are {', '.join(outfits)}",
+        )
+    config = dataclasses.replace(config, model=dataclasses.replace(config.model, outfits=names))
+    one_hot = [[1.0 if o == i else 0.0 for o in range(len(names))] for i in range(len(names))]
+    return config, one_hot
 
 
 # ---------------------------------------------------------------------------------------------
@@ -157,7 +229,7 @@ def train(
     """
     from scale_render.body.spec import BODY_FILE, check_same_body, dataset_body, run_body
     from scale_render.data.packed import read_meta
-    from scale_render.scale_run import build_model, resolve_scale_run
+    from scale_render.scale_run import build_model, data_outfit_weights, resolve_scale_run
     from smplpix.runs import atomic_write_text
 
     dist_info = start_process(config.device, config.threads)
@@ -172,34 +244,64 @@ def train(
             f"{config.batch_size} is not divisible by processes × micro-batches "
             f"({dist_info.world_size} × {config.micro_batches})",
         )
-    body_spec = dataset_body(read_meta(config.data), config.data)  # the body the data was made with
-    body = body_spec.load(config.data)
+    if not config.data:
+        raise InputError("--data", "give the packed dataset(s) to train on")
+    metas = [read_meta(data) for data in config.data]
+    body_spec = dataset_body(metas[0], config.data[0])  # the body the data was made with
+    body = body_spec.load(config.data[0])
+    for data, meta in zip(config.data[1:], metas[1:]):  # the outfits of one model share its body
+        check_same_body(dataset_body(meta, data), body, data)
     if resume:
-        check_same_body(run_body(out), body, config.data)
+        check_same_body(run_body(out), body, config.data[0])
     if config.eval_data:
         check_same_body(dataset_body(read_meta(config.eval_data), config.eval_data), body, config.eval_data)
+    config, weights_of_data = with_outfits(config, metas)
+    # the held-out frames in their outfit's code (a fit run's: the outfit it fits), checked now
+    eval_weights = (
+        data_outfit_weights(
+            config.model.outfits, read_meta(config.eval_data), config.eval_data, config.fit_outfit or None
+        )
+        if config.eval_data
+        else None
+    )
+    if config.fit_outfit and not resume:  # the new outfit is worn by the body the network knows
+        check_same_body(run_body(resolve_scale_run(config.init_from, "--run")), body, config.data[0])
     model, layout = build_model(config, body)
     if config.init_from and not resume:
         report = init_weights(model, resolve_scale_run(config.init_from, "--init-from"))
+        if config.fit_outfit:
+            model.start_outfit_as_mean(config.model.outfits.index(config.fit_outfit))
         if dist_info.is_main and progress:
             print(f"train: init from {config.init_from}: {report}")
+    if config.fit_outfit:
+        model.freeze_all_but_outfit(config.model.outfits.index(config.fit_outfit))
     model.to(config.device)
     optimizer = make_optimizer(model, config)
-    data = load_split(
-        config.data,
-        "train",
-        body,
-        layout,
-        config.model.frame_mode,
-        config.gt_points,
-        config.seed,
-        progress=progress and dist_info.is_main,
+    data = concat_frames(
+        [
+            load_split(
+                folder,
+                "train",
+                body,
+                layout,
+                config.model.frame_mode,
+                config.gt_points,
+                config.seed,
+                progress=progress and dist_info.is_main,
+                outfit_weights=weights,
+            )
+            for folder, weights in zip(config.data, weights_of_data)
+        ]
     )
     state = start_run(out, config, model, optimizer, resume, dist_info, config.device)
     if dist_info.is_main and not resume:  # loading the run rebuilds this body (scale_run.load_scale_run)
         atomic_write_text(out / BODY_FILE, json.dumps(body_spec.to_dict(), indent=2))
     trainable = torch.nn.parallel.DistributedDataParallel(model) if dist_info.enabled else model
-    after_step = held_out_curve(model, config, body, layout, out) if config.eval_data and dist_info.is_main else None
+    after_step = (
+        held_out_curve(model, config, body, layout, out, eval_weights)
+        if config.eval_data and dist_info.is_main
+        else None
+    )
 
     def step_losses(indices, epoch, micro_index, global_step):
         inputs, gt_p, gt_n, gt_c = data.batch(indices, config.device)
@@ -243,19 +345,63 @@ def train(
         shutdown_distributed(dist_info)  # this trainer joined the group (start_process)
 
 
+FIT_DEFAULTS = {"epochs": 100, "lr": 1e-2, "max_minutes": 0.0, "normal_color_from": 0, "eval_data": ""}
+"""What a fit run changes of the multi-outfit run it starts from (the loop flags of
+``fit-outfit`` override them): its own epochs and budget; every loss term from the start (the
+network is trained); a larger learning rate, as a code is a handful of numbers that no other
+frame shares (an auto-decoder's test-time fit, as in DeepSDF); no held-out data of another outfit."""
+
+
+def fit_outfit_config(
+    run: str | Path, data: str | Path, name: str, out: str | Path, overrides: dict | None = None
+) -> TrainConfig:
+    """The config of ``scale-render fit-outfit``: the network of the multi-outfit run ``run``
+    with a new outfit ``name`` fitted to the dataset ``data`` (:data:`FIT_DEFAULTS`, then the
+    ``overrides``; :func:`train` runs it, freezing all but the new outfit's code and texture)."""
+    from scale_render.model.config import check_outfit_name
+    from scale_render.scale_run import resolve_scale_run
+    from smplpix.runs import load_config_dict
+
+    source = resolve_scale_run(run, "--run")
+    try:
+        source_config = config_from_dict(load_config_dict(source))
+    except FileNotFoundError:
+        raise InputError("--run", f"{source} is not a SCALE run folder (no config.json)") from None
+    outfits = source_config.model.outfits
+    if not outfits:
+        raise InputError(
+            "--run",
+            f"{source} is a single-outfit model: it has no outfit codes to add one to "
+            "(train a multi-outfit run with train --data A B ..., or train --outfit-codes)",
+        )
+    check_outfit_name(name, "--name")
+    if name in outfits:
+        raise InputError("--name", f"'{name}' is already an outfit of {source} ({', '.join(outfits)})")
+    values = dataclasses.asdict(source_config)
+    values.update(FIT_DEFAULTS)
+    values.update(data=[str(data)], out=str(out), init_from=str(source), fit_outfit=name)
+    values["model"]["outfits"] = [*outfits, name]
+    values.update(overrides or {})
+    return config_from_dict(values)
+
+
 def make_optimizer(model: ScaleModel, config: TrainConfig) -> torch.optim.Optimizer:
-    """Adam; a separate colour model (texture, Fourier MLP) in its own group at ``color_lr``."""
-    color = list(model.color.parameters()) if model.color is not None else []
+    """Adam over the trainable parameters (all, but a fit's one outfit); a separate colour model
+    (texture, Fourier MLP) in its own group at ``color_lr``."""
+    color = [t for t in model.color.parameters() if t.requires_grad] if model.color is not None else []
     ids = {id(t) for t in color}
-    groups = [{"params": [t for t in model.parameters() if id(t) not in ids], "lr": config.lr}]
+    groups = [{"params": [t for t in model.parameters() if id(t) not in ids and t.requires_grad], "lr": config.lr}]
     if color:
         groups.append({"params": color, "lr": config.color_lr or COLOR_LRS[config.model.color]})
     return torch.optim.Adam(groups, lr=config.lr)
 
 
-def held_out_curve(model: ScaleModel, config: TrainConfig, body, layout, out: Path):
+def held_out_curve(
+    model: ScaleModel, config: TrainConfig, body, layout, out: Path, outfit_weights: list[float] | None = None
+):
     """The ``after_step`` hook that evaluates ``eval_frames`` held-out frames every
-    ``eval_minutes`` of training time (and after the last step) into ``eval_log.csv``."""
+    ``eval_minutes`` of training time (and after the last step) into ``eval_log.csv``;
+    ``outfit_weights``: the outfit they are decoded in by a multi-outfit model."""
     from scale_render.evaluate import evaluate_model
     from smplpix.runs import CSVLog
 
@@ -268,6 +414,7 @@ def held_out_curve(model: ScaleModel, config: TrainConfig, body, layout, out: Pa
         gt_points=10**9,
         seed=0,
         max_frames=config.eval_frames,
+        outfit_weights=outfit_weights,
     )
     log = CSVLog(out / "eval_log.csv")
     last_at = [-1.0]

@@ -67,6 +67,39 @@ class ColorTexture(nn.Module):
         return torch.sigmoid(self.logits[0]).permute(1, 2, 0)
 
 
+class OutfitTextures(nn.Module):
+    """One :class:`ColorTexture` per outfit of a multi-outfit model, blended per body.
+
+    Each texture is its own parameter, so fitting a new outfit can freeze the others exactly.
+
+    Args:
+        resolution: T, each texture's side in texels. num_outfits: O.
+    """
+
+    def __init__(self, resolution: int, num_outfits: int):
+        super().__init__()
+        self.textures = nn.ModuleList([ColorTexture(resolution) for _ in range(num_outfits)])
+
+    def forward(self, uv: torch.Tensor, outfit_weights: torch.Tensor) -> torch.Tensor:
+        """uv: P×2 atlas coordinates, outfit_weights: B×O → B×P×3 colours in [0, 1]."""
+        return blend_colors(torch.stack([texture(uv) for texture in self.textures]), outfit_weights)
+
+
+def blend_colors(outfit_colors: torch.Tensor, outfit_weights: torch.Tensor) -> torch.Tensor:
+    """Σ_o w_{b,o} · colour_o: O×P×3 colours and B×O weights → B×P×3.
+
+    Summed term by term rather than as one product: a weight of 1 on one outfit (0 on the others)
+    gives that outfit's colours bit-exactly, whatever the BLAS would reorder. Every outfit's
+    texture is sampled even at weight 0, so each receives a (zero) gradient in every step: a
+    torchrun job needs every parameter to take part in each backward pass.
+    """
+    weights = outfit_weights.to(outfit_colors)
+    blended = weights[:, 0, None, None] * outfit_colors[0]
+    for o in range(1, outfit_colors.shape[0]):
+        blended = blended + weights[:, o, None, None] * outfit_colors[o]
+    return blended
+
+
 class FourierColor(nn.Module):
     """colour = sigmoid(MLP(Fourier features of s)): pose-independent, any frequency up to 2^(L−1).
 
@@ -89,10 +122,11 @@ class FourierColor(nn.Module):
         return torch.sigmoid(self.mlp(torch.cat([uv, fourier_features(uv, self.octaves)], dim=-1)))
 
 
-def build_color_model(kind: str, uv_res: int, texels: int, octaves: int) -> nn.Module | None:
-    """The separate colour model of a config (None for ``mlp``, the decoder's own head)."""
+def build_color_model(kind: str, uv_res: int, texels: int, octaves: int, num_outfits: int = 0) -> nn.Module | None:
+    """The separate colour model of a config (None for ``mlp``, the decoder's own head);
+    ``num_outfits`` > 0: one texture per outfit (:class:`OutfitTextures`)."""
     if kind == "texture":
-        return ColorTexture(uv_res * texels)
+        return OutfitTextures(uv_res * texels, num_outfits) if num_outfits else ColorTexture(uv_res * texels)
     if kind == "fourier":
         return FourierColor(octaves)
     return None

@@ -3,13 +3,19 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from scale_render.errors import InputError
 
 ENCODERS = ("unet", "pointnet", "global")
 COLOR_MODELS = ("mlp", "fourier", "texture")
 """How points get their colour (:mod:`scale_render.model.color`)."""
+OUTFIT_CODES = ("vector", "uvmap")
+"""How a multi-outfit model tells its outfits apart (:mod:`scale_render.model.outfits`)."""
+DEFAULT_CODE_DIMS = {"vector": 16, "uvmap": 4}
+"""``code_dim`` when 0 is given: a global vector needs more channels than a per-patch map has per patch."""
+RESERVED_IN_OUTFIT_NAMES = ",:"
+"""Characters an outfit name may not hold: ``render --outfit A:0.5,B:0.5`` separates with them."""
 
 
 @dataclass
@@ -46,6 +52,12 @@ class ScaleModelConfig:
         color_octaves: Fourier octaves of the ``fourier`` colour.
         frame_mode: local frames as in the paper (unit edges) or the official code.
         vert_offset: ablation "Vert-Offset": M = 1, one point per pixel (use a large uv_res).
+        outfits: the outfit names of a multi-outfit model, in code order; empty: a single-outfit
+            model (no codes, the state dict of every model before outfit codes).
+        outfit_code: ``vector`` (one learned vector per outfit, for the whole body) or ``uvmap``
+            (POP-style: a learned feature map per outfit, ``code_dim`` channels per patch).
+        code_dim: channels of an outfit's code (per patch for ``uvmap``); 0: 16 for ``vector``,
+            4 for ``uvmap``.
     """
 
     uv_res: int = 32
@@ -64,6 +76,9 @@ class ScaleModelConfig:
     color_octaves: int = 10
     frame_mode: str = "paper"
     vert_offset: bool = False
+    outfits: list[str] = field(default_factory=list)
+    outfit_code: str = "vector"
+    code_dim: int = 0
 
     def __post_init__(self) -> None:
         if self.encoder not in ENCODERS:
@@ -83,3 +98,39 @@ class ScaleModelConfig:
             )
         if self.uv_res not in (16, 32, 64, 128):
             raise InputError("model config", f"uv_res: expected 16, 32, 64 or 128, got {self.uv_res}")
+        self._check_outfits()
+
+    def _check_outfits(self) -> None:
+        if self.outfit_code not in OUTFIT_CODES:
+            raise InputError(
+                "model config", f"outfit_code: expected one of {', '.join(OUTFIT_CODES)}, got '{self.outfit_code}'"
+            )
+        if not 0 <= self.code_dim <= 256:
+            raise InputError("model config", f"code_dim: expected 0 (the default) to 256, got {self.code_dim}")
+        self.code_dim = self.code_dim or DEFAULT_CODE_DIMS[self.outfit_code]
+        for name in self.outfits:
+            check_outfit_name(name, "model config")
+        repeated = sorted({name for name in self.outfits if self.outfits.count(name) > 1})
+        if repeated:
+            raise InputError("model config", f"outfits: each name once, got {', '.join(repeated)} more than once")
+        if self.outfits and self.color == "fourier":
+            # one Fourier MLP holds one print; a texture per outfit is the multi-outfit print
+            raise InputError(
+                "model config", "color: 'fourier' holds one outfit's print; with outfits use 'texture' or 'mlp'"
+            )
+
+    @property
+    def multi_outfit(self) -> bool:
+        """Whether the model has outfit codes (``outfits`` not empty)."""
+        return bool(self.outfits)
+
+
+def check_outfit_name(name: str, source: str) -> None:
+    """Refuse an outfit name that is empty or holds a character the blend syntax reserves."""
+    if not isinstance(name, str) or not name.strip() or name != name.strip():
+        raise InputError(source, f"an outfit name must be a non-empty name without surrounding spaces, got {name!r}")
+    reserved = [c for c in RESERVED_IN_OUTFIT_NAMES if c in name]
+    if reserved:
+        raise InputError(
+            source, f"outfit name '{name}' holds '{reserved[0]}' (',' and ':' separate the outfits of a blend)"
+        )

@@ -1,5 +1,6 @@
 """A tiny packed dataset for trainer tests: the posed body inflated 2 cm along its normals,
-coloured by height, at random poses (no outfit code involved)."""
+coloured by height, at random poses (no outfit code involved; ``outfit``, ``inflate`` and
+``color`` make other garments for the multi-outfit tests)."""
 
 from __future__ import annotations
 
@@ -22,9 +23,14 @@ def write_fake_dataset(
     uv_res: int = 16,
     seed: int = 0,
     stripe_period: float = 0.0,
+    outfit: str = "inflated",
+    inflate: float = 0.02,
+    color: tuple[float, float, float] | None = None,
 ) -> Path:
     """``stripe_period`` > 0: a printed garment instead, black and white bands of that height
-    (metres) on the body at rest, carried along as it moves."""
+    (metres) on the body at rest, carried along as it moves. ``outfit``: the name in meta.json;
+    ``inflate``: metres along the normals; ``color``: one flat RGB colour instead of the height
+    gradient. The poses depend on ``seed`` alone: two sets of one seed show the same poses."""
     generator = torch.Generator().manual_seed(seed)
     layout = body_uv_layout(body, uv_res)
     names = [f"seq{i}" for i in range(num_sequences)]
@@ -40,10 +46,12 @@ def write_fake_dataset(
             vertices = posed.vertices[f]
             face_ids, bary = sample_surface(vertices, faces, points, generator)
             normals = face_normals(vertices, faces)[face_ids]
-            surface = (bary[..., None] * vertices[faces[face_ids]]).sum(1) + 0.02 * normals
+            surface = (bary[..., None] * vertices[faces[face_ids]]).sum(1) + inflate * normals
             colors = torch.stack(
                 [(surface[:, 2] - trans[f, 2] + 1) / 2, torch.full((points,), 0.3), torch.full((points,), 0.6)], -1
             ).clamp(0, 1)
+            if color is not None:
+                colors = torch.tensor(color).expand(points, 3).contiguous()
             if stripe_period > 0:
                 height = (bary[..., None] * rest[faces[face_ids]]).sum(1)[:, 1]  # y is up at rest
                 colors = (torch.floor(height / stripe_period) % 2)[:, None].expand(-1, 3).contiguous()
@@ -66,12 +74,10 @@ def write_fake_dataset(
                     colors=colors.numpy(),
                     pose=poses[f].numpy(),
                     trans=trans[f].numpy(),
-                    outfit="inflated",
+                    outfit=outfit,
                     sequence=name,
                     frame=f,
                 ),
             )
-    write_meta(
-        root, {"outfit": "inflated", "uv_res": uv_res, "body_model": body.name, "body": BodySpec.of(body).to_dict()}
-    )
+    write_meta(root, {"outfit": outfit, "uv_res": uv_res, "body_model": body.name, "body": BodySpec.of(body).to_dict()})
     return root

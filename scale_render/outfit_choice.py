@@ -1,0 +1,79 @@
+"""``--outfit NAME`` or ``--outfit A:0.5,B:0.5``: which outfit (or blend) of a multi-outfit SCALE
+model to dress a body in, parsed without torch (the command line checks it before anything loads).
+
+A blend's weights must be ≥ 0 and are normalised to sum 1; the model mixes the outfits' codes
+and texture colours with them (:mod:`scale_render.model.outfits`).
+"""
+
+from __future__ import annotations
+
+import math
+
+from scale_render.errors import InputError
+
+BLEND_SYNTAX = "NAME, or a blend NAME:WEIGHT,NAME:WEIGHT,... with weights ≥ 0 (e.g. blazerlong:0.5,shortlong:0.5)"
+
+
+def is_blend(text: str) -> bool:
+    """Whether ``text`` is written as a blend (it holds ':' or ','), not as one outfit's name."""
+    return ":" in text or "," in text
+
+
+def parse_outfit_choice(text: str, flag: str = "--outfit") -> dict[str, float]:
+    """The outfits and weights ``text`` asks for, the weights summing to 1: 'NAME' → {NAME: 1};
+    'A:1,B:3' → {A: 0.25, B: 0.75}. Bad syntax, a negative or non-finite weight, a name given
+    twice or weights summing to 0: one :class:`InputError` naming ``flag``."""
+
+    def refuse(why: str) -> InputError:
+        return InputError(flag, f"expected {BLEND_SYNTAX}; got '{text}' ({why})")
+
+    text = text.strip()
+    if not text:
+        raise refuse("empty")
+    if not is_blend(text):
+        return {text: 1.0}
+    weights: dict[str, float] = {}
+    for part in text.split(","):
+        name, sep, value = (piece.strip() for piece in part.partition(":"))
+        if not name or not sep:
+            raise refuse(f"'{part.strip()}' is not NAME:WEIGHT")
+        try:
+            weight = float(value)
+        except ValueError:
+            raise refuse(f"the weight of '{name}' is not a number") from None
+        if not math.isfinite(weight) or weight < 0:
+            raise refuse(f"the weight of '{name}' must be a finite number ≥ 0")
+        if name in weights:
+            raise refuse(f"'{name}' is given twice")
+        weights[name] = weight
+    total = sum(weights.values())
+    if total <= 0:
+        raise refuse("the weights sum to 0")
+    return {name: weight / total for name, weight in weights.items()}
+
+
+def outfit_weights(text: str, outfits: list[str], flag: str = "--outfit") -> list[float]:
+    """The weight of each of a multi-outfit model's ``outfits`` (in code order) that ``text`` asks for."""
+    choice = parse_outfit_choice(text, flag)
+    unknown = [name for name in choice if name not in outfits]
+    if unknown:
+        raise InputError(
+            flag, f"'{unknown[0]}' is not an outfit of this model: expected one of {', '.join(outfits)} (or a blend)"
+        )
+    return [choice.get(name, 0.0) for name in outfits]
+
+
+def check_outfit_flag(outfit: str | None, scale_run: str | None, flag: str = "--outfit") -> None:
+    """Refuse, before anything loads, an ``--outfit`` that cannot be right: bad blend syntax, or
+    a blend without a ``--scale-run`` (alone, ``--outfit`` names a shipped single-outfit model)."""
+    if outfit is None:
+        return
+    parse_outfit_choice(outfit, flag)
+    if is_blend(outfit) and not scale_run:
+        from scale_render.assets import shipped_outfits
+
+        raise InputError(
+            flag,
+            f"a blend needs a multi-outfit --scale-run; without one, --outfit names a shipped model "
+            f"({', '.join(shipped_outfits()) or 'none shipped'}), got '{outfit}'",
+        )
