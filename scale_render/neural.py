@@ -150,13 +150,25 @@ class PairMaker:
     Args:
         config: :class:`PairConfig`. scale_run: one of its SCALE runs.
         rasteriser: from :func:`smplpix.raster_select.make_rasteriser`.
+        data: the packed dataset the frames come from: a multi-outfit SCALE run dresses them in
+            that dataset's outfit (its meta.json ``outfit``).
     """
 
-    def __init__(self, config: PairConfig, scale_run: str, rasteriser, body=None):
+    def __init__(self, config: PairConfig, scale_run: str, rasteriser, body=None, data: str | Path | None = None):
         from scale_render.scale_run import load_scale_run
 
         self.config = config
         self.scale_run = load_scale_run(scale_run, body)
+        if self.scale_run.outfits and data is not None:
+            from scale_render.data.packed import read_meta
+
+            outfit = read_meta(data).get("outfit")
+            if outfit not in self.scale_run.outfits:
+                raise InputError(
+                    data,
+                    f"outfit '{outfit}' is not one of {self.scale_run.path}'s ({', '.join(self.scale_run.outfits)})",
+                )
+            self.scale_run = self.scale_run.with_outfit(outfit)
         self.body = self.scale_run.body
         self.rasteriser = rasteriser
 
@@ -274,7 +286,7 @@ def make_pairs(config: PairConfig, split: str = "train", progress: bool = True) 
             paths = list_samples(data, split)[:: config.frame_step]
             if not paths:
                 raise InputError(data, f"no {split} frames")
-            maker = PairMaker(config, scale_run, rasteriser)
+            maker = PairMaker(config, scale_run, rasteriser, data=data)
             for path in progress_bar(
                 paths, desc=f"renderer pairs ({Path(data).name}, {split})", unit="frame", disable=not progress
             ):
@@ -385,23 +397,22 @@ def evaluate_renderer(
             raise InputError(data, f"no {split} frames")
         if max_frames:
             paths = paths[:: max(1, len(paths) // max_frames)][:max_frames]
-        sources.append((scale_run, paths))
+        sources.append((scale_run, data, paths))
     large = LARGE_SPLAT * input_point_size(pair_config.size, pair_config.points_density)
     methods = METHODS + (("network_bf16",) if bf16 else ())
     sums = {m: {"psnr": 0.0, "ssim": 0.0, "psnr_masked": 0.0, "ssim_masked": 0.0} for m in methods}
     count = 0
     strip_images = []
-    frames = [(scale_run, path) for scale_run, paths in sources for path in paths]
-    makers: dict[str, PairMaker] = {}
+    frames = [(scale_run, data, path) for scale_run, data, paths in sources for path in paths]
+    makers: dict[tuple[str, str], PairMaker] = {}  # per run and dataset: a multi-outfit run dresses each in its outfit
     with make_rasteriser(pair_config.raster) as rasteriser, torch.no_grad():
-        for i, (scale_run, path) in enumerate(
+        for i, (scale_run, data, path) in enumerate(
             progress_bar(frames, desc="eval renderer", unit="frame", disable=not progress)
         ):
-            if scale_run not in makers:
-                makers[scale_run] = PairMaker(
-                    pair_config, scale_run, rasteriser, body=next(iter(makers.values())).body if makers else None
-                )
-            maker = makers[scale_run]
+            if (scale_run, data) not in makers:
+                body = next(iter(makers.values())).body if makers else None
+                makers[scale_run, data] = PairMaker(pair_config, scale_run, rasteriser, body=body, data=data)
+            maker = makers[scale_run, data]
             sample = read_sample(path)
             views = maker.frame(
                 sample,
@@ -438,7 +449,7 @@ def evaluate_renderer(
                 ):
                     sums[name][key] += float(value.sum())
             count += len(views)
-            if strip and any(i == start for start in np.cumsum([0] + [len(p) for _, p in sources[:-1]])):
+            if strip and any(i == start for start in np.cumsum([0] + [len(p) for _, _, p in sources[:-1]])):
                 strip_images.append(
                     torch.cat([stack["input"][:2], outputs["pull_push"][:2], outputs["network"][:2], target[:2]], dim=3)
                 )
@@ -469,7 +480,7 @@ def pull_push_baseline(rgb: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
 
 def temporal_flicker(
     network,
-    makers: dict[str, "PairMaker"],
+    makers: dict[tuple[str, str], "PairMaker"],
     pair_config: PairConfig,
     sources,
     split: str,
@@ -487,7 +498,7 @@ def temporal_flicker(
 
     diffs: dict[str, list[float]] = {}
     for scale_run, data in zip(pair_config.scale_runs, pair_config.datas):
-        maker = makers.get(scale_run)
+        maker = makers.get((scale_run, data))
         paths = list_samples(data, split)
         if maker is None or len(paths) < 2:
             continue

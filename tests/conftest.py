@@ -2,9 +2,18 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
+
+
+def pytest_configure(config):
+    """Under ``pytest -n N`` each worker computes on one thread: N workers of torch's default
+    (every core each) on an N-core machine fight over the cores, and a small training took 10×
+    as long that way (a worker's subprocesses inherit the setting)."""
+    if int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")) > 1:
+        os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
 @pytest.fixture(scope="session")

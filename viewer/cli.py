@@ -18,7 +18,11 @@ def register(sub) -> None:
         description=state.__doc__,
     )
     p.add_argument("--motion", help="motion file (default: the shipped CMU 131_01 clip)")
-    p.add_argument("--outfit", default=DEFAULT_OUTFIT, help="shipped SCALE model to use")
+    p.add_argument(
+        "--outfit",
+        help=f"shipped SCALE model to use (default {DEFAULT_OUTFIT}); with a multi-outfit --scale-run, "
+        "its outfit or a blend A:w,B:w (default: its first)",
+    )
     p.add_argument("--scale-run", help="a SCALE run folder instead of a shipped outfit")
     p.add_argument("--renderer-run", help="a renderer run folder (default: the shipped renderer)")
     p.add_argument("--mode", default="points", choices=state.MODE_KEYS, help="mode at start")

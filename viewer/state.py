@@ -23,8 +23,6 @@ from pathlib import Path
 
 import numpy as np
 
-from scale_render.render_config import DEFAULT_OUTFIT
-
 MODE_KEYS = ("points", "normals", "patches", "neural", "body")
 HELP = (
     "Space play/pause   Left/Right step a frame   [ ] speed /2 x2",
@@ -45,7 +43,7 @@ class ViewerOptions:
     """What the window shows (``scale-render view`` options)."""
 
     motion: str
-    outfit: str = DEFAULT_OUTFIT
+    outfit: str | None = None  # None: the default shipped outfit, or a multi-outfit run's first
     scale_run: str | None = None
     renderer_run: str | None = None
     mode: str = "points"

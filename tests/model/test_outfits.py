@@ -293,3 +293,25 @@ def test_render_dresses_in_a_blend_of_a_multi_outfit_run(two_outfit_run, tmp_pat
 
     assert load_render_scale_run("tight:0.5,loose:0.5", str(two_outfit_run)).outfit_weights == [0.5, 0.5]
     assert load_render_scale_run(None, str(two_outfit_run)).outfit_weights is None  # the first outfit
+
+
+def test_renderer_pairs_dress_each_dataset_in_its_own_outfit(two_outfit_run, outfit_data, tmp_path):
+    import json
+    import shutil
+
+    from scale_render.errors import InputError
+    from scale_render.neural import PairConfig, PairMaker
+    from smplpix.raster_select import CPURasteriser
+
+    config = PairConfig(scale_runs=[str(two_outfit_run)] * 2, datas=[str(outfit_data[n]) for n in ("tight", "loose")])
+    makers = {
+        n: PairMaker(config, str(two_outfit_run), CPURasteriser(), data=outfit_data[n]) for n in ("tight", "loose")
+    }
+    assert makers["tight"].scale_run.outfit_weights == [1.0, 0.0]
+    assert makers["loose"].scale_run.outfit_weights == [0.0, 1.0]
+    stranger = tmp_path / "stranger"
+    shutil.copytree(outfit_data["tight"], stranger)
+    meta = json.loads((stranger / "meta.json").read_text())
+    (stranger / "meta.json").write_text(json.dumps({**meta, "outfit": "skirt"}))
+    with pytest.raises(InputError, match="outfit 'skirt' is not one of"):
+        PairMaker(config, str(two_outfit_run), CPURasteriser(), data=stranger)
