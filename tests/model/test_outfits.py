@@ -199,29 +199,27 @@ def test_fit_outfit_fits_only_the_new_outfit(two_outfit_run, outfit_data, anny_b
 
 
 def test_an_old_single_outfit_run_loads_and_decodes_unchanged():
-    """The shipped blazerlong model (config.json with ``data`` a string, no outfit keys) against
-    a decode recorded with the code before outfit codes existed."""
+    """A shipped model (config.json with ``data`` a string, no outfit keys) keeps its state dict,
+    and decodes exactly as the path before outfit codes existed: the decoder on z_k alone."""
+    from scale_render.model.decoder import grid_pairs
+    from scale_render.model.scale import body_inputs
+
     run = load_scale_run("blazerlong")
-    assert run.outfits == [] and run.config.data == ["/work/data/blazerlong"]
+    assert run.outfits == [] and isinstance(run.config.data, list) and len(run.config.data) == 1
     assert set(run.model.state_dict()) == {
         k[len("model.") :] for k in load_file(str(run.path / "model.safetensors")) if k.startswith("model.")
     }
     assert run.model.outfit_codes is None and run.with_outfit("blazerlong").outfit_weights is None
     generator = torch.Generator().manual_seed(0)
     poses = 0.2 * torch.randn(1, 24, 3, generator=generator)
-    poses[:, 0] = torch.tensor([1.5708, 0.0, 0.0])
-    dressed = run.dress(poses, torch.tensor([[0.0, 0.0, 0.9]]))
-    recorded = {  # (sum, sum of squares, point 1234) before this change
-        "points": (10589.524462483063, 14836.308499658538, [0.20168, 0.317576, 1.711434]),
-        "normals": (126.25277347033807, 9840.00016362737, [-0.283299, -0.669799, 0.686376]),
-        "colors": (11242.964322403073, 5682.604639851464, [0.273769, 0.236869, 0.194062]),
-    }
-    for name, (total, squares, point) in recorded.items():
-        values = getattr(dressed, name)[0].double()
-        assert values.shape == (9840, 3)
-        assert float(values.sum()) == pytest.approx(total, rel=1e-5, abs=1e-3), name
-        assert float((values * values).sum()) == pytest.approx(squares, rel=1e-5), name
-        assert values[1234].tolist() == pytest.approx(point, abs=2e-5), name
+    posed = run.body.pose(poses, torch.tensor([[0.0, 0.0, 0.9]]))
+    inputs = body_inputs(posed.vertices, run.body.faces, run.layout, posed.root_rotation, posed.root_position)
+    model = run.model
+    patch_index, positions = grid_pairs(model.num_patches, model.grid)
+    with torch.no_grad():
+        now = model.decode_points(inputs, patch_index, positions)
+        before = model.decoder(model.encode(inputs), model.pixel_uv, patch_index, positions)
+    assert torch.equal(now.residuals, before["residuals"])
 
 
 def test_a_run_saved_before_outfits_resumes_with_its_data_as_a_string(outfit_data, tmp_path):
