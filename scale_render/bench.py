@@ -369,28 +369,31 @@ def bench_pipeline(frames: int = 24, threads: int | None = None, raster: str = "
     scale_run = None
     result: dict = {"frames": frames, "threads": torch.get_num_threads(), "runs": {}}
     with tempfile.TemporaryDirectory() as tmp:
-        for mode in ("points", "neural"):
-            for size in (256, 512):
-                # a short warm-up clip first: model loading and GL/oneDNN set-up are not per-frame costs
-                config = RenderConfig(
-                    motion=str(DEFAULT_MOTION),
-                    out=str(Path(tmp) / f"{mode}_{size}.mp4"),
-                    modes=[mode],
-                    size=size,
-                    frames=(0, 2),
-                    raster=raster,
-                )
-                scale_run = scale_run or load_render_scale_run(config.outfit, config.scale_run)
-                render_motion(config, progress=False, scale_run=scale_run)
-                config.frames = (100, 100 + frames)
-                run = render_motion(config, progress=False, scale_run=scale_run)
-                run.pop("kept")
-                run.pop("config")
-                result["runs"][f"{mode}_{size}"] = run
-                result[f"{mode}_fps_{size}"] = run["fps"]
+        # (name, mode, size, neural_size): the last is the fast path, painted at 256² and enlarged to 512²
+        runs = [(f"{m}_{s}", m, s, 0) for m in ("points", "neural") for s in (256, 512)]
+        for name, mode, size, neural_size in [*runs, ("neural_512_fast", "neural", 512, 256)]:
+            # a short warm-up clip first: model loading and GL/oneDNN set-up are not per-frame costs
+            config = RenderConfig(
+                motion=str(DEFAULT_MOTION),
+                out=str(Path(tmp) / f"{name}.mp4"),
+                modes=[mode],
+                size=size,
+                frames=(0, 2),
+                raster=raster,
+                neural_size=neural_size,
+            )
+            scale_run = scale_run or load_render_scale_run(config.outfit, config.scale_run)
+            render_motion(config, progress=False, scale_run=scale_run)
+            config.frames = (100, 100 + frames)
+            run = render_motion(config, progress=False, scale_run=scale_run)
+            run.pop("kept")
+            run.pop("config")
+            result["runs"][name] = run
+            result[name.replace("_", "_fps_", 1)] = run["fps"]
     result["stages_ms"] = result["runs"]["neural_256"]["stages_ms"]
     result["peer"] = peer_frame_ms(result["runs"]["neural_512"]["stages_ms"])
-    result["speedup_512_vs_peer"] = round(result["peer"]["ms_per_frame"] / (1000 / result["neural_fps_512"]), 2)
+    for key, fps in (("speedup_512_vs_peer", "neural_fps_512"), ("speedup_512_fast_vs_peer", "neural_fps_512_fast")):
+        result[key] = round(result["peer"]["ms_per_frame"] / (1000 / result[fps]), 2)
     result["targets"] = {"points_fps_512": 8.0, "neural_fps_256": 3.0, "neural_fps_512": 1.0}
     from smplpix.hardware import machine_info
 

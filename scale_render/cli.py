@@ -460,7 +460,9 @@ def _bench_pipeline(args) -> int:
     print(
         f"neural frame at 512²: ours {1000 / result['neural_fps_512']:.0f} ms; the research code's networks in this "
         f"run {peer['ms_per_frame']:.0f} ms (official SCALE {peer['scale_ms']:.0f} + SMPLpix-size UNet "
-        f"{peer['unet_ms']:.0f} + shared stages {peer['shared_ms']:.0f}) → {result['speedup_512_vs_peer']}× faster"
+        f"{peer['unet_ms']:.0f} + shared stages {peer['shared_ms']:.0f}) → {result['speedup_512_vs_peer']}× faster; "
+        f"painted at 256² and enlarged (--neural-size 256) {1000 / result['neural_fps_512_fast']:.0f} ms → "
+        f"{result['speedup_512_fast_vs_peer']}× faster"
     )
     for name, run in result["runs"].items():
         print(f"  {name}: " + ", ".join(f"{k} {v:.0f}" for k, v in run["stages_ms"].items()) + " ms per frame")

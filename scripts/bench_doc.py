@@ -114,7 +114,9 @@ Convolution throughput measured in the same run: {n["conv_gflops"]} GFLOP/s (3×
 A neural frame at 512²: ours {1000 / pipeline["neural_fps_512"]:.0f} ms; the research code's networks
 timed in the same run {peer["ms_per_frame"]:.0f} ms (official SCALE {peer["scale_ms"]:.0f} ms + SMPLpix-size
 UNet {peer["unet_ms"]:.0f} ms + the stages every pipeline shares, {peer["shared_ms"]:.0f} ms) →
-**{pipeline["speedup_512_vs_peer"]}× faster** (target ≥ 10×).
+**{pipeline["speedup_512_vs_peer"]}× faster** natively at 512² (target ≥ 10×); painted at 256² and
+enlarged to 512² (`--neural-size 256`, the fast path) {1000 / pipeline["neural_fps_512_fast"]:.0f} ms →
+**{pipeline["speedup_512_fast_vs_peer"]}× faster**.
 """
     if machine.get("forced_avx2"):
         factor = scale["matmul_gflops"] / SLOW_MATMUL_GFLOPS

@@ -15,7 +15,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from smplpix.config import RendererConfig
-from smplpix.fill import pull_push
+from smplpix.fill import dilate, pull_push
 
 
 def conv_block(in_channels: int, out_channels: int) -> nn.Sequential:
@@ -101,7 +101,7 @@ def network_input(
 def silhouette(mask: torch.Tensor, radius: int) -> torch.Tensor:
     """The input coverage grown by ``radius`` pixels: B×H×W bool → B×1×H×W float in {0, 1}."""
     m = mask.float()[:, None]
-    return F.max_pool2d(m, 2 * radius + 1, stride=1, padding=radius) if radius > 0 else m
+    return dilate(m, 2 * radius + 1) if radius > 0 else m
 
 
 def paint(

@@ -237,3 +237,16 @@ def test_a_resumed_time_budget_goes_on_from_the_time_already_trained(tmp_path):
     second = json.loads(info_path.read_text())["trained_seconds"]
     last_step = float(CSVLog(tmp_path / "r" / "log.csv").rows()[-1]["step_seconds"])
     assert abs(second - (first + last_step)) < 1e-2  # the budget was not restarted
+
+
+@pytest.mark.parametrize("side", [1, 3, 7, 21])
+def test_the_separable_dilation_is_the_square_max_filter(side):
+    from torch.nn import functional as F
+
+    from smplpix.fill import dilate
+
+    generator = torch.Generator().manual_seed(side)
+    values = torch.randn(2, 3, 37, 50, generator=generator)
+    coverage = (torch.rand(1, 1, 64, 64, generator=generator) > 0.8).float()
+    for x in (values, coverage):
+        assert torch.equal(dilate(x, side), F.max_pool2d(x, side, stride=1, padding=side // 2))
