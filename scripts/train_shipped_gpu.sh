@@ -10,7 +10,9 @@
 # Nothing is shipped from there: copy back what beats the shipped models, then run
 # `scripts/train_stretch.py --work OUT --ship ...` here to ship it with its numbers.
 #
-# Rehearse it on the CPU with a tiny budget: DEVICE=cpu scripts/train_shipped_gpu.sh /tmp/rehearsal 0.2 0.2 0.2
+# Rehearse it on the CPU with a tiny budget (data sets already made may be linked in as OUT/data):
+#   DEVICE=cpu FRAME_STEP=20 scripts/train_shipped_gpu.sh /tmp/rehearsal 0.2 0.2 0.2
+# FRAME_STEP N makes the renderer's pairs from every N-th training frame (3N at 512²; default 1).
 # PYTHON (default: .venv/bin/python, else python3) must have torch with CUDA and the project installed.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -26,5 +28,6 @@ echo "{\"threads\": $THREADS, \"eval_minutes\": 1.0}" > "$OUT/gpu_settings.json"
 started=$(date +%s)
 "$PYTHON" scripts/train_stretch.py --work "$OUT" --minutes "$SCALE_MINUTES" --device "$DEVICE" --jobs 3 \
     --config "$OUT/gpu_settings.json" --renderer-minutes "$RENDERER_MINUTES" \
-    --renderer-512-minutes "$RENDERER_512_MINUTES" --renderer-threads "$(nproc)" 2>&1 | tee "$OUT/train_shipped_gpu.log"
+    --renderer-512-minutes "$RENDERER_512_MINUTES" --renderer-threads "$(nproc)" \
+    --renderer-frame-step "${FRAME_STEP:-1}" 2>&1 | tee "$OUT/train_shipped_gpu.log"
 echo "train_shipped_gpu: done in $(( $(date +%s) - started )) s; results in $OUT/stretch" | tee -a "$OUT/train_shipped_gpu.log"

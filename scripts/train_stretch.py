@@ -169,7 +169,18 @@ def renderer_stage(args, outfits: list[str]) -> None:
     stages = [
         (
             "r256",
-            ["--size", "256", "--views", "2", "--init-from", "shipped", "--max-minutes", str(args.renderer_minutes)],
+            [
+                "--size",
+                "256",
+                "--views",
+                "2",
+                "--frame-step",
+                str(args.renderer_frame_step),
+                "--init-from",
+                "shipped",
+                "--max-minutes",
+                str(args.renderer_minutes),
+            ],
         )
     ]
     if args.renderer_512_minutes:
@@ -183,6 +194,8 @@ def renderer_stage(args, outfits: list[str]) -> None:
                     "1",
                     "--crop",
                     "256",
+                    "--frame-step",  # a 512² pair costs 4× a 256² one to make
+                    str(3 * args.renderer_frame_step),
                     "--init-from",
                     str(work / "r256"),
                     "--max-minutes",
@@ -252,6 +265,9 @@ def main() -> None:
     parser.add_argument("--renderer-minutes", type=float, default=0.0, help="renderer stage at 256² (0: none)")
     parser.add_argument("--renderer-512-minutes", type=float, default=0.0, help="then at 512² in crops (0: none)")
     parser.add_argument("--renderer-threads", type=int, default=2)
+    parser.add_argument(
+        "--renderer-frame-step", type=int, default=1, help="pairs from every N-th training frame (3N at 512²)"
+    )
     parser.add_argument("--skip-scale", action="store_true", help="only the renderer stage")
     args = parser.parse_args()
     outfits = args.outfits.split(",")
