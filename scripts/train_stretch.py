@@ -44,6 +44,7 @@ MODELS = REPO / "scale_render" / "assets" / "models"
 STRETCH = {
     "model": {"color": "texture"},
     "lr_schedule": "cosine",
+    "lr": 1e-4,  # a warm restart at the preset's 3e-4 undoes its first 15-20 minutes (fourth stretch: 1e-4)
     "warmup": 0.1,
     "normal_color_from": 0,
     "epochs": 100000,
