@@ -158,6 +158,10 @@ def renderer_stage(args, outfits: list[str]) -> None:
         *datas,
         "--lr-schedule",
         "cosine",
+        # a third of the default 1e-3: warm-started at the full rate, a few steps undid a shipped
+        # renderer's training (the GPU script's CPU rehearsal: 16.86 → 15.72 dB in the mask)
+        "--lr",
+        "3e-4",
         "--epochs",
         "100000",
         "--batch-size",
