@@ -14,6 +14,13 @@ def pytest_configure(config):
     as long that way (a worker's subprocesses inherit the setting)."""
     if int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")) > 1:
         os.environ.setdefault("OMP_NUM_THREADS", "1")
+    workers = config.getoption("numprocesses", default=None)
+    if not os.environ.get("PYTEST_XDIST_WORKER") and workers not in (None, 0, "0"):
+        # the one-time body build, once, on every core, before the workers start: otherwise each
+        # worker that needs the body first builds it too, side by side (2 × 1.5 GB, half the cores)
+        from scale_render.body.anny_body import ensure_anny_model_data
+
+        ensure_anny_model_data()
 
 
 @pytest.fixture(scope="session")
