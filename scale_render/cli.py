@@ -630,6 +630,7 @@ NUMBER_RANGES: dict[str, tuple[float, float]] = {
     "crop": (16, 4096),
     "max_minutes": (0, 10**7),
     "checkpoint_minutes": (0, 10**7),
+    "look_ahead": (0, 10**4),
 }
 DEFAULT_RANGES = {int: (0, 10**9), float: (0, 1e9)}
 

@@ -103,7 +103,7 @@ def run_viewer(options: ViewerOptions) -> int:
 
             from smplpix.raster_gl import GLPointRasteriser
             from viewer.gui_renderer import GuiRenderer
-            from viewer.painting import CachedPainter
+            from viewer.painting import CachedPainter, LookAhead
 
             self.clip = first_clip
             self.state = ViewState(mode=options.mode, num_frames=self.clip.num_frames)
@@ -111,6 +111,7 @@ def run_viewer(options: ViewerOptions) -> int:
             self.timings: dict[str, float] = {}
             self.cache = FrameCache(int(options.cache_mb * 2**20))
             self.painter = CachedPainter(config, scale_run, self.rasteriser, self.timings, self.cache)
+            self.look_ahead = LookAhead(self.painter) if options.look_ahead > 0 else None
             self.texture = self.ctx.texture((picture, picture), 3)
             self.texture.filter = (moderngl.LINEAR, moderngl.LINEAR)
             self.program = self.ctx.program(vertex_shader=QUAD_VERTEX, fragment_shader=QUAD_FRAGMENT)
@@ -164,7 +165,7 @@ def run_viewer(options: ViewerOptions) -> int:
             before, hits = dict(self.timings), self.cache.hits
             started = time.perf_counter()
             try:
-                key = (index, s.pose_edit_key())
+                key = self.frame_key(index)
                 image = self.painter.paint_frame(key, pose, self.clip.trans[index], camera, s.mode)
             except Exception as err:  # e.g. no shipped renderer: say so on screen, keep the window
                 image = torch.zeros(size, size, 3)
@@ -185,12 +186,30 @@ def run_viewer(options: ViewerOptions) -> int:
                 hit = "hit" if self.cache.hits > hits else "miss"
                 print(f"view: painted {index} {s.mode} {self.paint_ms:.1f} ms cache {hit}", flush=True)
 
+        def frame_key(self, index: int) -> tuple:
+            """A frame's SCALE output in the cache: the clip (frames of another clip never match),
+            the frame and the pose edit."""
+            return (self.clip.path, index, self.state.pose_edit_key())
+
+        def dress_ahead(self, index: int) -> None:
+            """Ask the look-ahead thread for the frames after ``index`` in the loop range."""
+            if self.look_ahead is None:
+                return
+            s = self.state
+            frames = []
+            for step in range(1, min(options.look_ahead, s.loop_length() - 1) + 1):
+                ahead = int(s.wrap(index + step))
+                pose = rotate_joint(self.clip.poses[ahead], s.pose_offsets)
+                frames.append((self.frame_key(ahead), pose, self.clip.trans[ahead]))
+            self.look_ahead.want(frames)
+
         def on_render(self, time_now: float, frame_time: float) -> None:
             s = self.state
             index = s.advance(frame_time, options.fps)
             if self.view_key(index) != self.painted_view:
                 self.paint(index)
                 self.painted_view = self.view_key(index)
+                self.dress_ahead(index)
             if self.screenshot_wanted:  # after the paint: the picture shows what was asked before P
                 self.screenshot_wanted = False
                 self.screenshot()
@@ -318,6 +337,8 @@ def run_viewer(options: ViewerOptions) -> int:
                 return
             self.clip = clip
             self.cache.clear()  # its keys are frames of the old clip
+            if self.look_ahead is not None:
+                self.look_ahead.want([])
             self.state.motion_opened(clip.num_frames)
             self.panels.motion_path = path
             self.stats.clip_name = Path(path).name
@@ -386,6 +407,8 @@ def run_viewer(options: ViewerOptions) -> int:
                 self.open_motion(str(paths[0]))
 
         def on_close(self) -> None:
+            if self.look_ahead is not None:
+                self.look_ahead.close()
             if self.writer is not None:
                 self.toggle_recording()  # a window closed while recording keeps its video
             self.rasteriser.release()

@@ -31,6 +31,13 @@ def register(sub) -> None:
     p.add_argument("--screenshot-dir", default=".", help="where P saves screenshots")
     p.add_argument("--window", default="pyglet", choices=["pyglet", "glfw"], help="window backend")
     p.add_argument(
+        "--look-ahead",
+        type=int,
+        default=8,
+        metavar="FRAMES",
+        help="frames after the shown one that a background thread dresses into the cache (0: none)",
+    )
+    p.add_argument(
         "--cache-mb",
         type=float,
         default=512.0,
@@ -67,5 +74,6 @@ def run(args) -> int:
             screenshot_dir=args.screenshot_dir,
             window=args.window,
             cache_mb=args.cache_mb,
+            look_ahead=args.look_ahead,
         )
     )

@@ -8,6 +8,7 @@ from the cache.
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Hashable
 from dataclasses import dataclass
 
@@ -102,3 +103,63 @@ class CachedPainter(FramePainter):
             return self.paint(pose, trans, camera, [mode])[mode]
         finally:
             self.key = None
+
+
+class LookAhead:
+    """Dresses the frames the window will show next in a background thread, into the painter's
+    cache, while the window shows this one: SCALE's work of the next frame overlaps the
+    rasterising and drawing of this one, and a paused clip fills the cache ahead of the playhead.
+
+    torch and the decoder kernel release the GIL while they compute, and every call allocates its
+    own buffers, so the thread dresses beside the window's own paints. Each request replaces the
+    last (the playhead moved on); frames already cached are skipped; a failure is left for the
+    window's own paint of that frame to report.
+    """
+
+    def __init__(self, painter: CachedPainter):
+        self.painter = painter
+        self.dressed = 0  # frames the thread put in the cache
+        self._busy = False  # dressing a frame now
+        self._wanted: list[tuple[Hashable, np.ndarray, np.ndarray]] = []
+        self._changed = threading.Condition()
+        self._stopped = False
+        self._thread = threading.Thread(target=self._run, name="scale-render look-ahead", daemon=True)
+        self._thread.start()
+
+    def want(self, frames: list[tuple[Hashable, np.ndarray, np.ndarray]]) -> None:
+        """Dress these (key, pose 24×3, trans 3) next, in order, unless already cached."""
+        with self._changed:
+            self._wanted = [frame for frame in frames if frame[0] not in self.painter.cache]
+            self._changed.notify()
+
+    def idle(self) -> bool:
+        """Whether nothing is left to dress."""
+        with self._changed:
+            return not self._wanted and not self._busy
+
+    def _run(self) -> None:
+        while True:
+            with self._changed:
+                while not self._wanted and not self._stopped:
+                    self._busy = False
+                    self._changed.wait()
+                if self._stopped:
+                    return
+                key, pose, trans = self._wanted.pop(0)
+                self._busy = True
+            if key in self.painter.cache:
+                continue
+            try:
+                posed = self.painter.body.pose_numpy(pose[None], trans[None])
+                compact = CompactDressed.of(FramePainter.dress(self.painter, posed))
+            except Exception:  # noqa: BLE001 (the window's paint of this frame reports it)
+                continue
+            self.painter.cache.put(key, compact)
+            self.dressed += 1
+
+    def close(self) -> None:
+        """Stop the thread (after the frame it is dressing, if any)."""
+        with self._changed:
+            self._stopped = True
+            self._changed.notify()
+        self._thread.join(timeout=30)

@@ -52,6 +52,7 @@ class ViewerOptions:
     screenshot_dir: str = "."
     window: str = "pyglet"
     cache_mb: float = 512.0
+    look_ahead: int = 8
 
 
 CAMERA_PRESETS: dict[str, tuple[float, float]] = {

@@ -88,3 +88,39 @@ def test_a_frame_seen_before_replays_from_the_cache_and_a_pose_edit_misses(scale
     painter.key = None  # no frame identity: SCALE runs and nothing is kept
     painter.dress(posed)
     assert (cache.hits, cache.misses, len(cache)) == (1, 2, 2)
+
+
+def test_the_look_ahead_thread_dresses_the_next_frames_into_the_cache(scale_run):
+    import time
+
+    from scale_render.render_config import RenderConfig
+    from smplpix.raster_select import CPURasteriser
+    from viewer.painting import LookAhead
+
+    cache = FrameCache(max_bytes=64 * 2**20)
+    config = RenderConfig(motion="", frames_dir=".", modes=["points"], size=128)
+    painter = CachedPainter(config, scale_run, CPURasteriser(), {}, cache)
+    state = ViewState()
+    poses = np.zeros((3, 24, 3), dtype=np.float32)
+    poses[:, 16, 2] = [-1.2, -0.6, 0.0]  # the left arm rises frame by frame
+    trans = np.array([0.0, 0.0, 1.0], dtype=np.float32)
+    look_ahead = LookAhead(painter)
+    try:
+        look_ahead.want([((i, state.pose_edit_key()), poses[i], trans) for i in range(3)])
+        deadline = time.monotonic() + 120
+        while not look_ahead.idle() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert look_ahead.dressed == 3 and len(cache) == 3
+        # the window's own paint of frame 2 is now a hit, with what it would have computed itself
+        painter.key = (2, state.pose_edit_key())
+        posed = scale_run.body.pose_numpy(poses[2][None], trans[None])
+        cached = painter.dress(posed)
+        assert cache.hits == 1
+        fresh = scale_run.dress_posed(posed, per_patch=painter.per_patch)
+        assert (cached.points - fresh.points).abs().max() < 1e-3
+        look_ahead.want([((0, state.pose_edit_key()), poses[0], trans)])  # cached already: skipped
+        time.sleep(0.2)
+        assert look_ahead.dressed == 3
+    finally:
+        look_ahead.close()
+    assert not look_ahead._thread.is_alive()
