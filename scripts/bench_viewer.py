@@ -44,6 +44,7 @@ def main() -> None:
     parser.add_argument("--motion", default=str(REPO / "scale_render" / "assets" / "motion" / "02_04.bvh"))
     parser.add_argument("--size", type=int, default=512)
     parser.add_argument("--neural-seconds", type=float, default=20.0)
+    parser.add_argument("--look-ahead", type=int, help="view --look-ahead (default: the viewer's)")
     parser.add_argument("--json")
     args = parser.parse_args()
     display = free_display()
@@ -56,7 +57,10 @@ def main() -> None:
     env = {**os.environ, "DISPLAY": display, "SCALE_RENDER_VIEW_TRACE": "1"}
     began = time.monotonic()
     window = subprocess.Popen(
-        [sys.executable, "-m", "scale_render", "view", "--motion", args.motion, "--size", str(args.size)],
+        [
+            *(sys.executable, "-m", "scale_render", "view", "--motion", args.motion, "--size", str(args.size)),
+            *(() if args.look_ahead is None else ("--look-ahead", str(args.look_ahead))),
+        ],
         cwd=REPO,
         env=env,
         stdout=subprocess.PIPE,
@@ -102,6 +106,7 @@ def main() -> None:
     result = {
         "motion": Path(args.motion).name,
         "size": args.size,
+        "look_ahead": args.look_ahead,
         "startup_s": round(paints[0][0], 2),
         "clip_frames": len(first),
         "points_fps_first_pass": fps(first),

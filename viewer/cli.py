@@ -33,9 +33,10 @@ def register(sub) -> None:
     p.add_argument(
         "--look-ahead",
         type=int,
-        default=8,
         metavar="FRAMES",
-        help="frames after the shown one that a background thread dresses into the cache (0: none)",
+        help="frames after the shown one that a background thread dresses into the cache (0: none; "
+        f"default {state.LOOK_AHEAD} with {state.LOOK_AHEAD_MIN_CORES} or more cores, else 0: on two cores "
+        "the thread slows the first pass)",
     )
     p.add_argument(
         "--cache-mb",
@@ -52,7 +53,7 @@ def run(args) -> int:
     from scale_render.assets import DEFAULT_MOTION
     from scale_render.errors import InputError
     from viewer.app import run_viewer
-    from viewer.state import ViewerOptions, display_problem
+    from viewer.state import ViewerOptions, default_look_ahead, display_problem
 
     problem = display_problem()
     if problem:
@@ -74,6 +75,6 @@ def run(args) -> int:
             screenshot_dir=args.screenshot_dir,
             window=args.window,
             cache_mb=args.cache_mb,
-            look_ahead=args.look_ahead,
+            look_ahead=default_look_ahead() if args.look_ahead is None else args.look_ahead,
         )
     )

@@ -86,8 +86,11 @@ class CachedPainter(FramePainter):
         super().__init__(config, scale_run, rasteriser, timings, network)
         self.cache = cache
         self.key: Hashable | None = None  # the frame being painted; None: do not cache
+        self.look_ahead: LookAhead | None = None  # set by a LookAhead dressing for this painter
 
     def dress(self, posed) -> DressedBodies:
+        if self.key is not None and self.look_ahead is not None:
+            self.look_ahead.finish(self.key)  # being dressed ahead already: wait rather than do it twice
         cached = self.cache.get(self.key) if self.key is not None else None
         if cached is None:
             cached = CompactDressed.of(super().dress(posed))
@@ -112,14 +115,17 @@ class LookAhead:
 
     torch and the decoder kernel release the GIL while they compute, and every call allocates its
     own buffers, so the thread dresses beside the window's own paints. Each request replaces the
-    last (the playhead moved on); frames already cached are skipped; a failure is left for the
-    window's own paint of that frame to report.
+    last (the playhead moved on); frames already cached are skipped; a frame the window needs
+    while the thread dresses it is waited for (:meth:`finish`), not dressed twice; a failure is
+    left for the window's own paint of that frame to report.
     """
 
     def __init__(self, painter: CachedPainter):
         self.painter = painter
         self.dressed = 0  # frames the thread put in the cache
         self._busy = False  # dressing a frame now
+        self._current: Hashable | None = None  # the key of that frame
+        painter.look_ahead = self
         self._wanted: list[tuple[Hashable, np.ndarray, np.ndarray]] = []
         self._changed = threading.Condition()
         self._stopped = False
@@ -130,7 +136,7 @@ class LookAhead:
         """Dress these (key, pose 24×3, trans 3) next, in order, unless already cached."""
         with self._changed:
             self._wanted = [frame for frame in frames if frame[0] not in self.painter.cache]
-            self._changed.notify()
+            self._changed.notify_all()
 
     def idle(self) -> bool:
         """Whether nothing is left to dress."""
@@ -146,20 +152,30 @@ class LookAhead:
                 if self._stopped:
                     return
                 key, pose, trans = self._wanted.pop(0)
-                self._busy = True
-            if key in self.painter.cache:
-                continue
+                if key in self.painter.cache:
+                    continue
+                self._busy, self._current = True, key
             try:
                 posed = self.painter.body.pose_numpy(pose[None], trans[None])
                 compact = CompactDressed.of(FramePainter.dress(self.painter, posed))
             except Exception:  # noqa: BLE001 (the window's paint of this frame reports it)
-                continue
-            self.painter.cache.put(key, compact)
-            self.dressed += 1
+                compact = None
+            with self._changed:
+                if compact is not None:
+                    self.painter.cache.put(key, compact)
+                    self.dressed += 1
+                self._current = None
+                self._changed.notify_all()
+
+    def finish(self, key: Hashable, timeout: float = 60.0) -> None:
+        """Return once the thread is not dressing ``key`` (at once if it is not)."""
+        with self._changed:
+            self._changed.wait_for(lambda: self._current != key, timeout=timeout)
 
     def close(self) -> None:
         """Stop the thread (after the frame it is dressing, if any)."""
         with self._changed:
             self._stopped = True
-            self._changed.notify()
+            self._changed.notify_all()
         self._thread.join(timeout=30)
+        self.painter.look_ahead = None

@@ -52,7 +52,7 @@ class ViewerOptions:
     screenshot_dir: str = "."
     window: str = "pyglet"
     cache_mb: float = 512.0
-    look_ahead: int = 8
+    look_ahead: int = 0
 
 
 CAMERA_PRESETS: dict[str, tuple[float, float]] = {
@@ -291,6 +291,18 @@ def next_free_path(folder: Path, prefix: str, suffix: str) -> Path:
     while (folder / f"{prefix}{number:03d}{suffix}").exists():
         number += 1
     return folder / f"{prefix}{number:03d}{suffix}"
+
+
+LOOK_AHEAD = 8
+"""Frames the look-ahead thread dresses after the shown one, where it helps."""
+LOOK_AHEAD_MIN_CORES = 4
+"""Fewer cores: no look-ahead. On 2 cores it competes with the window's own paints and slowed a
+clip's first pass from 12.7 to 10.3 frames/s (``scripts/bench_viewer.py --look-ahead 0|8``)."""
+
+
+def default_look_ahead() -> int:
+    """:data:`LOOK_AHEAD` frames on a machine of :data:`LOOK_AHEAD_MIN_CORES` or more cores, else 0."""
+    return LOOK_AHEAD if (os.cpu_count() or 1) >= LOOK_AHEAD_MIN_CORES else 0
 
 
 def display_problem() -> str | None:

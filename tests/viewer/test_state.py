@@ -181,3 +181,11 @@ def test_modes_speed_and_opening_another_motion():
     s.motion_opened(40)
     assert (s.num_frames, s.frame, s.loop_start, s.loop_end, s.open_error) == (40, 0.0, 0, 39, None)
     assert s.pose_offsets[3, 0] > 0  # the pose edit stays
+
+
+def test_the_look_ahead_thread_is_on_by_default_only_with_spare_cores(monkeypatch):
+    from viewer import state
+
+    for cores, expected in ((2, 0), (3, 0), (4, state.LOOK_AHEAD), (64, state.LOOK_AHEAD)):
+        monkeypatch.setattr(state.os, "cpu_count", lambda cores=cores: cores)
+        assert state.default_look_ahead() == expected
