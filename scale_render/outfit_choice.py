@@ -63,6 +63,19 @@ def outfit_weights(text: str, outfits: list[str], flag: str = "--outfit") -> lis
     return [choice.get(name, 0.0) for name in outfits]
 
 
+def chosen_weights(choice: str, outfits: list[str], source, flag: str = "--outfit") -> list[float] | None:
+    """The weights ``choice`` gives a model of ``outfits`` (:func:`outfit_weights`); None for a
+    single-outfit model (``source``), where a name is ignored, as before outfits existed
+    (``--outfit`` then names a shipped model, which ``--scale-run`` overrides), and a blend refused."""
+    if not outfits:
+        if is_blend(choice):
+            raise InputError(
+                flag, f"a blend needs a multi-outfit SCALE run; {source} is a single-outfit model, got '{choice}'"
+            )
+        return None
+    return outfit_weights(choice, outfits, flag)
+
+
 def check_outfit_flag(outfit: str | None, scale_run: str | None, flag: str = "--outfit") -> None:
     """Refuse, before anything loads, an ``--outfit`` that cannot be right: bad blend syntax, or
     a blend without a ``--scale-run`` (alone, ``--outfit`` names a shipped single-outfit model)."""

@@ -58,18 +58,10 @@ class ScaleRun:
         (:mod:`scale_render.outfit_choice`); None: the first outfit. The network is shared.
         A single-outfit model takes no blend; an outfit's name is ignored there, as before
         outfits existed (``--outfit`` then names a shipped model, which ``--scale-run`` overrides)."""
-        from scale_render.outfit_choice import is_blend, outfit_weights
+        from scale_render.outfit_choice import chosen_weights
 
-        if choice is None:
-            return dataclasses.replace(self, outfit_weights=None)
-        if not self.outfits:
-            if is_blend(choice):
-                raise InputError(
-                    flag,
-                    f"a blend needs a multi-outfit SCALE run; {self.path} is a single-outfit model, got '{choice}'",
-                )
-            return dataclasses.replace(self, outfit_weights=None)
-        return dataclasses.replace(self, outfit_weights=outfit_weights(choice, self.outfits, flag))
+        weights = None if choice is None else chosen_weights(choice, self.outfits, self.path, flag)
+        return dataclasses.replace(self, outfit_weights=weights)
 
     def outfit_weights_tensor(self, batch: int, device=None) -> torch.Tensor | None:
         """:attr:`outfit_weights` for ``batch`` bodies: B×O, or None (the first outfit)."""
@@ -176,16 +168,12 @@ def data_outfit_weights(
     """The outfit weights frames of a dataset are decoded with by a model of ``outfits``: those of
     ``choice`` (an outfit or a blend) when given, else of the dataset's own outfit (its meta.json
     ``outfit``), which must be among them; None for a single-outfit model."""
-    from scale_render.outfit_choice import is_blend, outfit_weights
+    from scale_render.outfit_choice import chosen_weights, outfit_weights
 
-    if not outfits:
-        if choice is not None and is_blend(choice):
-            raise InputError(
-                "--outfit", f"a blend needs a multi-outfit SCALE run; this one has one outfit, got '{choice}'"
-            )
-        return None
     if choice is not None:
-        return outfit_weights(choice, outfits)
+        return chosen_weights(choice, outfits, "this run")
+    if not outfits:
+        return None
     name = meta.get("outfit", "")
     if name not in outfits:
         raise InputError(
@@ -193,4 +181,4 @@ def data_outfit_weights(
             f"its outfit '{name}' (meta.json) is not among the model's outfits ({', '.join(outfits)}): "
             "name the outfit to decode it in (eval --outfit)",
         )
-    return [1.0 if o == name else 0.0 for o in outfits]
+    return outfit_weights(name, outfits)

@@ -24,6 +24,7 @@ from scale_render.config import COLOR_LRS, TrainConfig, config_from_dict
 from scale_render.errors import InputError, check_output
 from scale_render.model.losses import scale_losses
 from scale_render.model.scale import BodyInputs, ScaleModel, body_inputs
+from scale_render.outfit_choice import outfit_weights
 from smplpix.runs import (
     RESUMABLE_CHANGES,
     check_run_folder,
@@ -199,8 +200,7 @@ def with_outfits(config: TrainConfig, metas: list[dict]) -> tuple[TrainConfig, l
     if config.fit_outfit:
         if len(config.data) != 1 or not config.init_from:
             raise InputError("fit-outfit", "fits one outfit from one --data, starting from a multi-outfit --run")
-        index = outfits.index(config.fit_outfit)
-        return config, [[1.0 if o == index else 0.0 for o in range(len(outfits))]]
+        return config, [outfit_weights(config.fit_outfit, outfits)]
     if len(config.data) == 1 and not outfits:
         return config, [None]
     names = dataset_outfits(config.data, metas)
@@ -210,8 +210,7 @@ def with_outfits(config: TrainConfig, metas: list[dict]) -> tuple[TrainConfig, l
             f"the datasets hold the outfits {', '.join(names)}; the config's model.outfits are {', '.join(outfits)}",
         )
     config = dataclasses.replace(config, model=dataclasses.replace(config.model, outfits=names))
-    one_hot = [[1.0 if o == i else 0.0 for o in range(len(names))] for i in range(len(names))]
-    return config, one_hot
+    return config, [outfit_weights(name, names) for name in names]
 
 
 # ---------------------------------------------------------------------------------------------

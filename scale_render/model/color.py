@@ -22,6 +22,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from scale_render.model.outfits import blend_outfits
+
 
 def surface_uv(
     pixel_uv: torch.Tensor, patch_index: torch.Tensor, positions: torch.Tensor, resolution: int
@@ -82,22 +84,7 @@ class OutfitTextures(nn.Module):
 
     def forward(self, uv: torch.Tensor, outfit_weights: torch.Tensor) -> torch.Tensor:
         """uv: P×2 atlas coordinates, outfit_weights: B×O → B×P×3 colours in [0, 1]."""
-        return blend_colors(torch.stack([texture(uv) for texture in self.textures]), outfit_weights)
-
-
-def blend_colors(outfit_colors: torch.Tensor, outfit_weights: torch.Tensor) -> torch.Tensor:
-    """Σ_o w_{b,o} · colour_o: O×P×3 colours and B×O weights → B×P×3.
-
-    Summed term by term rather than as one product: a weight of 1 on one outfit (0 on the others)
-    gives that outfit's colours bit-exactly, whatever the BLAS would reorder. Every outfit's
-    texture is sampled even at weight 0, so each receives a (zero) gradient in every step: a
-    torchrun job needs every parameter to take part in each backward pass.
-    """
-    weights = outfit_weights.to(outfit_colors)
-    blended = weights[:, 0, None, None] * outfit_colors[0]
-    for o in range(1, outfit_colors.shape[0]):
-        blended = blended + weights[:, o, None, None] * outfit_colors[o]
-    return blended
+        return blend_outfits([texture(uv) for texture in self.textures], outfit_weights)
 
 
 class FourierColor(nn.Module):

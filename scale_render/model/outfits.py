@@ -7,9 +7,9 @@ z_k + P·c, P a shared linear map: the same function as concatenating c to the d
 (the first layer's weight on c is W_z·P), yet the decoder, its folded inference path and the C
 kernel see a pose feature of the usual size and need no change.
 
-A body wears a blend of outfits: B×O weights per body mix the codes linearly (and the outfits'
-texture colours, :func:`scale_render.model.color.blend_colors`). A one-hot weight is one outfit;
-training gives each frame its outfit's one-hot weights.
+A body wears a blend of outfits: B×O weights per body mix the codes linearly, and the outfits'
+texture colours (:class:`scale_render.model.color.OutfitTextures`), both by :func:`blend_outfits`.
+A one-hot weight is one outfit; training gives each frame its outfit's one-hot weights.
 
 Each outfit's code is its own parameter, so :func:`scale_render.train.train` can fit a new
 outfit (``scale-render fit-outfit``) with every other tensor frozen bit for bit.
@@ -53,19 +53,21 @@ class OutfitCodes(nn.Module):
         """Each body's code: B×D (``vector``) or B×K×D (``uvmap``)."""
         if outfit_weights is None:
             return self.codes[0][None].expand(batch, *self.codes[0].shape)
-        return blend_codes(list(self.codes), outfit_weights)
+        return blend_outfits(list(self.codes), outfit_weights)
 
 
-def blend_codes(codes: list[torch.Tensor], outfit_weights: torch.Tensor) -> torch.Tensor:
-    """Σ_o w_{b,o} · c_o: O codes of shape S (D or K×D) and B×O weights → B×S.
+def blend_outfits(values: list[torch.Tensor], outfit_weights: torch.Tensor) -> torch.Tensor:
+    """Σ_o w_{b,o} · v_o: one value per outfit, each of shape S (a code, D or K×D; the colours of
+    P points, P×3), and B×O weights → B×S.
 
-    Summed term by term: a weight of 1 on one outfit gives its code bit-exactly. Every code takes
-    part even at weight 0 (a zero gradient), as a torchrun job needs of every parameter.
+    Summed term by term rather than as one product: a weight of 1 on one outfit (0 on the others)
+    gives its value bit-exactly, whatever a BLAS would reorder. Every outfit takes part even at
+    weight 0 (a zero gradient), as a torchrun job needs of every parameter in each backward pass.
     """
-    weights = outfit_weights.to(codes[0])
+    weights = outfit_weights.to(values[0])
     blended = None
-    for o, code in enumerate(codes):
-        term = weights[:, o].reshape(-1, *([1] * code.dim())) * code
+    for o, value in enumerate(values):
+        term = weights[:, o].reshape(-1, *([1] * value.dim())) * value
         blended = term if blended is None else blended + term
     return blended
 
