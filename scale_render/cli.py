@@ -205,19 +205,13 @@ def cmd_train(args) -> int:
             "outfits": dataset_outfits(datas, [read_meta(d) for d in datas]),
         }
     if args.resume:  # the run's config.json, not the preset: only what a resume may change is applied
-        from scale_render.config import config_from_dict
+        from scale_render.config import config_from_dict, upgrade_config_dict
         from smplpix.runs import resumed_settings
 
         if args.preset:
             print(f"train: --resume keeps the run's settings; --preset {args.preset} is not used", flush=True)
         given = {k: v for k, v in overrides.items() if k != "out"}
-        saved = Path(args.out) / "config.json"
-        if "data" in given and saved.exists():  # a run before multi-outfit training saved one folder as a string
-            from smplpix.runs import load_config_dict
-
-            if data_folders(load_config_dict(Path(args.out)).get("data", [])) == data_folders(given["data"]):
-                del given["data"]
-        config = config_from_dict(resumed_settings(Path(args.out), given))
+        config = config_from_dict(resumed_settings(Path(args.out), given, upgrade_config_dict))
     else:
         config = make_config(args.preset or "paper", overrides)
     summary = train(config, resume=args.resume)

@@ -130,9 +130,15 @@ def config_from_dict(values: dict) -> TrainConfig:
     """Build a TrainConfig from plain values, naming any unknown key or wrongly typed value."""
     from smplpix.runs.config import from_dict
 
-    if isinstance(values, dict) and isinstance(values.get("data"), str):  # a run before multi-outfit training
-        values = {**values, "data": data_folders(values["data"])}
-    return from_dict(TrainConfig, values, "train config")
+    return from_dict(TrainConfig, upgrade_config_dict(values), "train config")
+
+
+def upgrade_config_dict(values: dict) -> dict:
+    """A saved config.json's values in today's form: ``data`` as one folder (a run before
+    multi-outfit training) becomes a list of one."""
+    if isinstance(values, dict) and isinstance(values.get("data"), str):
+        return {**values, "data": data_folders(values["data"])}
+    return values
 
 
 def data_folders(data: str | list[str]) -> list[str]:

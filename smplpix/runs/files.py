@@ -73,15 +73,19 @@ RESUMABLE_CHANGES = ("epochs", "max_minutes", "threads", "checkpoint_minutes", "
 setting is the run's own, from its ``config.json``."""
 
 
-def resumed_settings(run: Path, given: dict) -> dict:
+def resumed_settings(run: Path, given: dict, upgrade=None) -> dict:
     """The saved settings of ``run`` with the ``given`` ones applied where a resume may change
     them (:data:`RESUMABLE_CHANGES`, each change printed); a given value that contradicts another
-    saved setting raises :class:`~smplpix.errors.RunError` naming the field."""
+    saved setting raises :class:`~smplpix.errors.RunError` naming the field. ``upgrade``: brings
+    a config saved by an older version to today's form first (``dict -> dict``), so that the
+    same setting written the old way is no contradiction."""
     from smplpix.errors import RunError
 
     if not (Path(run) / "config.json").exists():
         raise RunError(f"{run}: no run to resume here (no config.json)")
     saved = load_config_dict(run)
+    if upgrade is not None:
+        saved = upgrade(saved)
     for key, value in given.items():
         if key in RESUMABLE_CHANGES:
             if saved.get(key) != value:
