@@ -206,9 +206,10 @@ def run_viewer(options: ViewerOptions) -> int:
         def on_render(self, time_now: float, frame_time: float) -> None:
             s = self.state
             index = s.advance(frame_time, options.fps)
-            if self.view_key(index) != self.painted_view:
+            view = self.view_key(index)
+            if view != self.painted_view:
                 self.paint(index)
-                self.painted_view = self.view_key(index)
+                self.painted_view = view
                 self.dress_ahead(index)
             if self.screenshot_wanted:  # after the paint: the picture shows what was asked before P
                 self.screenshot_wanted = False

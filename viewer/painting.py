@@ -123,8 +123,7 @@ class LookAhead:
     def __init__(self, painter: CachedPainter):
         self.painter = painter
         self.dressed = 0  # frames the thread put in the cache
-        self._busy = False  # dressing a frame now
-        self._current: Hashable | None = None  # the key of that frame
+        self._current: Hashable | None = None  # the key of the frame it is dressing now
         painter.look_ahead = self
         self._wanted: list[tuple[Hashable, np.ndarray, np.ndarray]] = []
         self._changed = threading.Condition()
@@ -141,20 +140,19 @@ class LookAhead:
     def idle(self) -> bool:
         """Whether nothing is left to dress."""
         with self._changed:
-            return not self._wanted and not self._busy
+            return not self._wanted and self._current is None
 
     def _run(self) -> None:
         while True:
             with self._changed:
                 while not self._wanted and not self._stopped:
-                    self._busy = False
                     self._changed.wait()
                 if self._stopped:
                     return
                 key, pose, trans = self._wanted.pop(0)
                 if key in self.painter.cache:
                     continue
-                self._busy, self._current = True, key
+                self._current = key
             try:
                 posed = self.painter.body.pose_numpy(pose[None], trans[None])
                 compact = CompactDressed.of(FramePainter.dress(self.painter, posed))
