@@ -122,6 +122,7 @@ def cmd_synth(args) -> int:
         frames_per_seq=args.frames_per_seq,
         fps=args.fps,
         seed=args.seed,
+        scanner=not args.all_surfaces,
     )
     summary = generate(config)
     print(
@@ -714,6 +715,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fps", type=float, default=synth_default.fps, help="frame rate of the sequences")
     p.add_argument(
         "--seed", type=int, default=synth_default.seed, help="seed of everything random (and of the 70/30 split)"
+    )
+    p.add_argument(
+        "--all-surfaces",
+        action="store_true",
+        help="sample every surface, also those no scanner sees (the legs under a skirt); "
+        "by default only what a ring of cameras around the body sees is ground truth",
     )
     p.set_defaults(func=cmd_synth)
 

@@ -21,6 +21,8 @@ class SynthConfig:
         fps: frame rate of the sequences.
         seed: everything random derives from it.
         test_fraction: share of sequences held out.
+        scanner: keep only the surface a ring of cameras sees, as a scan would (no legs under a
+            skirt, no trousers under a jacket's hem); off samples every surface, hidden or not.
     """
 
     outfit: str
@@ -33,3 +35,4 @@ class SynthConfig:
     fps: float = 30.0
     seed: int = 0
     test_fraction: float = 0.3
+    scanner: bool = True

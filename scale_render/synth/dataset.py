@@ -2,7 +2,8 @@
 
 Motions (real clips and procedural ones) are resampled to the requested fps and cut into
 sequences of ``frames_per_seq`` frames; each sequence is dressed by the outfit (simulated cloth
-settles at its start), sampled uniformly by area over every visible surface, and written one
+settles at its start), sampled uniformly by area over the surface a scanner would see
+(:mod:`scale_render.synth.scanner`: not the legs under a skirt), and written one
 ``.npz`` per frame into ``train/`` or ``test/`` (a seeded 70/30 split by sequence).
 
 Deterministic for a seed: every sequence draws from its own generator seeded by (seed, sequence
@@ -20,11 +21,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from scale_render.data.packed import Sample, sample_name, split_sequences, write_meta, write_sample
+from scale_render.data.packed import Sample, read_meta, sample_name, split_sequences, write_meta, write_sample
 from scale_render.errors import InputError
 from scale_render.synth.config import SynthConfig
 
-GENERATOR_VERSION = 1
+GENERATOR_VERSION = 2
+"""2: only what a scanner sees is ground truth (:mod:`scale_render.synth.scanner`); 1 sampled every surface."""
 
 
 @dataclass
@@ -71,6 +73,25 @@ def sequence_generator(seed: int, index: int) -> torch.Generator:
     return torch.Generator().manual_seed(int(np.random.SeedSequence([seed, index]).generate_state(1)[0]))
 
 
+def refuse_other_generator(out: Path, meta: dict) -> None:
+    """A folder begun by another generator version or with other settings is not resumed: its
+    frames would not match the ones this run writes."""
+    path = out / "meta.json"
+    if not path.exists():
+        return
+    old = read_meta(out)
+    if old.get("generator_version") != meta["generator_version"]:
+        raise InputError(
+            path,
+            f"generator_version is {old.get('generator_version')}, this synth writes {meta['generator_version']}: "
+            "expected a new --out folder",
+        )
+    old_config = {**meta["config"], **old.get("config", {})}
+    changed = sorted(k for k, v in meta["config"].items() if k != "out" and old_config[k] != v)
+    if changed:
+        raise InputError(path, f"config differs in {', '.join(changed)}: expected the same settings or a new --out")
+
+
 def generate(config: SynthConfig, progress: bool = True, stop_after: int | None = None) -> dict:
     """Generate (or finish) the dataset described by ``config``.
 
@@ -83,6 +104,7 @@ def generate(config: SynthConfig, progress: bool = True, stop_after: int | None 
     from scale_render.body.spec import BodySpec
     from scale_render.synth.outfit import sample_pieces
     from scale_render.synth.outfits import make_outfit
+    from scale_render.synth.scanner import scanned_points
     from scale_render.uv.info import body_uv_layout, normalised_posmap
     from smplpix.runs import progress_bar
 
@@ -105,6 +127,7 @@ def generate(config: SynthConfig, progress: bool = True, stop_after: int | None 
             s.name: {"split": split[s.name], "frames": int(s.poses.shape[0]), "source": s.source} for s in sequences
         },
     }
+    refuse_other_generator(out, meta)
     write_meta(out, {**meta, "complete": False})
 
     def path_of(seq: SequenceSpec, frame: int) -> Path:
@@ -128,7 +151,10 @@ def generate(config: SynthConfig, progress: bool = True, stop_after: int | None 
                 posed = body.pose(poses[frame : frame + 1], trans[frame : frame + 1])
                 pieces = outfit.dress(posed, frame)
                 # sampled even when the frame exists, so the generator stays where a clean run has it
-                points, normals, colors, _ = sample_pieces(pieces, config.points, generator)
+                if config.scanner:
+                    points, normals, colors, _ = scanned_points(pieces, config.points, generator)
+                else:
+                    points, normals, colors, _ = sample_pieces(pieces, config.points, generator)
                 path = path_of(seq, frame)
                 if path.exists():
                     continue
