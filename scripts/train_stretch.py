@@ -131,11 +131,25 @@ def ship(outfit: str, run: Path, command: list[str]) -> None:
     atomic_write_text(history_path, json.dumps(history, indent=2))
 
 
+def evaluate(run: Path, data: Path, result_path: Path) -> dict:
+    """``eval --split test --seeds 3`` of a run on a data set, kept in ``result_path``."""
+    if not result_path.exists():
+        command = [*CLI, "eval", "--run", str(run), "--data", str(data), "--split", "test", "--seeds", "3"]
+        subprocess.run([*command, "--json", str(result_path)], cwd=REPO, check=True)
+    return json.loads(result_path.read_text())
+
+
+def shipped_result(work: Path, outfit: str) -> dict:
+    """The shipped model evaluated on this stretch's data: its own eval_test.json may come from
+    another data set (an older generator version), and a model is only compared on the same one."""
+    return evaluate(MODELS / outfit, work / "data" / outfit, work / "stretch" / f"{outfit}_shipped_eval.json")
+
+
 def better_scale_model(work: Path, outfit: str) -> Path:
     """The stretch's SCALE run of an outfit where it beats the shipped model (evaluated), else the shipped one."""
     run = work / "stretch" / outfit
     if (run / "eval_test.json").exists() and beats(
-        json.loads((run / "eval_test.json").read_text()), json.loads((MODELS / outfit / "eval_test.json").read_text())
+        json.loads((run / "eval_test.json").read_text()), shipped_result(work, outfit)
     ):
         return run
     return MODELS / outfit
@@ -305,27 +319,8 @@ def main() -> None:
         process.wait()
     for outfit in outfits:
         run = args.work / "stretch" / outfit
-        result_path = run / "eval_test.json"
-        if not result_path.exists():
-            subprocess.run(
-                [
-                    *CLI,
-                    "eval",
-                    "--run",
-                    str(run),
-                    "--data",
-                    str(args.work / "data" / outfit),
-                    "--split",
-                    "test",
-                    "--seeds",
-                    "3",
-                    "--json",
-                    str(result_path),
-                ],
-                cwd=REPO,
-                check=True,
-            )
-        new, old = json.loads(result_path.read_text()), json.loads((MODELS / outfit / "eval_test.json").read_text())
+        new = evaluate(run, args.work / "data" / outfit, run / "eval_test.json")
+        old = shipped_result(args.work, outfit)
         minutes, steps = training_minutes(run)
         verdict = beats(new, old)
         print(
