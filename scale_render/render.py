@@ -24,7 +24,7 @@ import torch
 
 from scale_render.assets import MODELS, shipped_outfits, shipped_scale_model
 from scale_render.errors import InputError, check_output
-from scale_render.render_config import DEFAULT_OUTFIT, RenderConfig
+from scale_render.render_config import DEFAULT_OUTFIT, SPLAT_MODES, RenderConfig
 from smplpix.errors import UserError
 
 SHIPPED_RENDERER = MODELS / "renderer"
@@ -138,6 +138,41 @@ class FramePainter:
         self.timings[stage] = self.timings.get(stage, 0.0) + now - started
         return now
 
+    def pose_and_dress(self, pose: np.ndarray, trans: np.ndarray, dress: bool = True):
+        """One frame posed (and, with ``dress``, dressed by SCALE): (posed body, dressed or None)."""
+        started = time.perf_counter()
+        posed = self.body.pose_numpy(pose[None], trans[None])
+        self.last_joints = posed.joints[0]
+        started = self._time("body", started)
+        if not dress:
+            return posed, None
+        dressed = self.dress(posed)
+        self._time("scale", started)
+        if self.point_radius is None:
+            from scale_render.neural import median_spacing
+
+            self.point_radius = 2.0 * median_spacing(dressed.points[0].numpy())
+        return posed, dressed
+
+    def splat(self, mode: str, posed, dressed, camera) -> tuple[torch.Tensor, torch.Tensor, float]:
+        """What a splat mode (:data:`SPLAT_MODES`) draws of a frame: (points N×3, colours N×3 in
+        [0, 1], splat radius in m)."""
+        if mode == "body":
+            points, colors = self._body_points(posed.vertices[0], camera)
+            return points, colors, BODY_SPLAT_RADIUS
+        points = dressed.points[0]
+        if mode == "points":
+            colors = dressed.colors[0] if dressed.colors is not None else torch.full_like(points, 0.7)
+        elif mode == "normals":
+            if dressed.normals is None:
+                raise InputError("--mode normals", "this SCALE model predicts no normals")
+            colors = ((dressed.normals[0] @ camera.R.T) * torch.tensor([1.0, -1.0, -1.0]) + 1) / 2
+        elif mode == "patches":
+            colors = self.palette[dressed.patch_index]
+        else:
+            raise ValueError(f"{mode} is not a splat mode ({', '.join(SPLAT_MODES)})")
+        return points, colors, self.point_radius
+
     def paint(
         self, pose: np.ndarray, trans: np.ndarray, camera, modes: list[str] | None = None
     ) -> dict[str, torch.Tensor]:
@@ -145,29 +180,19 @@ class FramePainter:
         from scale_render.neural import input_point_size
         from smplpix.unet import paint
 
-        started = time.perf_counter()
         modes = modes or self.config.modes
         images: dict[str, torch.Tensor] = {}
-        posed = self.body.pose_numpy(pose[None], trans[None])  # once, for every mode of this frame
-        self.last_joints = posed.joints[0]
-        started = self._time("body", started)
-        dressed = None
-        if any(m != "body" for m in modes):
-            dressed = self.dress(posed)
-            started = self._time("scale", started)
-            points = dressed.points[0]
-            if self.point_radius is None:
-                from scale_render.neural import median_spacing
-
-                self.point_radius = 2.0 * median_spacing(points.numpy())
-            normals = dressed.normals[0] if dressed.normals is not None else None
-            colors = dressed.colors[0] if dressed.colors is not None else torch.full_like(points, 0.7)
+        posed, dressed = self.pose_and_dress(pose, trans, dress=any(m != "body" for m in modes))
+        started = time.perf_counter()
         for mode in modes:
-            if mode == "body":
-                pts, cols = self._body_points(posed.vertices[0], camera)
-                images[mode] = self.rasteriser.rasterise(pts, cols, camera, radius_m=BODY_SPLAT_RADIUS).rgb
+            if mode in SPLAT_MODES:
+                points, colors, radius = self.splat(mode, posed, dressed, camera)
+                images[mode] = self.rasteriser.rasterise(points, colors, camera, radius_m=radius).rgb
                 started = self._time("raster", started)
-            elif mode == "neural":
+                continue
+            points = dressed.points[0]
+            colors = dressed.colors[0] if dressed.colors is not None else torch.full_like(points, 0.7)
+            if mode == "neural":
                 # natively, the splat has the density the network was trained on at any size (its
                 # receptive field is fixed in pixels); with neural_size it paints small and is upsampled
                 work = (
@@ -189,18 +214,8 @@ class FramePainter:
                 images[mode] = out[0].permute(1, 2, 0).clamp(0, 1).cpu()
                 started = self._time("network", started)
             elif mode == "mesh":
+                normals = dressed.normals[0] if dressed.normals is not None else None
                 images[mode] = self._mesh_image(points, normals, colors, camera)
-                started = self._time("raster", started)
-            else:
-                if mode == "points":
-                    cols = colors
-                elif mode == "normals":
-                    if normals is None:
-                        raise InputError("--mode normals", "this SCALE model predicts no normals")
-                    cols = ((normals @ camera.R.T) * torch.tensor([1.0, -1.0, -1.0]) + 1) / 2
-                else:
-                    cols = self.palette[dressed.patch_index]
-                images[mode] = self.rasteriser.rasterise(points, cols, camera, radius_m=self.point_radius).rgb
                 started = self._time("raster", started)
         return images
 

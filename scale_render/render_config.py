@@ -10,6 +10,9 @@ from pathlib import Path
 from scale_render.errors import InputError
 
 MODES = ("neural", "points", "normals", "patches", "mesh", "body")
+
+SPLAT_MODES = ("points", "normals", "patches", "body")
+"""The modes that are coloured points alone (no network, no mesh): a GL window can draw them itself."""
 DEFAULT_OUTFIT = "blazerlong"
 
 

@@ -45,6 +45,7 @@ def main() -> None:
     parser.add_argument("--size", type=int, default=512)
     parser.add_argument("--neural-seconds", type=float, default=20.0)
     parser.add_argument("--look-ahead", type=int, help="view --look-ahead (default: the viewer's)")
+    parser.add_argument("--read-back", action="store_true", help="view --read-back (points painted off-screen)")
     parser.add_argument("--json")
     args = parser.parse_args()
     display = free_display()
@@ -60,6 +61,7 @@ def main() -> None:
         [
             *(sys.executable, "-m", "scale_render", "view", "--motion", args.motion, "--size", str(args.size)),
             *(() if args.look_ahead is None else ("--look-ahead", str(args.look_ahead))),
+            *(("--read-back",) if args.read_back else ()),
         ],
         cwd=REPO,
         env=env,
@@ -107,6 +109,7 @@ def main() -> None:
         "motion": Path(args.motion).name,
         "size": args.size,
         "look_ahead": args.look_ahead,
+        "read_back": args.read_back,
         "startup_s": round(paints[0][0], 2),
         "clip_frames": len(first),
         "points_fps_first_pass": fps(first),

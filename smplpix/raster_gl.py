@@ -39,6 +39,7 @@ uniform mat4 projection;
 uniform float point_size;
 uniform float size_scale;  // 2·r·fx when splat sizes follow depth, else 0
 uniform float max_point_size;
+uniform float y_sign;  // 1: image rows go up GL's y (read back top-down); -1: drawn upright on a screen
 flat out vec3 v_color;
 flat out float v_depth;
 flat out int v_index;
@@ -48,6 +49,7 @@ void main() {
     // which keeps float32 rounding differences at the 1/256-pixel snapping ties rare.
     vec3 cam = rotation * in_position + translation;
     gl_Position = projection * vec4(cam, 1.0);
+    gl_Position.y *= y_sign;
     gl_PointSize = size_scale > 0.0 ? min(size_scale / cam.z, max_point_size) : point_size;
     v_color = in_color;
     v_depth = cam.z;
@@ -136,6 +138,7 @@ class GLPointRasteriser:
                 self.ctx.release()
             raise GLUnavailable(f"cannot build the point shaders: {exc}") from exc
         self.program["max_point_size"].value = MAX_POINT_SIZE
+        self.program["y_sign"].value = 1.0
         self._capacity = 1024
         self._positions = self.ctx.buffer(reserve=self._capacity * 12)
         self._colors = self.ctx.buffer(reserve=self._capacity * 12)
@@ -143,6 +146,7 @@ class GLPointRasteriser:
             self.program, [(self._positions, "3f", "in_position"), (self._colors, "3f", "in_color")]
         )
         self._targets: OrderedDict[tuple[int, int], _Target] = OrderedDict()
+        self._drawn = 0  # points uploaded by the last draw()
         self._released = False
 
     @property
@@ -209,6 +213,51 @@ class GLPointRasteriser:
             rgb_t[~mask] = torch.tensor(background, dtype=torch.float32)
         return RasterOutput(rgb_t, depth_t, mask, index_t)
 
+    def draw(
+        self,
+        points: torch.Tensor | None,
+        colors: torch.Tensor | None,
+        camera: Camera,
+        framebuffer: moderngl.Framebuffer,
+        viewport: tuple[int, int, int, int],
+        point_size: float = 1.0,
+        background: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        *,
+        radius_m: float | None = None,
+    ) -> None:
+        """Draw the points upright into a region of a framebuffer (a window's screen), with no
+        read-back: the picture :meth:`rasterise` returns, straight where it is shown.
+
+        Args:
+            points, colors: N×3 as for :meth:`rasterise`; ``None`` draws the last uploaded ones
+                again (a window redrawing an unchanged picture uploads nothing).
+            camera: where to look from. framebuffer: where to draw; it needs a depth buffer.
+            viewport: (x, y, width, height) in the framebuffer's pixels, GL's y up; a viewport
+                larger than the camera's image scales the picture up.
+            point_size, background, radius_m: as for :meth:`rasterise`.
+        """
+        if self._released:
+            raise RuntimeError("GLPointRasteriser used after release()")
+        if points is not None:
+            if colors is None or points.shape != colors.shape or points.ndim != 2 or points.shape[1] != 3:
+                raise ValueError("points and colors must both be N×3")
+            self._upload(points, colors)
+        scope = self.ctx.scope(framebuffer, enable_only=moderngl.DEPTH_TEST | moderngl.PROGRAM_POINT_SIZE)
+        try:
+            with scope:
+                self.ctx.depth_func = "<"
+                # a splat's size is in the camera's pixels: scale it to the viewport's
+                scale = viewport[2] / camera.width
+                self._set_uniforms(camera, point_size * scale, None if radius_m is None else radius_m * scale)
+                self.program["y_sign"].value = -1.0
+                framebuffer.clear(*background, 1.0, depth=1.0, viewport=viewport)
+                framebuffer.viewport = viewport
+                if self._drawn:
+                    self._vao.render(moderngl.POINTS, vertices=self._drawn)
+        finally:
+            self.program["y_sign"].value = 1.0
+            scope.release()
+
     def _upload(self, points: torch.Tensor, colors: torch.Tensor) -> None:
         n = int(points.shape[0])
         if n > self._capacity:
@@ -220,6 +269,7 @@ class GLPointRasteriser:
         if n:
             self._positions.write(_float32_array(points))
             self._colors.write(_float32_array(colors))
+        self._drawn = n
 
     def _set_uniforms(self, camera: Camera, point_size: float, radius_m: float | None) -> None:
         # GLSL matrices are column-major: upload transposes.

@@ -126,6 +126,9 @@ def run_viewer(options: ViewerOptions) -> int:
             self.panels = Panels(motion_path=self.clip.path)
             self.stats = PanelStats(clip_name=Path(self.clip.path).name, cache_limit_mb=options.cache_mb)
             self.last_image: np.ndarray | None = None
+            self.splat = None  # (points, colours, radius) of a splat mode, drawn by show_picture
+            self.splat_camera = None
+            self.splat_uploaded = False  # the rasteriser's buffers hold the splat: redraws upload nothing
             self.painted_view: tuple | None = None  # what last_image shows: repaint only on a change
             self.last_camera = None
             self.last_joints: torch.Tensor | None = None
@@ -155,20 +158,29 @@ def run_viewer(options: ViewerOptions) -> int:
             return (self.clip.path, index, s.mode, s.pose_edit_key(), camera)
 
         def paint(self, index: int) -> None:
-            """Paint frame ``index`` into :attr:`last_image` (picture × picture uint8)."""
+            """Paint frame ``index``: the points of a splat mode into :attr:`splat` (drawn by
+            :meth:`show_picture` straight into the window), any other picture into
+            :attr:`last_image` (picture × picture uint8, uploaded)."""
             from scale_render.render import to_uint8
+            from scale_render.render_config import SPLAT_MODES
 
             s = self.state
+            direct = options.draw_points and s.mode in SPLAT_MODES
             size = min(picture, NEURAL_MAX_SIZE) if s.mode == "neural" else picture
             camera = self.camera(size)
             pose = rotate_joint(self.clip.poses[index], s.pose_offsets)
             before, hits = dict(self.timings), self.cache.hits
             started = time.perf_counter()
+            self.splat, self.last_image = None, None
             try:
                 key = self.frame_key(index)
-                image = self.painter.paint_frame(key, pose, self.clip.trans[index], camera, s.mode)
+                if direct:
+                    self.splat = self.painter.splat_frame(key, pose, self.clip.trans[index], camera, s.mode)
+                    self.splat_camera, self.splat_uploaded = camera, False
+                else:
+                    image = self.painter.paint_frame(key, pose, self.clip.trans[index], camera, s.mode)
             except Exception as err:  # e.g. no shipped renderer: say so on screen, keep the window
-                image = torch.zeros(size, size, 3)
+                self.splat, image = None, torch.zeros(size, size, 3)
                 self.error = " ".join(str(err).split())
             else:
                 self.error = None
@@ -176,15 +188,35 @@ def run_viewer(options: ViewerOptions) -> int:
             self.stats.stage_ms.update(stage_deltas(self.timings, before))
             self.last_camera = camera
             self.last_joints = self.painter.last_joints
-            frame = to_uint8(image)
-            if size != picture:
-                from PIL import Image
+            if self.splat is None:
+                frame = to_uint8(image)
+                if size != picture:
+                    from PIL import Image
 
-                frame = np.asarray(Image.fromarray(frame).resize((picture, picture), Image.BILINEAR))
-            self.last_image = frame
+                    frame = np.asarray(Image.fromarray(frame).resize((picture, picture), Image.BILINEAR))
+                self.last_image = frame
             if TRACE:
                 hit = "hit" if self.cache.hits > hits else "miss"
                 print(f"view: painted {index} {s.mode} {self.paint_ms:.1f} ms cache {hit}", flush=True)
+
+        def picture_viewport(self) -> tuple[int, int, int, int]:
+            """The window's top-left square that shows the picture, in GL's pixels (y up)."""
+            side = int(picture * self.wnd.pixel_ratio)
+            return (0, self.wnd.buffer_size[1] - side, side, side)
+
+        def shown_picture(self) -> np.ndarray:
+            """What the picture square shows (picture × picture uint8): the painted image, or the
+            drawn points read back from the window (only for a screenshot or a recording)."""
+            if self.last_image is None:
+                x, y, side, _ = self.picture_viewport()
+                raw = self.ctx.screen.read(viewport=(x, y, side, side), components=3)
+                frame = np.frombuffer(raw, np.uint8).reshape(side, side, 3)[::-1]
+                if side != picture:
+                    from PIL import Image
+
+                    frame = np.asarray(Image.fromarray(frame).resize((picture, picture), Image.BILINEAR))
+                self.last_image = np.ascontiguousarray(frame)
+            return self.last_image
 
         def frame_key(self, index: int) -> tuple:
             """A frame's SCALE output in the cache: the clip (frames of another clip never match),
@@ -211,17 +243,18 @@ def run_viewer(options: ViewerOptions) -> int:
                 self.paint(index)
                 self.painted_view = view
                 self.dress_ahead(index)
-            if self.screenshot_wanted:  # after the paint: the picture shows what was asked before P
-                self.screenshot_wanted = False
-                self.screenshot()
             started = time.perf_counter()
             self.show_picture()
             gui_started = self.time_stage("upload", started)
+            # after the paint and before the panels: the picture shows what was asked before P
+            if self.screenshot_wanted:
+                self.screenshot_wanted = False
+                self.screenshot()
+            if self.writer is not None:
+                self.writer.append(self.shown_picture())
+                s.recorded_frame()
             self.draw_gui(frame_time)
             self.time_stage("gui", gui_started)
-            if self.writer is not None:
-                self.writer.append(self.last_image)
-                s.recorded_frame()
 
         def time_stage(self, stage: str, started: float) -> float:
             now = time.perf_counter()
@@ -229,13 +262,27 @@ def run_viewer(options: ViewerOptions) -> int:
             return now
 
         def show_picture(self) -> None:
-            """Upload the picture and draw it in the window's top-left square."""
+            """Draw the picture in the window's top-left square: the splat's points straight
+            into the window, or the painted image as a texture."""
             self.ctx.screen.use()
             self.ctx.viewport = (0, 0, *self.wnd.buffer_size)
             self.ctx.clear(0.1, 0.1, 0.12)
-            ratio = self.wnd.pixel_ratio
-            side = int(picture * ratio)
-            self.ctx.viewport = (0, self.wnd.buffer_size[1] - side, side, side)
+            viewport = self.picture_viewport()
+            if self.splat is not None:
+                points, colors, radius = self.splat
+                fresh = not self.splat_uploaded
+                self.rasteriser.draw(
+                    points if fresh else None,
+                    colors if fresh else None,
+                    self.splat_camera,
+                    self.ctx.screen,
+                    viewport,
+                    radius_m=radius,
+                )
+                self.splat_uploaded = True
+                self.ctx.viewport = viewport
+                return
+            self.ctx.viewport = viewport
             self.texture.write(np.ascontiguousarray(self.last_image).tobytes())
             self.texture.use(0)
             self.quad.render(moderngl.TRIANGLE_STRIP)
@@ -297,12 +344,12 @@ def run_viewer(options: ViewerOptions) -> int:
         def screenshot(self) -> None:
             from smplpix.runs import save_image
 
-            if self.last_image is None:
+            if self.last_image is None and self.splat is None:
                 return
             folder = Path(options.screenshot_dir)
             folder.mkdir(parents=True, exist_ok=True)
             path = next_free_path(folder, "scale_render_view_", ".png")
-            save_image(self.last_image, path)
+            save_image(self.shown_picture(), path)
             self.stats.last_saved = str(path)
             print(f"view: screenshot {path} (frame {self.state.shown_frame()}, {self.state.mode})", flush=True)
 

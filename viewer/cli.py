@@ -44,6 +44,12 @@ def register(sub) -> None:
         default=512.0,
         help="memory (MB) for SCALE's output of frames already seen, so they replay without SCALE; 0: none",
     )
+    p.add_argument(
+        "--read-back",
+        action="store_true",
+        help="paint the points modes off-screen and upload the picture, as the neural mode does "
+        "(by default the window draws their points itself)",
+    )
     p.set_defaults(func=run)
 
 
@@ -76,5 +82,6 @@ def run(args) -> int:
             window=args.window,
             cache_mb=args.cache_mb,
             look_ahead=default_look_ahead() if args.look_ahead is None else args.look_ahead,
+            draw_points=not args.read_back,
         )
     )

@@ -107,6 +107,16 @@ class CachedPainter(FramePainter):
         finally:
             self.key = None
 
+    def splat_frame(self, key: Hashable, pose: np.ndarray, trans: np.ndarray, camera, mode: str):
+        """What a splat mode draws of a frame (points, colours, radius; see ``FramePainter.splat``),
+        for a window that draws them itself; SCALE's output is cached as for :meth:`paint_frame`."""
+        self.key = key
+        try:
+            posed, dressed = self.pose_and_dress(pose, trans, dress=mode != "body")
+            return self.splat(mode, posed, dressed, camera)
+        finally:
+            self.key = None
+
 
 class LookAhead:
     """Dresses the frames the window will show next in a background thread, into the painter's

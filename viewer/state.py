@@ -53,6 +53,7 @@ class ViewerOptions:
     window: str = "pyglet"
     cache_mb: float = 512.0
     look_ahead: int = 0
+    draw_points: bool = True  # splat modes drawn straight into the window, not read back and uploaded
 
 
 CAMERA_PRESETS: dict[str, tuple[float, float]] = {

@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 
 import moderngl
+import numpy as np
 import pytest
 import torch
 
@@ -176,6 +177,46 @@ def test_gl_output_geometry_matches_the_camera_convention(gl):
     assert torch.equal(out.rgb[12, 16], torch.tensor([1.0, 0.5, 0.25]))
     row, col = torch.nonzero(out.index == 1)[0].tolist()
     assert row < 12 and col > 16
+
+
+def test_drawn_upright_into_a_screen_region_is_the_read_back_picture(gl):
+    """draw() puts rasterise()'s picture into a viewport of a framebuffer (a window's screen),
+    upright, leaving the rest of it alone; None redraws the last upload."""
+    points = sphere(20_000, seed=9)
+    cols = colours(len(points), 9)
+    cam = off_centre_camera(96, 96)
+    background = (0.2, 0.3, 0.4)
+    expected = gl.rasterise(points, cols, cam, radius_m=0.01, background=background).rgb
+    ctx = gl.ctx
+    screen = ctx.framebuffer(
+        color_attachments=[ctx.renderbuffer((160, 120), 4, dtype="f4")],
+        depth_attachment=ctx.depth_renderbuffer((160, 120)),
+    )
+    try:
+        screen.clear(1.0, 0.0, 1.0, 1.0)
+        for uploaded in (points, None):
+            gl.draw(
+                uploaded,
+                cols if uploaded is not None else None,
+                cam,
+                screen,
+                (40, 24, 96, 96),
+                radius_m=0.01,
+                background=background,
+            )
+            pixels = torch.from_numpy(
+                np.frombuffer(screen.read(components=3, dtype="f4"), np.float32).reshape(120, 160, 3).copy()
+            )
+            upright = pixels.flip(0)  # GL rows go up; the picture's top row is the screen's
+            region = upright[120 - 24 - 96 : 120 - 24, 40:136]
+            # flipped, a point on a row's edge may snap to the other row: at most a few pixels
+            assert ((region != expected).any(-1)).float().mean() < 0.005
+            outside = torch.ones(120, 160, dtype=torch.bool)
+            outside[120 - 24 - 96 : 120 - 24, 40:136] = False
+            assert (upright[outside] == torch.tensor([1.0, 0.0, 1.0])).all()
+        assert ctx.error == "GL_NO_ERROR"
+    finally:
+        screen.release()
 
 
 def test_many_calls_reuse_buffers_and_bound_the_framebuffer_cache():
