@@ -132,6 +132,8 @@ class FramePainter:
         self.body_samples = None
         self.last_joints: torch.Tensor | None = None  # 24×3 of the last painted frame (the viewer picks them)
         self.point_radius: float | None = None  # from the first frame's point spacing, then fixed (no flicker)
+        self.point_scale = 1.0  # the splat radius of the points modes, times point_radius
+        self.background = (0.0, 0.0, 0.0)  # empty pixels of the splat modes
 
     def _time(self, stage: str, started: float) -> float:
         now = time.perf_counter()
@@ -159,7 +161,7 @@ class FramePainter:
         [0, 1], splat radius in m)."""
         if mode == "body":
             points, colors = self._body_points(posed.vertices[0], camera)
-            return points, colors, BODY_SPLAT_RADIUS
+            return points, colors, BODY_SPLAT_RADIUS * self.point_scale
         points = dressed.points[0]
         if mode == "points":
             colors = dressed.colors[0] if dressed.colors is not None else torch.full_like(points, 0.7)
@@ -171,7 +173,7 @@ class FramePainter:
             colors = self.palette[dressed.patch_index]
         else:
             raise ValueError(f"{mode} is not a splat mode ({', '.join(SPLAT_MODES)})")
-        return points, colors, self.point_radius
+        return points, colors, self.point_radius * self.point_scale
 
     def paint(
         self, pose: np.ndarray, trans: np.ndarray, camera, modes: list[str] | None = None
@@ -187,7 +189,9 @@ class FramePainter:
         for mode in modes:
             if mode in SPLAT_MODES:
                 points, colors, radius = self.splat(mode, posed, dressed, camera)
-                images[mode] = self.rasteriser.rasterise(points, colors, camera, radius_m=radius).rgb
+                images[mode] = self.rasteriser.rasterise(
+                    points, colors, camera, radius_m=radius, background=self.background
+                ).rgb
                 started = self._time("raster", started)
                 continue
             points = dressed.points[0]

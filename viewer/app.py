@@ -65,8 +65,9 @@ def run_viewer(options: ViewerOptions) -> int:
     import moderngl
     import moderngl_window as mglw
 
+    from scale_render.assets import shipped_outfits
     from scale_render.render import load_render_scale_run
-    from scale_render.render_config import RenderConfig
+    from scale_render.render_config import DEFAULT_OUTFIT, RenderConfig
     from viewer.panels import PANEL_WIDTH, Panels, PanelStats
 
     # the clip and the models load before the window: a bad file or run is one line, not a
@@ -107,6 +108,16 @@ def run_viewer(options: ViewerOptions) -> int:
 
             self.clip = first_clip
             self.state = ViewState(mode=options.mode, num_frames=self.clip.num_frames)
+            self.base_run = scale_run  # a multi-outfit run before its blend
+            self.blended = None  # the blend painter.scale_run dresses in
+            if scale_run.outfits:
+                weights = scale_run.outfit_weights
+                self.state.use_blend(scale_run.outfits)
+                for i, weight in enumerate(weights if weights is not None else []):
+                    self.state.set_blend_weight(i, float(weight))
+                self.blended = self.state.blend_choice()
+            elif options.scale_run is None:
+                self.state.outfit = options.outfit or DEFAULT_OUTFIT
             self.rasteriser = GLPointRasteriser(self.ctx)
             self.timings: dict[str, float] = {}
             self.cache = FrameCache(int(options.cache_mb * 2**20))
@@ -123,7 +134,11 @@ def run_viewer(options: ViewerOptions) -> int:
             imgui.get_io().set_ini_filename("")  # no imgui.ini left in the user's folder
             self.imgui = imgui
             self.gui = GuiRenderer(self.wnd)
-            self.panels = Panels(motion_path=self.clip.path)
+            self.panels = Panels(
+                motion_path=self.clip.path,
+                renderer_path=options.renderer_run or "",
+                outfit_choices=tuple(shipped_outfits()) if options.scale_run is None else (),
+            )
             self.stats = PanelStats(clip_name=Path(self.clip.path).name, cache_limit_mb=options.cache_mb)
             self.last_image: np.ndarray | None = None
             self.splat = None  # (points, colours, radius) of a splat mode, drawn by show_picture
@@ -155,7 +170,7 @@ def run_viewer(options: ViewerOptions) -> int:
             """Everything the picture depends on: an unchanged key needs no repaint."""
             s = self.state
             camera = (s.azimuth, s.elevation, s.zoom, *s.pan.tolist(), s.aim_frame())
-            return (self.clip.path, index, s.mode, s.pose_edit_key(), camera)
+            return (self.clip.path, index, s.mode, s.pose_edit_key(), s.look_key(), camera)
 
         def paint(self, index: int) -> None:
             """Paint frame ``index``: the points of a splat mode into :attr:`splat` (drawn by
@@ -166,8 +181,16 @@ def run_viewer(options: ViewerOptions) -> int:
 
             s = self.state
             direct = options.draw_points and s.mode in SPLAT_MODES
-            size = min(picture, NEURAL_MAX_SIZE) if s.mode == "neural" else picture
+            size = min(picture, s.neural_size) if s.mode == "neural" else picture
             camera = self.camera(size)
+            self.painter.point_scale, self.painter.background, self.painter.neural_size = (
+                s.point_scale,
+                s.background,
+                size,
+            )
+            if s.blend_outfits and s.blend_choice() != self.blended:
+                self.blended = s.blend_choice()
+                self.painter.scale_run = self.base_run.with_outfit(self.blended)
             pose = rotate_joint(self.clip.poses[index], s.pose_offsets)
             before, hits = dict(self.timings), self.cache.hits
             started = time.perf_counter()
@@ -221,7 +244,7 @@ def run_viewer(options: ViewerOptions) -> int:
         def frame_key(self, index: int) -> tuple:
             """A frame's SCALE output in the cache: the clip (frames of another clip never match),
             the frame and the pose edit."""
-            return (self.clip.path, index, self.state.pose_edit_key())
+            return (self.clip.path, index, self.state.pose_edit_key(), self.state.dress_key())
 
         def dress_ahead(self, index: int) -> None:
             """Ask the look-ahead thread for the frames after ``index`` in the loop range."""
@@ -277,6 +300,7 @@ def run_viewer(options: ViewerOptions) -> int:
                     self.splat_camera,
                     self.ctx.screen,
                     viewport,
+                    background=self.state.background,
                     radius_m=radius,
                 )
                 self.splat_uploaded = True
@@ -340,6 +364,43 @@ def run_viewer(options: ViewerOptions) -> int:
                 self.toggle_recording()
             elif action == "open":
                 self.open_motion(args[0])
+            elif action == "outfit":
+                self.open_outfit(args[0])
+            elif action == "renderer":
+                self.open_renderer(args[0])
+
+        def open_outfit(self, name: str) -> None:
+            """Dress in another shipped outfit (its own SCALE model); frames already dressed in
+            the old one stay cached under its name."""
+            from scale_render.render import load_render_scale_run
+
+            try:
+                run = load_render_scale_run(name, None)
+            except Exception as err:  # shown in the panel: the window and the old outfit stay
+                self.state.look_error = " ".join(str(err).split())
+                return
+            if self.look_ahead is not None:
+                self.look_ahead.want([])
+            self.base_run = run
+            self.painter.scale_run, self.painter.point_radius = run, None
+            self.state.outfit, self.state.look_error = name, None
+            print(f"view: outfit {name}", flush=True)
+
+        def open_renderer(self, path: str) -> None:
+            """Paint the neural mode with another renderer run ('': the shipped one)."""
+            from dataclasses import replace
+
+            from scale_render.render import load_render_network
+
+            try:
+                self.painter.network = load_render_network(replace(config, renderer_run=path or None))
+            except Exception as err:
+                self.state.look_error = " ".join(str(err).split())
+                print(f"view: cannot load renderer {self.state.look_error}", flush=True)
+                return
+            self.state.look_error = None
+            self.painted_view = None  # repaint with the new network
+            print(f"view: renderer {path or 'shipped'}", flush=True)
 
         def screenshot(self) -> None:
             from smplpix.runs import save_image

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from imgui_bundle import imgui
 
 from scale_render.motion.skeleton import SMPL_JOINTS
-from viewer.state import CAMERA_PRESETS, HELP, MODE_KEYS, ROTATION_LIMIT_DEGREES, ViewState
+from viewer.state import CAMERA_PRESETS, HELP, MODE_KEYS, NEURAL_SIZES, POINT_SCALES, ROTATION_LIMIT_DEGREES, ViewState
 
 PANEL_WIDTH = 340
 """Width (pixels) of the panel column."""
@@ -43,18 +43,21 @@ class Panels:
     """
 
     motion_path: str = ""
+    renderer_path: str = ""
+    outfit_choices: tuple[str, ...] = ()
     widgets: dict[str, tuple[int, int, int, int]] = field(default_factory=dict)
 
     def draw(self, state: ViewState, stats: PanelStats, left: int, height: int) -> list[tuple]:
         """Lay the panels out in a column at x = ``left``; returns the window actions asked for:
-        ``("screenshot",)``, ``("record",)`` (start or stop), ``("open", path)``."""
+        ``("screenshot",)``, ``("record",)`` (start or stop), ``("open", path)``, ``("outfit", name)``
+        (a shipped single-outfit model), ``("renderer", path)``."""
         actions: list[tuple] = []
         imgui.set_next_window_pos(imgui.ImVec2(left, 0))
         imgui.set_next_window_size(imgui.ImVec2(PANEL_WIDTH, height))
         flags = imgui.WindowFlags_.no_move | imgui.WindowFlags_.no_resize | imgui.WindowFlags_.no_collapse
         imgui.begin("scale-render view", None, flags)
         self.playback(state)
-        self.look(state)
+        actions += self.look(state)
         self.pose(state)
         self.camera(state)
         actions += self.motion(state, stats)
@@ -98,13 +101,53 @@ class Panels:
         if imgui.small_button("all"):
             state.set_loop(0, last)
 
-    def look(self, state: ViewState) -> None:
+    def look(self, state: ViewState) -> list[tuple]:
         if not imgui.collapsing_header("Look", imgui.TreeNodeFlags_.default_open):
-            return
+            return []
+        actions = []
         changed, index = imgui.combo("mode", MODE_KEYS.index(state.mode), list(MODE_KEYS))
         self.remember("mode")
         if changed:
             state.set_mode(MODE_KEYS[index])
+        if state.blend_outfits:  # one model, several outfits: a weight each
+            imgui.text("outfit blend")
+            for i, name in enumerate(state.blend_outfits):
+                changed, weight = imgui.slider_float(name, float(state.blend_weights[i]), 0.0, 1.0, "%.2f")
+                self.remember(f"blend {name}")
+                if changed:
+                    state.set_blend_weight(i, weight)
+        elif self.outfit_choices:
+            current = self.outfit_choices.index(state.outfit) if state.outfit in self.outfit_choices else 0
+            changed, index = imgui.combo("outfit", current, list(self.outfit_choices))
+            self.remember("outfit")
+            if changed and self.outfit_choices[index] != state.outfit:
+                actions.append(("outfit", self.outfit_choices[index]))
+        changed, scale = imgui.slider_float(
+            "point size", state.point_scale, *POINT_SCALES, "%.2fx", imgui.SliderFlags_.logarithmic
+        )
+        self.remember("point size")
+        if changed:
+            state.set_point_scale(scale)
+        changed, colour = imgui.color_edit3("background", list(state.background))
+        if changed:
+            state.set_background(colour)
+        sizes = [str(size) for size in NEURAL_SIZES]
+        changed, index = imgui.combo("neural size", NEURAL_SIZES.index(state.neural_size), sizes)
+        if changed:
+            state.set_neural_size(NEURAL_SIZES[index])
+        imgui.set_next_item_width(-60)
+        entered, self.renderer_path = imgui.input_text(
+            "##renderer", self.renderer_path, imgui.InputTextFlags_.enter_returns_true
+        )
+        imgui.same_line()
+        if imgui.button("load") or entered:
+            actions.append(("renderer", self.renderer_path.strip()))
+        imgui.text_colored(DIM, "renderer run folder (empty: the shipped one)")
+        if state.look_error:
+            imgui.push_style_color(imgui.Col_.text, RED)
+            imgui.text_wrapped(state.look_error)
+            imgui.pop_style_color()
+        return actions
 
     def pose(self, state: ViewState) -> None:
         if not imgui.collapsing_header("Pose", imgui.TreeNodeFlags_.default_open):

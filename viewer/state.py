@@ -31,6 +31,10 @@ HELP = (
     "click or J/K pick a joint   Q/A W/S E/D rotate it about x, y, z",
     "R reset the pose   P screenshot   H this help   Esc quit",
 )
+NEURAL_SIZES = (128, 256, 512)
+"""Sizes the neural mode can paint at (then scaled to the picture): 512² is native, 256² ~4× faster."""
+POINT_SCALES = (0.25, 4.0)
+"""The point-size slider's range, times the splat radius SCALE's point spacing gives."""
 NEURAL_MAX_SIZE = 256
 """Neural mode paints at most this size and is scaled up, to stay interactive on a CPU."""
 ROTATE_STEP = math.radians(10)
@@ -98,6 +102,13 @@ class ViewState:
     recording_path: Path | None = None
     recorded_frames: int = 0
     open_error: str | None = None
+    outfit: str = ""
+    blend_outfits: tuple[str, ...] = ()
+    blend_weights: np.ndarray | None = None
+    point_scale: float = 1.0
+    background: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    neural_size: int = NEURAL_MAX_SIZE
+    look_error: str | None = None
 
     def __post_init__(self) -> None:
         if self.loop_end is None:
@@ -184,6 +195,48 @@ class ViewState:
         """Show ``mode`` (one of :data:`MODE_KEYS`; anything else changes nothing)."""
         if mode in MODE_KEYS:
             self.mode = mode
+
+    # look
+
+    def set_point_scale(self, scale: float) -> None:
+        """Splat size, as a multiple of the one SCALE's point spacing gives (within :data:`POINT_SCALES`)."""
+        self.point_scale = float(np.clip(scale, *POINT_SCALES))
+
+    def set_background(self, rgb) -> None:
+        """Colour of the points modes' empty pixels (RGB in [0, 1])."""
+        self.background = tuple(float(np.clip(c, 0.0, 1.0)) for c in rgb)
+
+    def set_neural_size(self, size: int) -> None:
+        """The neural mode's painting size (one of :data:`NEURAL_SIZES`; anything else changes nothing)."""
+        if size in NEURAL_SIZES:
+            self.neural_size = int(size)
+
+    def use_blend(self, outfits: list[str], first_weight: float = 1.0) -> None:
+        """A multi-outfit model: one weight per outfit (in its code order), all on the first."""
+        self.blend_outfits = tuple(outfits)
+        self.blend_weights = np.zeros(len(outfits))
+        if outfits:
+            self.blend_weights[0] = first_weight
+
+    def set_blend_weight(self, index: int, weight: float) -> None:
+        """The weight of outfit ``index`` of a multi-outfit model, in [0, 1]."""
+        if self.blend_weights is not None and 0 <= index < len(self.blend_weights):
+            self.blend_weights[index] = float(np.clip(weight, 0.0, 1.0))
+
+    def blend_choice(self) -> str | None:
+        """The blend as ``render --outfit`` takes it (``A:0.5,B:0.5``); None: no blend, or every
+        weight at 0 (the model's first outfit)."""
+        if self.blend_weights is None or not self.blend_weights.any():
+            return None
+        return ",".join(f"{n}:{w:.3g}" for n, w in zip(self.blend_outfits, self.blend_weights) if w > 0)
+
+    def dress_key(self) -> tuple:
+        """What SCALE's output depends on besides the frame and the pose edit: the outfit."""
+        return (self.outfit, self.blend_choice())
+
+    def look_key(self) -> tuple:
+        """What the picture depends on in the Look panel (besides the mode)."""
+        return (*self.dress_key(), self.point_scale, self.background, self.neural_size)
 
     def motion_opened(self, num_frames: int) -> None:
         """A new clip of ``num_frames`` replaces the old one: playhead, loop and held camera aim

@@ -189,3 +189,39 @@ def test_the_look_ahead_thread_is_on_by_default_only_with_spare_cores(monkeypatc
     for cores, expected in ((2, 0), (3, 0), (4, state.LOOK_AHEAD), (64, state.LOOK_AHEAD)):
         monkeypatch.setattr(state.os, "cpu_count", lambda cores=cores: cores)
         assert state.default_look_ahead() == expected
+
+
+def test_look_controls_clamp_and_key_the_picture():
+    s = ViewState(num_frames=10)
+    before = s.look_key()
+    s.set_point_scale(100.0)
+    assert s.point_scale == 4.0
+    s.set_point_scale(0.01)
+    assert s.point_scale == 0.25 and s.look_key() != before
+    s.set_background((2.0, 0.5, -1.0))
+    assert s.background == (1.0, 0.5, 0.0)
+    s.set_neural_size(300)  # not a size the network paints at: unchanged
+    assert s.neural_size == 256
+    s.set_neural_size(512)
+    assert s.neural_size == 512
+    # none of these changes SCALE's output: cached frames stay valid
+    assert s.dress_key() == ViewState(num_frames=10).dress_key()
+
+
+def test_an_outfit_blend_is_a_render_outfit_choice_and_keys_the_cache():
+    from scale_render.outfit_choice import parse_outfit_choice
+
+    s = ViewState(num_frames=10)
+    assert s.blend_choice() is None
+    s.use_blend(["blazerlong", "shortlong", "skirt"])
+    assert s.blend_choice() == "blazerlong:1"
+    first = s.dress_key()
+    s.set_blend_weight(0, 0.5)
+    s.set_blend_weight(1, 0.5)
+    s.set_blend_weight(7, 1.0)  # no such outfit: unchanged
+    s.set_blend_weight(2, -3.0)
+    assert s.blend_choice() == "blazerlong:0.5,shortlong:0.5" and s.dress_key() != first
+    assert parse_outfit_choice(s.blend_choice()) == {"blazerlong": 0.5, "shortlong": 0.5}
+    for i in range(3):
+        s.set_blend_weight(i, 0.0)
+    assert s.blend_choice() is None  # all at 0: the model's first outfit

@@ -137,6 +137,16 @@ def test_window_panels_keys_timeline_and_recording(display, tmp_path):
         viewer.key("2")  # keys still work after a click on the panels: normals
         time.sleep(1.5)
         normals, _ = viewer.screenshot()
+        # the point-size slider, pressed near the right end of its bar: bigger splats cover more of the picture
+        for fraction in (0.7, None):  # the slider is the left ~3/4 of the widget, its label the rest
+            if fraction is None:
+                time.sleep(1.5)
+                bigger, _ = viewer.screenshot()
+                fraction = 0.37  # back to the middle of its log scale: 1x
+            at = viewer.widget_centre("point size", fraction)
+            xdotool(
+                display, "mousemove", "--window", viewer.window, *at, "mousedown", "1", "sleep", "0.3", "mouseup", "1"
+            )
 
         start, middle = viewer.widget_centre("timeline", 0.02), viewer.widget_centre("timeline", 0.9)
         xdotool(display, "mousemove", "--window", viewer.window, *start, "mousedown", "1")
@@ -171,6 +181,7 @@ def test_window_panels_keys_timeline_and_recording(display, tmp_path):
     assert (front.max(-1) > 40).mean() > 0.02, output  # a body is drawn
     assert np.abs(front - back).mean() > 2.0  # the "back" preset turned the camera
     assert np.abs(back - normals).mean() > 2.0  # points → normals changed the picture
+    assert (bigger.max(-1) > 40).mean() > 1.2 * (normals.max(-1) > 40).mean()  # the point-size slider
     assert scrubbed_at > 0.6 * 121 and np.abs(scrubbed - normals).mean() > 1.0  # the timeline moved the frame
     frames = list(imageio_frames(Path(recorded.group(1))))
     # about 1 s of the window's frames (paused: repainted from the last picture, so many of them)
