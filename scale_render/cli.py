@@ -8,6 +8,7 @@ from pathlib import Path
 
 from scale_render.errors import InputError
 from scale_render.render_config import FPS_RANGE, MAX_SIZE, MIN_SIZE, TURNTABLE_RANGE
+from smplpix.runs.config import LOOP_LIMITS
 
 
 def _add_body_options(parser: argparse.ArgumentParser) -> None:
@@ -609,10 +610,6 @@ NUMBER_RANGES: dict[str, tuple[float, float]] = {
     "lr": (1e-12, 10),
     "warmup": (0, 0.99),
     "test_fraction": (0, 0.99),
-    "threads": (0, 4096),
-    "epochs": (1, 10**9),
-    "batch_size": (1, 10**6),
-    "micro_batches": (1, 4096),
     "views": (1, 64),
     "frame_step": (1, 10**6),
     "frames": (1, 10**6),
@@ -623,9 +620,9 @@ NUMBER_RANGES: dict[str, tuple[float, float]] = {
     "per_patch": (1, 10**6),
     "procedural": (0, 10**4),
     "crop": (16, 4096),
-    "max_minutes": (0, 10**7),
-    "checkpoint_minutes": (0, 10**7),
     "look_ahead": (0, 10**4),
+    # the training loop's settings: the ranges a config file is held to
+    **{name: (low, 10**9 if high is None else high) for name, (low, high) in LOOP_LIMITS.items()},
 }
 DEFAULT_RANGES = {int: (0, 10**9), float: (0, 1e9)}
 

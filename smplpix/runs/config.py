@@ -114,7 +114,7 @@ def from_dict(cls: type[T], values: Any, where: str = "config", prefix: str = ""
     return cls(**parsed)
 
 
-_LOOP_LIMITS = {
+LOOP_LIMITS: dict[str, tuple[float, float | None]] = {
     "epochs": (1, None),
     "batch_size": (1, None),
     "micro_batches": (1, None),
@@ -122,13 +122,15 @@ _LOOP_LIMITS = {
     "max_minutes": (0, None),
     "checkpoint_minutes": (0, None),
 }
+"""The range of each training-loop setting both trainers share (None: no upper bound), for a
+config file and, through scale-render's command line, for its flags."""
 
 
 def check_loop_values(config: Any, where: str) -> None:
     """The training-loop settings both trainers share, in range (a zero batch size, a negative
     budget, a non-positive learning rate, an unknown schedule or a warm-up outside [0, 1) is
     refused naming the field)."""
-    for name, (low, high) in _LOOP_LIMITS.items():
+    for name, (low, high) in LOOP_LIMITS.items():
         value = getattr(config, name, None)
         if value is not None and (value < low or (high is not None and value > high)):
             bound = f"at least {low}" if high is None else f"{low} to {high}"
