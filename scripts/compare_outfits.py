@@ -1,0 +1,225 @@
+"""One SCALE model for several outfits against one model per outfit, and a new outfit fitted from a few scans.
+
+    .venv/bin/python scripts/compare_outfits.py --work W --minutes M [--fit-minutes F] [--scans 5,20,100]
+        [--held-out skirt] [--jobs 3] [--device cpu] [--doc]
+
+``W/data/OUTFIT`` holds the three built-in data sets (``scripts/train_stretch.py`` makes them).
+Everything trains from scratch with the shipped models' stretch settings (``cpu`` preset, UV
+texture, cosine rate after a 10 % warm-up), so the two sides of each comparison differ only in
+what is compared:
+
+1. **Equal total budget**: one multi-outfit model on the three data sets for ``M`` minutes of
+   step time against the three single-outfit models for ``M / 3`` minutes each.
+2. **A new outfit from a few scans**: a multi-outfit model on the other two outfits (``2M / 3``
+   minutes), then ``fit-outfit`` for the held-out one from its first N training frames (evenly
+   spread) for ``F`` minutes, against a single-outfit model trained on the same N frames for the
+   same ``F`` minutes.
+
+Every run is evaluated on its outfit's held-out sequences (``eval --split test --seeds 3``); the
+tables go to ``W/compare_outfits.md`` and, with ``--doc``, into ``docs/scale_models.md`` between
+its ``compare-outfits`` markers. Every step resumes: a finished run or evaluation is kept.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "scripts"))
+
+from train_shipped import OUTFITS, PRESET  # noqa: E402
+from train_stretch import STRETCH  # noqa: E402
+
+CLI = [sys.executable, "-m", "scale_render"]
+DOC = REPO / "docs" / "scale_models.md"
+BEGIN, END = "<!-- compare-outfits: begin -->", "<!-- compare-outfits: end -->"
+METRICS = (
+    ("chamfer_l2_1e4", "Chamfer ×1e-4 m²", 3),
+    ("normal_diff_1e1", "normal ×1e-1", 3),
+    ("color_l1", "colour L1", 4),
+)
+
+
+def settings_file(work: Path, device: str) -> Path:
+    """The training settings every run here shares (from scratch: no warm start)."""
+    path = work / "compare" / "settings.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    settings = {**STRETCH, "lr": 3e-4, "device": device}
+    path.write_text(json.dumps(settings, indent=2))
+    return path
+
+
+def train(run: Path, datas: list[Path], minutes: float, settings: Path) -> Path:
+    """``train`` (or its resume) of one run; kept when finished."""
+    if not (run / "model.safetensors").exists():
+        if (run / "checkpoint.safetensors").exists():
+            command = [*CLI, "train", "--resume", "--out", str(run)]
+        else:
+            command = [*CLI, "train", "--preset", PRESET, "--config", str(settings), "--data", *map(str, datas)]
+            command += ["--out", str(run), "--max-minutes", str(minutes)]
+        log(run, command)
+    return run
+
+
+def fit(run: Path, base: Path, data: Path, name: str, minutes: float) -> Path:
+    """``fit-outfit`` of outfit ``name`` onto ``base`` (or its resume); kept when finished."""
+    if not (run / "model.safetensors").exists():
+        if (run / "checkpoint.safetensors").exists():
+            command = [*CLI, "fit-outfit", "--resume", "--out", str(run)]
+        else:
+            command = [*CLI, "fit-outfit", "--run", str(base), "--data", str(data), "--name", name]
+            command += ["--out", str(run), "--max-minutes", str(minutes), "--threads", "1"]
+        log(run, command)
+    return run
+
+
+def log(run: Path, command: list[str]) -> None:
+    run.parent.mkdir(parents=True, exist_ok=True)
+    print(" ".join(command).replace(str(REPO) + "/", ""), flush=True)
+    with open(run.parent / f"{run.name}.log", "a") as out:
+        subprocess.run(command, cwd=REPO, check=True, stdout=out, stderr=subprocess.STDOUT)
+
+
+def evaluate(run: Path, data: Path, outfit: str | None = None) -> dict:
+    """Held-out errors of ``run`` on ``data`` (a multi-outfit run: in ``outfit``), kept beside it."""
+    path = run / f"eval_{data.name}.json"
+    if not path.exists():
+        command = [*CLI, "eval", "--run", str(run), "--data", str(data), "--split", "test", "--seeds", "3"]
+        command += ["--outfit", outfit] if outfit else []
+        subprocess.run([*command, "--json", str(path)], cwd=REPO, check=True)
+    return json.loads(path.read_text())
+
+
+def training_minutes(run: Path) -> float:
+    from smplpix.runs import CSVLog
+
+    return sum(float(r["step_seconds"]) for r in CSVLog(run / "log.csv").rows()) / 60
+
+
+def few_scans(data: Path, scans: int, out: Path) -> Path:
+    """A data set of ``data``'s first ``scans`` training frames, evenly spread (links), and all
+    of its held-out ones."""
+    from scale_render.data.packed import list_samples
+
+    if (out / "meta.json").exists():
+        return out
+    frames = list_samples(data, "train")
+    chosen = [frames[round(i * (len(frames) - 1) / max(1, scans - 1))] for i in range(min(scans, len(frames)))]
+    (out / "train").mkdir(parents=True, exist_ok=True)
+    for frame in chosen:
+        (out / "train" / frame.name).symlink_to(frame.resolve())
+    (out / "test").symlink_to((data / "test").resolve())
+    (out / "meta.json").write_text((data / "meta.json").read_text())
+    return out
+
+
+def row(label: str, result: dict, minutes: float) -> str:
+    cells = [f"{result[key]:.{digits}f}" for key, _, digits in METRICS]
+    return f"| {label} | {minutes:.1f} | " + " | ".join(cells) + " |"
+
+
+def header(first: str) -> list[str]:
+    names = " | ".join(title for _, title, _ in METRICS)
+    return [f"| {first} | minutes | {names} |", "|---|---|" + "---|" * len(METRICS)]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--work", type=Path, default=Path("/work"))
+    parser.add_argument("--minutes", type=float, default=90.0, help="the multi-outfit model's step time")
+    parser.add_argument("--fit-minutes", type=float, default=10.0, help="step time of each few-scan fit")
+    parser.add_argument("--scans", default="5,20,100", help="training frames of the held-out outfit")
+    parser.add_argument("--held-out", default="skirt", choices=OUTFITS)
+    parser.add_argument("--jobs", type=int, default=3, help="runs trained side by side (one thread each)")
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--doc", action="store_true", help="write the tables into docs/scale_models.md")
+    args = parser.parse_args()
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    root = args.work / "compare"
+    datas = {o: args.work / "data" / o for o in OUTFITS}
+    settings = settings_file(args.work, args.device)
+    kept = [o for o in OUTFITS if o != args.held_out]
+    scans = [int(n) for n in args.scans.split(",")]
+    subsets = {n: few_scans(datas[args.held_out], n, root / "data" / f"{args.held_out}_{n}") for n in scans}
+
+    with ThreadPoolExecutor(args.jobs) as pool:
+        first = [
+            pool.submit(train, root / "multi", list(datas.values()), args.minutes, settings),
+            pool.submit(
+                train, root / f"multi_without_{args.held_out}", [datas[o] for o in kept], 2 * args.minutes / 3, settings
+            ),
+            *(pool.submit(train, root / f"single_{o}", [datas[o]], args.minutes / 3, settings) for o in OUTFITS),
+            *(pool.submit(train, root / f"alone_{n}", [subsets[n]], args.fit_minutes, settings) for n in scans),
+        ]
+        for job in first:
+            job.result()
+        base = root / f"multi_without_{args.held_out}"
+        fits = [pool.submit(fit, root / f"fit_{n}", base, subsets[n], args.held_out, args.fit_minutes) for n in scans]
+        for job in fits:
+            job.result()
+
+    lines = [
+        f"Equal total budget: one model for the three outfits ({args.minutes:g} minutes of step time) against"
+        f" one model per outfit ({args.minutes / 3:g} minutes each), trained from scratch alike; held-out"
+        " sequences, 3 seeds.",
+        "",
+        *header("outfit: model"),
+    ]
+    sums = {"multi": [0.0] * len(METRICS), "single": [0.0] * len(METRICS)}
+    for o in OUTFITS:
+        for kind, run in (("multi", root / "multi"), ("single", root / f"single_{o}")):
+            result = evaluate(run, datas[o], o if kind == "multi" else None)
+            for i, (key, _, _) in enumerate(METRICS):
+                sums[kind][i] += result[key] / len(OUTFITS)
+            minutes = training_minutes(run) / (len(OUTFITS) if kind == "multi" else 1)
+            lines.append(
+                row(f"{o}: {'multi-outfit (its share)' if kind == 'multi' else 'single-outfit'}", result, minutes)
+            )
+    for kind, values in sums.items():
+        lines.append(f"| mean: {kind} | | " + " | ".join(f"{v:.{d}f}" for v, (_, _, d) in zip(values, METRICS)) + " |")
+    lines += [
+        "",
+        f"A new outfit from a few scans: {args.held_out} held out of a multi-outfit model trained on"
+        f" {' and '.join(kept)} ({2 * args.minutes / 3:g} minutes); `fit-outfit` fits only its code and texture"
+        f" from its first N training frames for {args.fit_minutes:g} minutes, beside a single-outfit model"
+        " trained on the same frames for the same time; held-out sequences of the whole data set.",
+        "",
+        *header("scans: model"),
+    ]
+    for n in scans:
+        lines.append(
+            row(
+                f"{n}: fit-outfit",
+                evaluate(root / f"fit_{n}", datas[args.held_out], args.held_out),
+                training_minutes(root / f"fit_{n}"),
+            )
+        )
+        lines.append(
+            row(
+                f"{n}: trained alone",
+                evaluate(root / f"alone_{n}", datas[args.held_out]),
+                training_minutes(root / f"alone_{n}"),
+            )
+        )
+    command = " ".join(sys.argv[1:])
+    lines += ["", f"`.venv/bin/python scripts/compare_outfits.py {command}`"]
+    text = "\n".join(lines) + "\n"
+    (root / "compare_outfits.md").write_text(text)
+    print(text)
+    if args.doc:
+        doc = DOC.read_text()
+        if BEGIN in doc and END in doc:
+            doc = doc[: doc.index(BEGIN) + len(BEGIN)] + "\n" + text + doc[doc.index(END) :]
+        else:
+            doc = doc.rstrip("\n") + f"\n\n### Several outfits against one each, measured\n\n{BEGIN}\n{text}{END}\n"
+        DOC.write_text(doc)
+
+
+if __name__ == "__main__":
+    main()
