@@ -243,7 +243,7 @@ def run_viewer(options: ViewerOptions) -> int:
 
         def frame_key(self, index: int) -> tuple:
             """A frame's SCALE output in the cache: the clip (frames of another clip never match),
-            the frame and the pose edit."""
+            the frame, the pose edit and the outfit (or blend) it is dressed in."""
             return (self.clip.path, index, self.state.pose_edit_key(), self.state.dress_key())
 
         def dress_ahead(self, index: int) -> None:
