@@ -101,6 +101,13 @@ def load_render_network(config: RenderConfig):
     return network.to(memory_format=torch.channels_last)
 
 
+def point_colors(dressed) -> torch.Tensor:
+    """The colours of one dressed body's points (N×3 in [0, 1]): its own, or grey for a SCALE
+    model without colour."""
+    points = dressed.points[0]
+    return dressed.colors[0] if dressed.colors is not None else torch.full_like(points, 0.7)
+
+
 class FramePainter:
     """Turns one posed, dressed frame into the image of each mode (H×W×3 float in [0, 1]).
 
@@ -164,7 +171,7 @@ class FramePainter:
             return points, colors, BODY_SPLAT_RADIUS * self.point_scale
         points = dressed.points[0]
         if mode == "points":
-            colors = dressed.colors[0] if dressed.colors is not None else torch.full_like(points, 0.7)
+            colors = point_colors(dressed)
         elif mode == "normals":
             if dressed.normals is None:
                 raise InputError("--mode normals", "this SCALE model predicts no normals")
@@ -195,7 +202,7 @@ class FramePainter:
                 started = self._time("raster", started)
                 continue
             points = dressed.points[0]
-            colors = dressed.colors[0] if dressed.colors is not None else torch.full_like(points, 0.7)
+            colors = point_colors(dressed)
             if mode == "neural":
                 # natively, the splat has the density the network was trained on at any size (its
                 # receptive field is fixed in pixels); with neural_size it paints small and is upsampled
