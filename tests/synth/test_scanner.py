@@ -68,8 +68,13 @@ def test_the_legs_under_the_skirt_are_not_ground_truth(anny_body):
 
     chosen = scanned_points(pieces, 5000, torch.Generator().manual_seed(1))
     assert all(t.shape[0] == 5000 for t in chosen)
-    skin_chosen = chosen[3] == names.index("skin")
-    assert not (skin_chosen & (chosen[0][:, 2] < top - 0.05) & (chosen[0][:, 2] > hem + 0.05)).any()
+
+    def thighs(sample):  # skin between the skirt's waistband and its hem
+        points, owner = sample[0], sample[3]
+        return int(((owner == names.index("skin")) & (points[:, 2] < top - 0.05) & (points[:, 2] > hem + 0.05)).sum())
+
+    # a camera below the hem may glimpse a thigh just above it: a handful, against a fifth unscanned
+    assert thighs(chosen) <= 5 and thighs(sample_pieces(pieces, 5000, torch.Generator().manual_seed(1))) > 500
     again = scanned_points(pieces, 5000, torch.Generator().manual_seed(1))
     assert all(torch.equal(a, b) for a, b in zip(chosen, again))
 
