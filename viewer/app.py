@@ -89,6 +89,14 @@ def run_viewer(options: ViewerOptions) -> int:
     )
     picture = options.size
 
+    def picture_sized(frame: np.ndarray) -> np.ndarray:
+        """An H×W×3 uint8 frame scaled to the picture square (unchanged when it already is)."""
+        if frame.shape[:2] == (picture, picture):
+            return frame
+        from PIL import Image
+
+        return np.asarray(Image.fromarray(frame).resize((picture, picture), Image.BILINEAR))
+
     class Viewer(mglw.WindowConfig):
         gl_version = (3, 3)
         title = f"scale-render view — {Path(options.motion).name}"
@@ -212,12 +220,7 @@ def run_viewer(options: ViewerOptions) -> int:
             self.last_camera = camera
             self.last_joints = self.painter.last_joints
             if self.splat is None:
-                frame = to_uint8(image)
-                if size != picture:
-                    from PIL import Image
-
-                    frame = np.asarray(Image.fromarray(frame).resize((picture, picture), Image.BILINEAR))
-                self.last_image = frame
+                self.last_image = picture_sized(to_uint8(image))
             if TRACE:
                 hit = "hit" if self.cache.hits > hits else "miss"
                 print(f"view: painted {index} {s.mode} {self.paint_ms:.1f} ms cache {hit}", flush=True)
@@ -234,11 +237,7 @@ def run_viewer(options: ViewerOptions) -> int:
                 x, y, side, _ = self.picture_viewport()
                 raw = self.ctx.screen.read(viewport=(x, y, side, side), components=3)
                 frame = np.frombuffer(raw, np.uint8).reshape(side, side, 3)[::-1]
-                if side != picture:
-                    from PIL import Image
-
-                    frame = np.asarray(Image.fromarray(frame).resize((picture, picture), Image.BILINEAR))
-                self.last_image = np.ascontiguousarray(frame)
+                self.last_image = np.ascontiguousarray(picture_sized(frame))
             return self.last_image
 
         def frame_key(self, index: int) -> tuple:
