@@ -35,6 +35,8 @@ sys.path.insert(0, str(REPO / "scripts"))
 
 from train_shipped import OUTFITS, PRESET  # noqa: E402
 from train_stretch import STRETCH  # noqa: E402
+from train_stretch import evaluate as stretch_evaluate  # noqa: E402
+from train_stretch import training_minutes as stretch_training_minutes  # noqa: E402
 
 CLI = [sys.executable, "-m", "scale_render"]
 DOC = REPO / "docs" / "scale_models.md"
@@ -88,18 +90,11 @@ def log(run: Path, command: list[str]) -> None:
 
 def evaluate(run: Path, data: Path, outfit: str | None = None) -> dict:
     """Held-out errors of ``run`` on ``data`` (a multi-outfit run: in ``outfit``), kept beside it."""
-    path = run / f"eval_{data.name}.json"
-    if not path.exists():
-        command = [*CLI, "eval", "--run", str(run), "--data", str(data), "--split", "test", "--seeds", "3"]
-        command += ["--outfit", outfit] if outfit else []
-        subprocess.run([*command, "--json", str(path)], cwd=REPO, check=True)
-    return json.loads(path.read_text())
+    return stretch_evaluate(run, data, run / f"eval_{data.name}.json", outfit)
 
 
 def training_minutes(run: Path) -> float:
-    from smplpix.runs import CSVLog
-
-    return sum(float(r["step_seconds"]) for r in CSVLog(run / "log.csv").rows()) / 60
+    return stretch_training_minutes(run)[0]
 
 
 def few_scans(data: Path, scans: int, out: Path) -> Path:

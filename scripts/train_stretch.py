@@ -131,10 +131,12 @@ def ship(outfit: str, run: Path, command: list[str]) -> None:
     atomic_write_text(history_path, json.dumps(history, indent=2))
 
 
-def evaluate(run: Path, data: Path, result_path: Path) -> dict:
-    """``eval --split test --seeds 3`` of a run on a data set, kept in ``result_path``."""
+def evaluate(run: Path, data: Path, result_path: Path, outfit: str | None = None) -> dict:
+    """``eval --split test --seeds 3`` of a run on a data set (a multi-outfit run: in ``outfit``),
+    kept in ``result_path``."""
     if not result_path.exists():
         command = [*CLI, "eval", "--run", str(run), "--data", str(data), "--split", "test", "--seeds", "3"]
+        command += ["--outfit", outfit] if outfit else []
         subprocess.run([*command, "--json", str(result_path)], cwd=REPO, check=True)
     return json.loads(result_path.read_text())
 
