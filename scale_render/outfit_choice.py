@@ -77,16 +77,20 @@ def chosen_weights(choice: str, outfits: list[str], source, flag: str = "--outfi
 
 
 def check_outfit_flag(outfit: str | None, scale_run: str | None, flag: str = "--outfit") -> None:
-    """Refuse, before anything loads, an ``--outfit`` that cannot be right: bad blend syntax, or
-    a blend without a ``--scale-run`` (alone, ``--outfit`` names a shipped single-outfit model)."""
+    """Refuse, before anything loads, an ``--outfit`` that cannot be right: bad blend syntax, or,
+    without a ``--scale-run``, an outfit or blend that no shipped model dresses in
+    (:func:`~scale_render.assets.shipped_model_for`)."""
     if outfit is None:
         return
-    parse_outfit_choice(outfit, flag)
-    if is_blend(outfit) and not scale_run:
-        from scale_render.assets import shipped_outfits
+    choice = parse_outfit_choice(outfit, flag)
+    if scale_run:
+        return
+    from scale_render.assets import shipped_model_for, shipped_multi_outfits, shipped_outfits
 
-        raise InputError(
-            flag,
-            f"a blend needs a multi-outfit --scale-run; without one, --outfit names a shipped model "
-            f"({', '.join(shipped_outfits()) or 'none shipped'}), got '{outfit}'",
+    if shipped_model_for(choice) is None:
+        multi = shipped_multi_outfits()
+        known = f"shipped: {', '.join(shipped_outfits()) or 'none'}" + (
+            f"; blends of {', '.join(multi)} (the multi-outfit model)" if multi else ""
         )
+        what = "a blend of outfits no shipped model holds" if is_blend(outfit) else "no shipped model"
+        raise InputError(flag, f"{what} for '{outfit}' ({known}); or give a multi-outfit --scale-run")

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from scale_render.assets import MODELS, shipped_outfits, shipped_scale_model
+from scale_render.assets import MODELS
 from scale_render.errors import InputError, check_output
 from scale_render.render_config import DEFAULT_OUTFIT, SPLAT_MODES, RenderConfig
 from smplpix.errors import UserError
@@ -36,22 +36,18 @@ STAGES = ("body", "scale", "raster", "network", "encode")
 
 
 def scale_run_for(outfit: str | None, scale_run: str | None) -> Path:
-    """The SCALE run folder to use: ``scale_run``, else the shipped model of ``outfit``
-    (None: :data:`~scale_render.render_config.DEFAULT_OUTFIT`)."""
-    from scale_render.outfit_choice import check_outfit_flag
+    """The SCALE run folder to use: ``scale_run``, else the shipped model that dresses in
+    ``outfit`` (None: :data:`~scale_render.render_config.DEFAULT_OUTFIT`): its own model, or the
+    multi-outfit model for a blend or an outfit only it holds."""
+    from scale_render.assets import shipped_model_for
+    from scale_render.outfit_choice import check_outfit_flag, parse_outfit_choice
 
     check_outfit_flag(outfit, scale_run)
     if scale_run:
         from scale_render.scale_run import resolve_scale_run
 
         return resolve_scale_run(scale_run, "--scale-run")
-    outfit = outfit or DEFAULT_OUTFIT
-    shipped = shipped_scale_model(outfit)
-    if shipped is None:
-        raise InputError(
-            "--outfit", f"no shipped model for '{outfit}': shipped: {', '.join(shipped_outfits()) or 'none'}"
-        )
-    return shipped
+    return shipped_model_for(parse_outfit_choice(outfit or DEFAULT_OUTFIT))
 
 
 def renderer_run_for(renderer_run: str | None) -> Path:
@@ -325,7 +321,7 @@ def load_render_scale_run(outfit: str | None, scale_run: str | None, device: str
     from scale_render.scale_run import load_scale_run
 
     run = load_scale_run(scale_run_for(outfit, scale_run), device=device)
-    return run.with_outfit(outfit) if scale_run else run
+    return run.with_outfit(outfit)
 
 
 def render_motion(config: RenderConfig, progress: bool = True, scale_run=None, keep: int = 0) -> dict:

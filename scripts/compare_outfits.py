@@ -34,7 +34,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "scripts"))
 
 from train_shipped import OUTFITS, PRESET  # noqa: E402
-from train_stretch import STRETCH  # noqa: E402
+from train_stretch import RENDERER_EVAL_FRAMES, STRETCH  # noqa: E402
 from train_stretch import evaluate as stretch_evaluate  # noqa: E402
 from train_stretch import training_minutes as stretch_training_minutes  # noqa: E402
 
@@ -93,6 +93,17 @@ def evaluate(run: Path, data: Path, outfit: str | None = None) -> dict:
     return stretch_evaluate(run, data, run / f"eval_{data.name}.json", outfit)
 
 
+def renderer_psnr(run: Path, data: Path) -> float:
+    """The shipped renderer's PSNR in the body mask on ``run``'s points of ``data``'s held-out
+    frames (a multi-outfit run dresses them in ``data``'s outfit), kept beside the run."""
+    result_path = run / f"renderer_{data.name}.json"
+    if not result_path.exists():
+        command = [*CLI, "eval-renderer", "--run", str(REPO / "scale_render/assets/models/renderer")]
+        command += ["--data", str(data), "--scale-run", str(run), "--max-frames", RENDERER_EVAL_FRAMES]
+        subprocess.run([*command, "--json", str(result_path)], cwd=REPO, check=True)
+    return json.loads(result_path.read_text())["methods"]["network"]["psnr_masked"]
+
+
 def training_minutes(run: Path) -> float:
     return stretch_training_minutes(run)[0]
 
@@ -114,14 +125,15 @@ def few_scans(data: Path, scans: int, out: Path) -> Path:
     return out
 
 
-def row(label: str, result: dict, minutes: float) -> str:
+def row(label: str, result: dict, minutes: float, psnr: float | None = None) -> str:
     cells = [f"{result[key]:.{digits}f}" for key, _, digits in METRICS]
+    cells += [] if psnr is None else [f"{psnr:.2f}"]
     return f"| {label} | {minutes:.1f} | " + " | ".join(cells) + " |"
 
 
-def header(first: str) -> list[str]:
-    names = " | ".join(title for _, title, _ in METRICS)
-    return [f"| {first} | minutes | {names} |", "|---|---|" + "---|" * len(METRICS)]
+def header(first: str, psnr: bool = False) -> list[str]:
+    names = [title for _, title, _ in METRICS] + (["renderer PSNR in mask, dB"] if psnr else [])
+    return [f"| {first} | minutes | {' | '.join(names)} |", "|---|---|" + "---|" * len(names)]
 
 
 def main() -> None:
@@ -143,41 +155,58 @@ def main() -> None:
     scans = [int(n) for n in args.scans.split(",")]
     subsets = {n: few_scans(datas[args.held_out], n, root / "data" / f"{args.held_out}_{n}") for n in scans}
 
+    def measured(run: Path, data: Path, outfit: str | None, renderer: bool) -> None:
+        evaluate(run, data, outfit)
+        if renderer:
+            renderer_psnr(run, data)
+
+    def multi() -> None:
+        train(root / "multi", list(datas.values()), args.minutes, settings)
+        for o in OUTFITS:
+            measured(root / "multi", datas[o], o, renderer=True)
+
+    def without_then_fits() -> None:  # the fits need only this base: they start when it ends
+        base = train(root / f"multi_without_{args.held_out}", [datas[o] for o in kept], 2 * args.minutes / 3, settings)
+        for n in scans:
+            fit(root / f"fit_{n}", base, subsets[n], args.held_out, args.fit_minutes)
+            measured(root / f"fit_{n}", datas[args.held_out], args.held_out, renderer=False)
+
+    def single(o: str) -> None:
+        measured(train(root / f"single_{o}", [datas[o]], args.minutes / 3, settings), datas[o], None, renderer=True)
+
+    def alone(n: int) -> None:
+        run = train(root / f"alone_{n}", [subsets[n]], args.fit_minutes, settings)
+        measured(run, datas[args.held_out], None, renderer=False)
+
+    # Longest first, so that two or three side by side finish close together; every run is
+    # evaluated as soon as it ends, and the tables below only read the kept results.
     with ThreadPoolExecutor(args.jobs) as pool:
-        first = [
-            pool.submit(train, root / "multi", list(datas.values()), args.minutes, settings),
-            pool.submit(
-                train, root / f"multi_without_{args.held_out}", [datas[o] for o in kept], 2 * args.minutes / 3, settings
-            ),
-            *(pool.submit(train, root / f"single_{o}", [datas[o]], args.minutes / 3, settings) for o in OUTFITS),
-            *(pool.submit(train, root / f"alone_{n}", [subsets[n]], args.fit_minutes, settings) for n in scans),
-        ]
-        for job in first:
-            job.result()
-        base = root / f"multi_without_{args.held_out}"
-        fits = [pool.submit(fit, root / f"fit_{n}", base, subsets[n], args.held_out, args.fit_minutes) for n in scans]
-        for job in fits:
+        jobs = [pool.submit(multi), pool.submit(without_then_fits)]
+        jobs += [pool.submit(single, o) for o in OUTFITS] + [pool.submit(alone, n) for n in scans]
+        for job in jobs:
             job.result()
 
     lines = [
         f"Equal total budget: one model for the three outfits ({args.minutes:g} minutes of step time) against"
         f" one model per outfit ({args.minutes / 3:g} minutes each), trained from scratch alike; held-out"
-        " sequences, 3 seeds.",
+        " sequences, 3 seeds; the shipped renderer painting each model's points of"
+        f" {RENDERER_EVAL_FRAMES} held-out frames at 256², 4 held-out views.",
         "",
-        *header("outfit: model"),
+        *header("outfit: model", psnr=True),
     ]
-    sums = {"multi": [0.0] * len(METRICS), "single": [0.0] * len(METRICS)}
+    digits = [d for _, _, d in METRICS] + [2]
+    sums = {"multi": [0.0] * len(digits), "single": [0.0] * len(digits)}
     for o in OUTFITS:
         for kind, run in (("multi", root / "multi"), ("single", root / f"single_{o}")):
             result = evaluate(run, datas[o], o if kind == "multi" else None)
-            for i, (key, _, _) in enumerate(METRICS):
-                sums[kind][i] += result[key] / len(OUTFITS)
+            psnr = renderer_psnr(run, datas[o])
+            for i, value in enumerate([result[key] for key, _, _ in METRICS] + [psnr]):
+                sums[kind][i] += value / len(OUTFITS)
             minutes = training_minutes(run) / (len(OUTFITS) if kind == "multi" else 1)
-            lines.append(
-                row(f"{o}: {'multi-outfit (its share)' if kind == 'multi' else 'single-outfit'}", result, minutes)
-            )
+            label = f"{o}: {'multi-outfit (its share)' if kind == 'multi' else 'single-outfit'}"
+            lines.append(row(label, result, minutes, psnr))
     for kind, values in sums.items():
-        lines.append(f"| mean: {kind} | | " + " | ".join(f"{v:.{d}f}" for v, (_, _, d) in zip(values, METRICS)) + " |")
+        lines.append(f"| mean: {kind} | | " + " | ".join(f"{v:.{d}f}" for v, d in zip(values, digits)) + " |")
     lines += [
         "",
         f"A new outfit from a few scans: {args.held_out} held out of a multi-outfit model trained on"

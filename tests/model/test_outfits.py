@@ -252,7 +252,7 @@ def bad_outfit_calls(run, data, tmp) -> dict[str, tuple[list[str], str]]:
         "negative weight": ([*render, "--scale-run", str(run), "--outfit", "tight:-1,loose:2"], "≥ 0"),
         "no weight": ([*render, "--scale-run", str(run), "--outfit", "tight,loose"], "NAME:WEIGHT"),
         "weights sum to 0": ([*render, "--scale-run", str(run), "--outfit", "tight:0,loose:0"], "sum to 0"),
-        "blend, no run": ([*render, "--outfit", "tight:0.5,loose:0.5"], "needs a multi-outfit --scale-run"),
+        "blend, no run": ([*render, "--outfit", "tight:0.5,loose:0.5"], "no shipped model holds"),
         "blend, single run": ([*render, "--scale-run", "blazerlong", "--outfit", "a:0.5,b:0.5"], "single-outfit"),
         "two sets, one outfit": (
             ["train", "--data", str(data["tight"]), str(data["tight"]), "--out", str(tmp / "t"), "--preset", "tiny"],
@@ -313,3 +313,31 @@ def test_renderer_pairs_dress_each_dataset_in_its_own_outfit(two_outfit_run, out
     (stranger / "meta.json").write_text(json.dumps({**meta, "outfit": "skirt"}))
     with pytest.raises(InputError, match="outfit 'skirt' is not one of"):
         PairMaker(config, str(two_outfit_run), CPURasteriser(), data=stranger)
+
+
+def test_an_outfit_or_blend_without_a_run_picks_the_shipped_model_that_dresses_in_it(tmp_path, monkeypatch):
+    import scale_render.assets as assets
+    from scale_render.errors import InputError
+    from scale_render.outfit_choice import check_outfit_flag
+
+    for name in ("jacket", "renderer"):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "model.safetensors").write_bytes(b"")
+    multi = tmp_path / assets.MULTI_OUTFIT
+    multi.mkdir()
+    (multi / "model.safetensors").write_bytes(b"")
+    (multi / "config.json").write_text(json.dumps({"model": {"outfits": ["jacket", "skirt", "dress"]}}))
+    monkeypatch.setattr(assets, "MODELS", tmp_path)
+
+    assert assets.shipped_outfits() == ["jacket"] and assets.shipped_multi_outfits() == ["jacket", "skirt", "dress"]
+    pick = assets.shipped_model_for
+    assert pick({"jacket": 1.0}) == tmp_path / "jacket"  # its own model first
+    assert pick({"skirt": 1.0}) == multi and pick({"jacket": 0.5, "dress": 0.5}) == multi
+    assert pick({"tuxedo": 1.0}) is None and pick({"jacket": 0.5, "tuxedo": 0.5}) is None
+    assert assets.shipped_scale_model(assets.MULTI_OUTFIT) == multi and assets.shipped_scale_model("skirt") is None
+    check_outfit_flag("skirt:1,dress:3", None)
+    with pytest.raises(InputError, match="blends of jacket, skirt, dress"):
+        check_outfit_flag("skirt:1,tuxedo:3", None)
+
+    (multi / "model.safetensors").unlink()  # without a multi-outfit model, only single models
+    assert pick({"skirt": 1.0}) is None and assets.shipped_scale_model(assets.MULTI_OUTFIT) is None
