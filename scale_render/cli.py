@@ -543,10 +543,14 @@ def _add_render_options(p) -> None:
 
     p.add_argument(
         "--outfit",
-        help=f"shipped SCALE model to use (default: {DEFAULT_OUTFIT}); with a multi-outfit --scale-run, "
-        "its outfit or a blend A:0.5,B:0.5 (default: its first)",
+        help=f"shipped outfit to dress in (default: {DEFAULT_OUTFIT}): its own model, else the shipped multi-outfit "
+        "model's; a blend A:0.5,B:0.5 of the multi-outfit model's outfits; with --scale-run, "
+        "that run's outfit or blend (default: its first)",
     )
-    p.add_argument("--scale-run", help="a SCALE run folder instead of a shipped outfit")
+    p.add_argument(
+        "--scale-run",
+        help="a SCALE run folder instead of a shipped outfit (multi_outfit: the shipped multi-outfit model)",
+    )
     p.add_argument("--renderer-run", help="a renderer run folder (default: the shipped renderer)")
     p.add_argument(
         "--mode",

@@ -33,6 +33,18 @@ BODY_SPLAT_RADIUS = 0.007
 FRAMED_HALF_HEIGHT = 1.1
 """Half the height (m) the camera shows around the body's middle."""
 STAGES = ("body", "scale", "raster", "network", "encode")
+POINTS_SPLAT_SPACINGS = 4.0
+"""Splat radius of the points modes, in median nearest-neighbour spacings of SCALE's points: at
+2 the gaps between patches stay open and the background shows through the garment, at 6 the
+print blurs (looked at on the demo clip at 384²)."""
+
+
+def points_splat_radius(points: np.ndarray) -> float:
+    """The splat radius (m) that draws SCALE's points (N×3, m) as a closed surface
+    (:data:`POINTS_SPLAT_SPACINGS`)."""
+    from scale_render.neural import median_spacing
+
+    return POINTS_SPLAT_SPACINGS * median_spacing(points)
 
 
 def scale_run_for(outfit: str | None, scale_run: str | None) -> Path:
@@ -154,9 +166,7 @@ class FramePainter:
         dressed = self.dress(posed)
         self._time("scale", started)
         if self.point_radius is None:
-            from scale_render.neural import median_spacing
-
-            self.point_radius = 2.0 * median_spacing(dressed.points[0].numpy())
+            self.point_radius = points_splat_radius(dressed.points[0].numpy())
         return posed, dressed
 
     def splat(self, mode: str, posed, dressed, camera) -> tuple[torch.Tensor, torch.Tensor, float]:

@@ -27,8 +27,8 @@ def main() -> None:
     from PIL import Image
 
     from scale_render.data.packed import list_samples, read_sample
-    from scale_render.neural import PairMaker, frame_camera, load_pair_config, median_spacing
-    from scale_render.render import SHIPPED_RENDERER, label, to_uint8
+    from scale_render.neural import PairMaker, frame_camera, load_pair_config
+    from scale_render.render import SHIPPED_RENDERER, label, points_splat_radius, to_uint8
     from smplpix.raster_select import make_rasteriser
     from smplpix.runs import atomic_write
     from smplpix.train import load_renderer
@@ -69,8 +69,8 @@ def main() -> None:
                 if size == 512:
                     dressed = maker.scale_run.dress(sample.pose[None], sample.trans[None])
                     points = dressed.points[0]
-                    spacing = 2.0 * median_spacing(points.numpy())
-                    splat = rasteriser.rasterise(points, dressed.colors[0], camera, radius_m=spacing).rgb
+                    radius = points_splat_radius(points.numpy())
+                    splat = rasteriser.rasterise(points, dressed.colors[0], camera, radius_m=radius).rgb
                     cells = (
                         [("ground truth", view["target"].rgb), ("SCALE points", splat)]
                         + cells

@@ -20,10 +20,14 @@ def register(sub) -> None:
     p.add_argument("--motion", help="motion file (default: the shipped CMU 131_01 clip)")
     p.add_argument(
         "--outfit",
-        help=f"shipped SCALE model to use (default {DEFAULT_OUTFIT}); with a multi-outfit --scale-run, "
-        "its outfit or a blend A:w,B:w (default: its first)",
+        help=f"shipped outfit to dress in (default {DEFAULT_OUTFIT}): its own model, else the shipped multi-outfit "
+        "model's; a blend A:0.5,B:0.5 of the multi-outfit model's outfits; with --scale-run, "
+        "that run's outfit or blend (default: its first)",
     )
-    p.add_argument("--scale-run", help="a SCALE run folder instead of a shipped outfit")
+    p.add_argument(
+        "--scale-run",
+        help="a SCALE run folder instead of a shipped outfit (multi_outfit: the shipped multi-outfit model)",
+    )
     p.add_argument("--renderer-run", help="a renderer run folder (default: the shipped renderer)")
     p.add_argument("--mode", default="points", choices=state.MODE_KEYS, help="mode at start")
     p.add_argument("--size", type=int, default=512, help="window side in pixels")
