@@ -9,7 +9,8 @@ texture, cosine rate after a 10 % warm-up), so the two sides of each comparison 
 what is compared:
 
 1. **Equal total budget**: one multi-outfit model on the three data sets for ``M`` minutes of
-   step time against the three single-outfit models for ``M / 3`` minutes each.
+   step time against the three single-outfit models for ``M / 3`` minutes each; and the
+   outfit code, a vector per outfit against a UV map per outfit (``uvmap``), ``M`` minutes each.
 2. **A new outfit from a few scans**: a multi-outfit model on the other two outfits (``2M / 3``
    minutes), then ``fit-outfit`` for the held-out one from its first N training frames (evenly
    spread) for ``F`` minutes, against a single-outfit model trained on the same N frames for the
@@ -48,11 +49,13 @@ METRICS = (
 )
 
 
-def settings_file(work: Path, device: str) -> Path:
-    """The training settings every run here shares (from scratch: no warm start)."""
-    path = work / "compare" / "settings.json"
+def settings_file(work: Path, device: str, outfit_code: str = "vector") -> Path:
+    """The training settings every run here shares (from scratch: no warm start), with outfit
+    codes of kind ``outfit_code`` (``vector`` or ``uvmap``) where a run has several outfits."""
+    path = work / "compare" / ("settings.json" if outfit_code == "vector" else f"settings_{outfit_code}.json")
     path.parent.mkdir(parents=True, exist_ok=True)
     settings = {**STRETCH, "lr": 3e-4, "device": device}
+    settings["model"] = {**settings["model"], "outfit_code": outfit_code}
     path.write_text(json.dumps(settings, indent=2))
     return path
 
@@ -160,10 +163,10 @@ def main() -> None:
         if renderer:
             renderer_psnr(run, data)
 
-    def multi() -> None:
-        train(root / "multi", list(datas.values()), args.minutes, settings)
+    def multi(name: str = "multi", config: Path = settings) -> None:
+        train(root / name, list(datas.values()), args.minutes, config)
         for o in OUTFITS:
-            measured(root / "multi", datas[o], o, renderer=True)
+            measured(root / name, datas[o], o, renderer=name == "multi")
 
     def without_then_fits() -> None:  # the fits need only this base: they start when it ends
         base = train(root / f"multi_without_{args.held_out}", [datas[o] for o in kept], 2 * args.minutes / 3, settings)
@@ -182,6 +185,7 @@ def main() -> None:
     # evaluated as soon as it ends, and the tables below only read the kept results.
     with ThreadPoolExecutor(args.jobs) as pool:
         jobs = [pool.submit(multi), pool.submit(without_then_fits)]
+        jobs += [pool.submit(multi, "multi_uvmap", settings_file(args.work, args.device, "uvmap"))]
         jobs += [pool.submit(single, o) for o in OUTFITS] + [pool.submit(alone, n) for n in scans]
         for job in jobs:
             job.result()
@@ -207,6 +211,17 @@ def main() -> None:
             lines.append(row(label, result, minutes, psnr))
     for kind, values in sums.items():
         lines.append(f"| mean: {kind} | | " + " | ".join(f"{v:.{d}f}" for v, d in zip(values, digits)) + " |")
+    lines += [
+        "",
+        f"The outfit code: one learned vector per outfit (`vector`, above) against a learned map of"
+        f" a few channels per patch (`uvmap`, as in POP), the same {args.minutes:g} minutes on the three"
+        " outfits; held-out sequences, 3 seeds.",
+        "",
+        *header("outfit: code"),
+    ]
+    for o in OUTFITS:
+        for code, run in (("vector", root / "multi"), ("uvmap", root / "multi_uvmap")):
+            lines.append(row(f"{o}: {code}", evaluate(run, datas[o], o), training_minutes(run) / len(OUTFITS)))
     lines += [
         "",
         f"A new outfit from a few scans: {args.held_out} held out of a multi-outfit model trained on"
