@@ -35,7 +35,11 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "scripts"))
 
 from train_shipped import OUTFITS, PRESET  # noqa: E402
-from train_stretch import RENDERER_EVAL_FRAMES, STRETCH  # noqa: E402
+from train_stretch import (  # noqa: E402
+    RENDERER_EVAL_FRAMES,
+    STRETCH,
+    ship,  # noqa: E402
+)
 from train_stretch import evaluate as stretch_evaluate  # noqa: E402
 from train_stretch import training_minutes as stretch_training_minutes  # noqa: E402
 
@@ -96,6 +100,21 @@ def evaluate(run: Path, data: Path, outfit: str | None = None) -> dict:
     return stretch_evaluate(run, data, run / f"eval_{data.name}.json", outfit)
 
 
+def ship_multi(run: Path, datas: dict[str, Path], minutes: float, settings: Path) -> None:
+    """Ship the three-outfit ``run`` as :data:`~scale_render.assets.MULTI_OUTFIT`, its
+    ``eval_test.json`` holding each outfit's held-out result."""
+    from scale_render.assets import MODELS, MULTI_OUTFIT
+    from smplpix.runs import atomic_write_text
+
+    results = {o: evaluate(run, data, o) for o, data in datas.items()}
+    atomic_write_text(run / "eval_test.json", json.dumps({"outfits": results}, indent=2))
+    (MODELS / MULTI_OUTFIT).mkdir(parents=True, exist_ok=True)
+    if not (MODELS / MULTI_OUTFIT / "training.json").exists():  # trained from scratch: no earlier stretch
+        atomic_write_text(MODELS / MULTI_OUTFIT / "training.json", json.dumps({"stretches": []}))
+    command = [*CLI, "train", "--preset", PRESET, "--config", str(settings), "--data", *map(str, datas.values())]
+    ship(MULTI_OUTFIT, run, [*command[2:], "--out", str(run), "--max-minutes", str(minutes)])
+
+
 def renderer_psnr(run: Path, data: Path) -> float:
     """The shipped renderer's PSNR in the body mask on ``run``'s points of ``data``'s held-out
     frames (a multi-outfit run dresses them in ``data``'s outfit), kept beside the run."""
@@ -149,6 +168,9 @@ def main() -> None:
     parser.add_argument("--jobs", type=int, default=3, help="runs trained side by side (one thread each)")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--doc", action="store_true", help="write the tables into docs/scale_models.md")
+    parser.add_argument(
+        "--ship", action="store_true", help="ship the three-outfit model as scale_render/assets/models/multi_outfit"
+    )
     args = parser.parse_args()
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     root = args.work / "compare"
@@ -246,6 +268,8 @@ def main() -> None:
                 training_minutes(root / f"alone_{n}"),
             )
         )
+    if args.ship:
+        ship_multi(root / "multi", datas, args.minutes, settings)
     command = " ".join(sys.argv[1:])
     lines += ["", f"`.venv/bin/python scripts/compare_outfits.py {command}`"]
     text = "\n".join(lines) + "\n"

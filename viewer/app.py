@@ -65,7 +65,7 @@ def run_viewer(options: ViewerOptions) -> int:
     import moderngl
     import moderngl_window as mglw
 
-    from scale_render.assets import shipped_outfits
+    from scale_render.assets import MULTI_OUTFIT, shipped_multi_outfits, shipped_outfits
     from scale_render.render import load_render_scale_run
     from scale_render.render_config import DEFAULT_OUTFIT, RenderConfig
     from viewer.panels import PANEL_WIDTH, Panels, PanelStats
@@ -88,6 +88,7 @@ def run_viewer(options: ViewerOptions) -> int:
         neural_size=NEURAL_MAX_SIZE,
     )
     picture = options.size
+    shipped_choices = tuple(shipped_outfits()) + ((MULTI_OUTFIT,) if shipped_multi_outfits() else ())
 
     def picture_sized(frame: np.ndarray) -> np.ndarray:
         """An H×W×3 uint8 frame scaled to the picture square (unchanged when it already is)."""
@@ -124,8 +125,8 @@ def run_viewer(options: ViewerOptions) -> int:
                 for i, weight in enumerate(weights if weights is not None else []):
                     self.state.set_blend_weight(i, float(weight))
                 self.blended = self.state.blend_choice()
-            elif options.scale_run is None:
-                self.state.outfit = options.outfit or DEFAULT_OUTFIT
+            if options.scale_run is None:  # the combo shows the shipped model in use
+                self.state.outfit = MULTI_OUTFIT if scale_run.outfits else options.outfit or DEFAULT_OUTFIT
             self.rasteriser = GLPointRasteriser(self.ctx)
             self.timings: dict[str, float] = {}
             self.cache = FrameCache(int(options.cache_mb * 2**20))
@@ -145,7 +146,7 @@ def run_viewer(options: ViewerOptions) -> int:
             self.panels = Panels(
                 motion_path=self.clip.path,
                 renderer_path=options.renderer_run or "",
-                outfit_choices=tuple(shipped_outfits()) if options.scale_run is None else (),
+                outfit_choices=shipped_choices if options.scale_run is None else (),
             )
             self.stats = PanelStats(clip_name=Path(self.clip.path).name, cache_limit_mb=options.cache_mb)
             self.last_image: np.ndarray | None = None
@@ -369,19 +370,23 @@ def run_viewer(options: ViewerOptions) -> int:
                 self.open_renderer(args[0])
 
         def open_outfit(self, name: str) -> None:
-            """Dress in another shipped outfit (its own SCALE model); frames already dressed in
-            the old one stay cached under its name."""
+            """Dress in another shipped outfit (its own SCALE model), or in the multi-outfit
+            model's first outfit, its blend sliders shown; frames already dressed in the old one
+            stay cached under its name."""
             from scale_render.render import load_render_scale_run
 
             try:
-                run = load_render_scale_run(name, None)
+                run = load_render_scale_run(*((None, name) if name == MULTI_OUTFIT else (name, None)))
             except Exception as err:  # shown in the panel: the window and the old outfit stay
                 self.state.look_error = " ".join(str(err).split())
                 return
             if self.look_ahead is not None:
                 self.look_ahead.want([])
             self.base_run = run
-            self.painter.scale_run, self.painter.point_radius = run, None
+            self.state.use_blend(run.outfits)
+            self.blended = self.state.blend_choice() if run.outfits else None
+            self.painter.scale_run = run.with_outfit(self.blended) if run.outfits else run
+            self.painter.point_radius = None
             self.state.outfit, self.state.look_error = name, None
             print(f"view: outfit {name}", flush=True)
 

@@ -109,6 +109,12 @@ class Panels:
         self.remember("mode")
         if changed:
             state.set_mode(MODE_KEYS[index])
+        if self.outfit_choices:  # shipped models; the multi-outfit one then shows its blend below
+            current = self.outfit_choices.index(state.outfit) if state.outfit in self.outfit_choices else 0
+            changed, index = imgui.combo("outfit", current, list(self.outfit_choices))
+            self.remember("outfit")
+            if changed and self.outfit_choices[index] != state.outfit:
+                actions.append(("outfit", self.outfit_choices[index]))
         if state.blend_outfits:  # one model, several outfits: a weight each
             imgui.text("outfit blend")
             for i, name in enumerate(state.blend_outfits):
@@ -116,12 +122,6 @@ class Panels:
                 self.remember(f"blend {name}")
                 if changed:
                     state.set_blend_weight(i, weight)
-        elif self.outfit_choices:
-            current = self.outfit_choices.index(state.outfit) if state.outfit in self.outfit_choices else 0
-            changed, index = imgui.combo("outfit", current, list(self.outfit_choices))
-            self.remember("outfit")
-            if changed and self.outfit_choices[index] != state.outfit:
-                actions.append(("outfit", self.outfit_choices[index]))
         changed, scale = imgui.slider_float(
             "point size", state.point_scale, *POINT_SCALES, "%.2fx", imgui.SliderFlags_.logarithmic
         )

@@ -341,3 +341,22 @@ def test_an_outfit_or_blend_without_a_run_picks_the_shipped_model_that_dresses_i
 
     (multi / "model.safetensors").unlink()  # without a multi-outfit model, only single models
     assert pick({"skirt": 1.0}) is None and assets.shipped_scale_model(assets.MULTI_OUTFIT) is None
+
+
+def test_every_outfit_of_the_shipped_multi_outfit_model_renders_and_blends(tmp_path):
+    from scale_render.assets import MODELS, MULTI_OUTFIT, shipped_multi_outfits
+    from scale_render.render import load_render_scale_run
+    from tests.test_cli_errors import CLIP
+
+    outfits = shipped_multi_outfits()
+    assert len(outfits) >= 2, "no multi-outfit model is shipped"
+    base = ["render", "--motion", CLIP, "--mode", "points", "--frames", "0:1", "--size", "64", "--raster", "cpu"]
+    half = f"{outfits[0]}:0.5,{outfits[1]}:0.5"
+    for choice in (*outfits, half):
+        out = tmp_path / f"{choice.replace(':', '_')}.mp4"
+        assert main([*base, "--scale-run", MULTI_OUTFIT, "--outfit", choice, "--out", str(out)]) == 0
+        assert out.stat().st_size > 0
+    # without --scale-run a blend is the shipped multi-outfit model's
+    assert main([*base, "--outfit", half, "--out", str(tmp_path / "blend.mp4")]) == 0
+    run = load_render_scale_run(half, None)
+    assert run.path == MODELS / MULTI_OUTFIT and run.outfit_weights == [0.5, 0.5] + [0.0] * (len(outfits) - 2)
