@@ -6,7 +6,8 @@ For each built-in outfit it generates the synthetic set (``scale-render synth``,
 printed and stored), trains the full model and the two ablations the shipped table compares
 against (no articulation; global pose code + PCN-style decoder) with the same preset and
 epochs, evaluates them on the held-out sequences with 3 sampling seeds, copies the full model
-into ``scale_render/assets/models/<outfit>/`` and writes ``docs/scale_models.md``. Every stage
+into ``scale_render/assets/models/<outfit>/`` and writes its table into ``docs/scale_models.md``
+(between the ``first-models`` markers; the rest of that page is left as it is). Every stage
 resumes: finished data, runs and evaluations are kept, an interrupted run continues from its
 checkpoint.
 """
@@ -53,14 +54,20 @@ def make_data(outfit: str, work: Path) -> Path:
 
 
 def ship(outfit: str, run: Path) -> Path:
-    """Copy a finished run's weights (as float16: half the size; loading casts them back),
-    config and evaluation into the package assets."""
+    """Copy a finished run into the package assets as outfit ``outfit`` (:func:`copy_run`)."""
+    target = REPO / "scale_render" / "assets" / "models" / outfit
+    target.mkdir(parents=True, exist_ok=True)
+    copy_run(run, target)
+    return target
+
+
+def copy_run(run: Path, target: Path) -> None:
+    """A finished run's weights (as float16: half the size; loading casts them back), config
+    and evaluation into ``target``."""
     from safetensors.torch import load_file, save_file
 
     from smplpix.runs import atomic_write
 
-    target = REPO / "scale_render" / "assets" / "models" / outfit
-    target.mkdir(parents=True, exist_ok=True)
     tensors = {
         k: v.half() if v.is_floating_point() else v for k, v in load_file(str(run / "model.safetensors")).items()
     }
@@ -69,7 +76,6 @@ def ship(outfit: str, run: Path) -> Path:
     )
     for name in ("model.json", "config.json", "eval_test.json"):
         shutil.copy2(run / name, target / name)
-    return target
 
 
 def table(results: dict[str, dict[str, dict]], epochs: int) -> str:
@@ -92,31 +98,36 @@ def table(results: dict[str, dict[str, dict]], epochs: int) -> str:
     )
 
 
+DOC = REPO / "docs" / "scale_models.md"
+BEGIN, END = "<!-- first-models: begin -->", "<!-- first-models: end -->"
+
+
 def write_docs(results: dict[str, dict[str, dict]], epochs: int, work: Path) -> None:
+    """The table, its commands and how to read it, between the ``first-models`` markers of
+    ``docs/scale_models.md`` (appended in a section of its own when they are missing)."""
+    from smplpix.runs import atomic_write_text
+
     commands = "\n".join(
-        " ".join(synth_command(o, Path(f"{work}/data/{o}"))[1:]).replace(str(REPO) + "/", "") for o in results
+        "    " + " ".join(synth_command(o, Path(f"{work}/data/{o}"))[1:]).replace(str(REPO) + "/", "") for o in results
     )
-    text = f"""# Shipped SCALE models
+    text = f"""{table(results, epochs)}
+Made by `.venv/bin/python scripts/train_shipped.py --work {work} --epochs {epochs}`: per outfit,
+the data command (`.venv/bin/scale-render` + the line below), the full model and two ablations
+with the same preset and budget, each evaluated on the held-out sequences (`scale-render eval
+--run RUN --data DATA --split test --seeds 3`):
 
-One model per built-in outfit, in `scale_render/assets/models/<outfit>/` (weights as
-safetensors, `config.json` with the exact training config, `eval_test.json`). They were made by
+{commands}
 
-    .venv/bin/python scripts/train_shipped.py --work {work} --epochs {epochs}
-
-which runs, per outfit, the data command (`.venv/bin/scale-render` + the line below), trains
-the full model and two ablations with the same preset and budget, and evaluates each on the
-held-out sequences (`scale-render eval --run RUN --data DATA --split test --seeds 3`):
-
-    {commands.replace(chr(10), chr(10) + "    ")}
-
-## Held-out evaluation
-
-{table(results, epochs)}
 The gain column is how much lower the full model's Chamfer distance is than the variant's.
 These are small CPU models trained for minutes on short synthetic sets (see `docs/synth.md`),
 not the paper's 800-epoch runs; the comparison is between equal budgets.
 """
-    (REPO / "docs" / "scale_models.md").write_text(text)
+    doc = DOC.read_text() if DOC.exists() else "# Shipped SCALE models\n"
+    if BEGIN in doc and END in doc:
+        doc = doc[: doc.index(BEGIN) + len(BEGIN)] + "\n" + text + doc[doc.index(END) :]
+    else:
+        doc = doc.rstrip("\n") + f"\n\n## The first models and their ablations\n\n{BEGIN}\n{text}{END}\n"
+    atomic_write_text(DOC, doc)
 
 
 def main() -> None:

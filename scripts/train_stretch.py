@@ -37,7 +37,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "scripts"))
 
-from train_shipped import OUTFITS, PRESET, make_data  # noqa: E402
+from train_shipped import OUTFITS, PRESET, copy_run, make_data  # noqa: E402
 
 CLI = [sys.executable, "-m", "scale_render"]  # this checkout's package (cwd=REPO), whatever the venv points at
 MODELS = REPO / "scale_render" / "assets" / "models"
@@ -99,9 +99,7 @@ def beats(new: dict, old: dict) -> bool:
 
 def ship(outfit: str, run: Path, command: list[str]) -> None:
     """Copy the run into the package (float16 weights) and add its stretch to ``training.json``."""
-    from safetensors.torch import load_file, save_file
-
-    from smplpix.runs import atomic_write, atomic_write_text
+    from smplpix.runs import atomic_write_text
 
     target = MODELS / outfit
     history_path = target / "training.json"
@@ -120,14 +118,7 @@ def ship(outfit: str, run: Path, command: list[str]) -> None:
             "steps": steps,
         }
     )
-    tensors = {
-        k: v.half() if v.is_floating_point() else v for k, v in load_file(str(run / "model.safetensors")).items()
-    }
-    atomic_write(
-        target / "model.safetensors", lambda tmp: save_file(tensors, str(tmp), metadata={"format": "scale-render"})
-    )
-    for name in ("model.json", "config.json", "eval_test.json"):
-        shutil.copy2(run / name, target / name)
+    copy_run(run, target)
     atomic_write_text(history_path, json.dumps(history, indent=2))
 
 
