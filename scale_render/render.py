@@ -59,7 +59,10 @@ def scale_run_for(outfit: str | None, scale_run: str | None) -> Path:
         from scale_render.scale_run import resolve_scale_run
 
         return resolve_scale_run(scale_run, "--scale-run")
-    return shipped_model_for(parse_outfit_choice(outfit or DEFAULT_OUTFIT))
+    shipped = shipped_model_for(parse_outfit_choice(outfit or DEFAULT_OUTFIT))
+    if shipped is None:  # only the default can get here unchecked: no model shipped at all
+        raise InputError("--outfit", f"no shipped model for '{outfit or DEFAULT_OUTFIT}'; give a --scale-run")
+    return shipped
 
 
 def renderer_run_for(renderer_run: str | None) -> Path:
