@@ -334,3 +334,29 @@ def test_sigterm_during_a_render_leaves_nothing(tmp_path):
     _, err = process.communicate(timeout=60)
     assert process.returncode == 130 and "interrupted" in err and "Traceback" not in err
     assert not out.exists() and not list(tmp_path.iterdir())
+
+
+def test_the_points_mode_draws_a_closed_surface():
+    """SCALE's patches leave gaps between them: the points mode's splats must close them (the
+    background showed through the garment at half today's radius)."""
+    from scipy.ndimage import binary_fill_holes
+
+    from scale_render.motion import load_motion
+    from scale_render.render import FramePainter, body_camera, load_render_scale_run
+    from scale_render.render_config import RenderConfig
+    from smplpix.raster_select import make_rasteriser
+
+    config = RenderConfig(motion=str(CLIP), out="unused.mp4", modes=["points"], size=128, raster="cpu")
+    run = load_render_scale_run(None, None)
+    motion = load_motion(CLIP, fps=30.0)
+    camera = body_camera(motion.trans[35], 128, 30.0, 8.0)
+    holes = {}
+    with make_rasteriser("cpu") as rasteriser:
+        painter = FramePainter(config, run, rasteriser, {}, None)
+        for scale in (0.5, 1.0):
+            painter.point_scale = scale
+            image = painter.paint(motion.poses[35], motion.trans[35], camera)["points"]
+            covered = image.abs().sum(-1).numpy() > 0
+            inside = binary_fill_holes(covered)
+            holes[scale] = (inside & ~covered).sum() / inside.sum()
+    assert holes[1.0] < 0.005 < 0.01 < holes[0.5], holes
