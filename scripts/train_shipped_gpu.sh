@@ -9,6 +9,9 @@
 # on the held-out sequences and writes weights, logs and evaluations under OUT (OUT/stretch/...).
 # Nothing is shipped from there: copy back what beats the shipped models, then run
 # `scripts/train_stretch.py --work OUT --ship ...` here to ship it with its numbers.
+# MULTI_MINUTES M (default 0: skipped) then runs `scripts/compare_outfits.py` on the same data:
+# one model for the three outfits for M minutes against one per outfit for M/3, and fit-outfit
+# from 5/20/100 scans for M/10 (OUT/compare/compare_outfits.md; `--ship` it here afterwards).
 #
 # Rehearse it on the CPU with a tiny budget (data sets already made may be linked in as OUT/data):
 #   DEVICE=cpu FRAME_STEP=20 scripts/train_shipped_gpu.sh /tmp/rehearsal 0.2 0.2 0.2
@@ -30,4 +33,9 @@ started=$(date +%s)
     --config "$OUT/gpu_settings.json" --renderer-minutes "$RENDERER_MINUTES" \
     --renderer-512-minutes "$RENDERER_512_MINUTES" --renderer-threads "$(nproc)" \
     --renderer-frame-step "${FRAME_STEP:-1}" 2>&1 | tee "$OUT/train_shipped_gpu.log"
+if [ "${MULTI_MINUTES:-0}" != 0 ]; then
+    "$PYTHON" scripts/compare_outfits.py --work "$OUT" --minutes "$MULTI_MINUTES" \
+        --fit-minutes "$(awk "BEGIN {print $MULTI_MINUTES / 10}")" --device "$DEVICE" --jobs 3 \
+        2>&1 | tee -a "$OUT/train_shipped_gpu.log"
+fi
 echo "train_shipped_gpu: done in $(( $(date +%s) - started )) s; results in $OUT/stretch" | tee -a "$OUT/train_shipped_gpu.log"
