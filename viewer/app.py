@@ -117,14 +117,7 @@ def run_viewer(options: ViewerOptions) -> int:
 
             self.clip = first_clip
             self.state = ViewState(mode=options.mode, num_frames=self.clip.num_frames)
-            self.base_run = scale_run  # a multi-outfit run before its blend
-            self.blended = None  # the blend painter.scale_run dresses in
-            if scale_run.outfits:
-                weights = scale_run.outfit_weights
-                self.state.use_blend(scale_run.outfits)
-                for i, weight in enumerate(weights if weights is not None else []):
-                    self.state.set_blend_weight(i, float(weight))
-                self.blended = self.state.blend_choice()
+            self.take_run(scale_run)
             if options.scale_run is None:  # the combo shows the shipped model in use
                 self.state.outfit = MULTI_OUTFIT if scale_run.outfits else options.outfit or DEFAULT_OUTFIT
             self.rasteriser = GLPointRasteriser(self.ctx)
@@ -369,6 +362,15 @@ def run_viewer(options: ViewerOptions) -> int:
             elif action == "renderer":
                 self.open_renderer(args[0])
 
+        def take_run(self, run) -> None:
+            """Dress in ``run``: a multi-outfit run shows a weight slider per outfit, set to the
+            blend it was loaded with (none: its first outfit)."""
+            self.base_run = run  # a multi-outfit run before its blend
+            self.state.use_blend(run.outfits)
+            for i, weight in enumerate(run.outfit_weights or []):
+                self.state.set_blend_weight(i, float(weight))
+            self.blended = self.state.blend_choice() if run.outfits else None  # what painter.scale_run dresses in
+
         def open_outfit(self, name: str) -> None:
             """Dress in another shipped outfit (its own SCALE model), or in the multi-outfit
             model's first outfit, its blend sliders shown; frames already dressed in the old one
@@ -382,11 +384,8 @@ def run_viewer(options: ViewerOptions) -> int:
                 return
             if self.look_ahead is not None:
                 self.look_ahead.want([])
-            self.base_run = run
-            self.state.use_blend(run.outfits)
-            self.blended = self.state.blend_choice() if run.outfits else None
-            self.painter.scale_run = run.with_outfit(self.blended) if run.outfits else run
-            self.painter.point_radius = None
+            self.take_run(run)
+            self.painter.scale_run, self.painter.point_radius = run, None
             self.state.outfit, self.state.look_error = name, None
             print(f"view: outfit {name}", flush=True)
 
