@@ -22,6 +22,7 @@ import torch
 
 from scale_render.config import COLOR_LRS, TrainConfig, config_from_dict
 from scale_render.errors import InputError, check_output
+from scale_render.model.color import resample_texture
 from scale_render.model.losses import scale_losses
 from scale_render.model.scale import BodyInputs, ScaleModel, body_inputs
 from scale_render.outfit_choice import outfit_weights
@@ -267,7 +268,7 @@ def train(
         check_same_body(run_body(resolve_scale_run(config.init_from, "--run")), body, config.data[0])
     model, layout = build_model(config, body)
     if config.init_from and not resume:
-        report = init_weights(model, resolve_scale_run(config.init_from, "--init-from"))
+        report = init_weights(model, resolve_scale_run(config.init_from, "--init-from"), adapt=resample_texture)
         if config.fit_outfit:
             model.start_outfit_as_mean(config.model.outfits.index(config.fit_outfit))
         if dist_info.is_main and progress:

@@ -109,6 +109,22 @@ class FourierColor(nn.Module):
         return torch.sigmoid(self.mlp(torch.cat([uv, fourier_features(uv, self.octaves)], dim=-1)))
 
 
+def resample_texture(name: str, logits: torch.Tensor, shape: torch.Size) -> torch.Tensor | None:
+    """A texture's logits at another resolution (``init_weights``'s ``adapt``): warm-starting a
+    finer texture from a coarser one keeps the print it had learned.
+
+    Args:
+        name: the tensor's state-dict key (only ``…logits`` of 1×3×T×T are resampled).
+        logits: 1×3×T×T. shape: 1×3×T'×T'.
+    Returns:
+        1×3×T'×T', bilinear with texel centres kept in place (as :class:`ColorTexture` samples),
+        or None for any other tensor.
+    """
+    if not name.endswith("logits") or logits.dim() != 4 or len(shape) != 4 or logits.shape[:2] != shape[:2]:
+        return None
+    return F.interpolate(logits, size=tuple(shape[2:]), mode="bilinear", align_corners=False)
+
+
 def build_color_model(kind: str, uv_res: int, texels: int, octaves: int, num_outfits: int = 0) -> nn.Module | None:
     """The separate colour model of a config (None for ``mlp``, the decoder's own head);
     ``num_outfits`` > 0: one texture per outfit (:class:`OutfitTextures`)."""

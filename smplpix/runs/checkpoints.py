@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -88,8 +89,16 @@ def load_checkpoint(
     return info
 
 
-def init_weights(model: torch.nn.Module, run: Path) -> str:
-    """Copy a run's weights into ``model`` wherever name and shape agree; says what it took."""
+def init_weights(
+    model: torch.nn.Module,
+    run: Path,
+    adapt: Callable[[str, torch.Tensor, torch.Size], torch.Tensor | None] | None = None,
+) -> str:
+    """Copy a run's weights into ``model`` wherever name and shape agree; says what it took.
+
+    ``adapt(name, tensor, shape)``, where given, may turn a tensor whose shape differs from the
+    model's into one of ``shape`` (for example a texture resampled to another resolution), or
+    return None to leave that tensor fresh."""
     from safetensors import SafetensorError
     from safetensors.torch import load_file
 
@@ -101,9 +110,20 @@ def init_weights(model: torch.nn.Module, run: Path) -> str:
         raise RunError(f"{weights}: cannot read weights ({err})") from None
     own = model.state_dict()
     taken = {k: v.to(own[k].dtype) for k, v in tensors.items() if k in own and own[k].shape == v.shape}
+    adapted = []
+    for k, v in tensors.items():
+        if adapt is not None and k in own and k not in taken:
+            changed = adapt(k, v.to(own[k].dtype), own[k].shape)
+            if changed is not None and changed.shape == own[k].shape:
+                taken[k] = changed
+                adapted.append(f"{k} {tuple(v.shape)} → {tuple(changed.shape)}")
     model.load_state_dict(taken, strict=False)
     fresh = sorted({k.split(".")[0] + "." + k.split(".")[1] if "." in k else k for k in own if k not in taken})
-    return f"{len(taken)} of {len(own)} tensors" + (f"; fresh: {', '.join(fresh)}" if fresh else "")
+    return (
+        f"{len(taken)} of {len(own)} tensors"
+        + (f"; resampled: {', '.join(adapted)}" if adapted else "")
+        + (f"; fresh: {', '.join(fresh)}" if fresh else "")
+    )
 
 
 def save_run_checkpoint(out: Path, model: torch.nn.Module, optimizer: torch.optim.Optimizer | None, meta: dict) -> None:

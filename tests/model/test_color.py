@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from scale_render.config import make_config
-from scale_render.model.color import ColorTexture, FourierColor, fourier_features, surface_uv
+from scale_render.model.color import ColorTexture, FourierColor, fourier_features, resample_texture, surface_uv
 from scale_render.scale_run import load_scale_run
 from scale_render.train import jittered_grid, train
 from smplpix.runs import CSVLog
@@ -30,6 +30,20 @@ def test_texture_returns_its_texels_at_their_centres_and_blends_between():
     halfway = texture(torch.tensor([[0.25, 0.125]]))  # between texels (0, 0) and (0, 1), in logit space
     logits = texture.logits[0, :, 0, :2].mean(-1)
     assert torch.allclose(halfway[0], torch.sigmoid(logits), atol=1e-6)
+
+
+def test_a_finer_texture_warm_started_from_a_coarse_one_keeps_its_colours():
+    coarse = ColorTexture(8)
+    with torch.no_grad():  # logits linear in (u, v): bilinear resampling keeps them exactly
+        v, u = torch.meshgrid((torch.arange(8) + 0.5) / 8, (torch.arange(8) + 0.5) / 8, indexing="ij")
+        coarse.logits.copy_(torch.stack([u * 4 - 2, v * 2, u - v])[None])
+    fine = ColorTexture(32)
+    resampled = resample_texture("color.logits", coarse.logits.detach(), fine.logits.shape)
+    assert resampled.shape == (1, 3, 32, 32)
+    fine.load_state_dict({"logits": resampled})
+    inside = torch.rand(500, 2, generator=torch.Generator().manual_seed(3)) * 0.75 + 0.125  # away from the border
+    assert (fine(inside) - coarse(inside)).abs().max() < 1e-5
+    assert resample_texture("decoder.l1.weight", torch.zeros(4, 4), torch.Size([8, 8])) is None
 
 
 def test_fourier_features_reach_the_highest_octave():
