@@ -92,13 +92,15 @@ PRESETS: dict[str, dict] = {
     "paper": {},
     # What this 2-core CPU trains in hours: a narrower decoder and UNet, fewer ground-truth points.
     # The colour as a UV texture: held-out colour L1 0.054 against the paper's head's 0.141 at
-    # equal time (docs/learning_curves.md).
+    # equal time; 16 texels per patch side and 20,000 ground-truth points (a frame of the
+    # synthetic sets) instead of 4 and 8,192: shortlong's stripes 0.085 → 0.068 in a 30-minute
+    # stretch, geometry unchanged (docs/learning_curves.md).
     "cpu": {
         "epochs": 4,
         "batch_size": 8,
         "normal_color_from": 1,
-        "gt_points": 8192,
-        "model": {"mlp_width": 128, "unet_width": 16, "color": "texture"},
+        "gt_points": 20000,
+        "model": {"mlp_width": 128, "unet_width": 16, "color": "texture", "color_texels": 16},
     },
     # Seconds: for tests and smoke runs.
     "tiny": {
