@@ -21,7 +21,7 @@ from typing import Any, TypeVar
 from smplpix.errors import RunError
 
 T = TypeVar("T")
-LR_SCHEDULES = ("constant", "cosine")
+LR_SCHEDULES = ("constant", "cosine", "onecycle")
 """Learning-rate schedules after the warm-up (:func:`smplpix.runs.loop.lr_factor`)."""
 
 
@@ -37,7 +37,8 @@ class LoopConfig:
         epochs: passes over the training set. batch_size: items per optimizer step (global:
             split over the processes of a torchrun job). micro_batches: gradient-accumulation
             chunks per process. lr: Adam learning rate. lr_schedule, warmup: ``constant`` or
-            ``cosine`` after a linear warm-up over that fraction of the run (:func:`lr_factor`).
+            ``cosine`` after a linear warm-up over that fraction of the run, or ``onecycle``
+            rising over it (:func:`lr_factor`).
         seed: data order, initialisation and augmentation. device: cpu or cuda. threads: torch
             CPU threads (0: all cores). checkpoint_minutes: also checkpoint mid-epoch this often.
         max_minutes: training-time budget of one call (0: none); the run then ends with its
@@ -49,7 +50,9 @@ class LoopConfig:
     batch_size: int = _setting(4, "global batch (split over torchrun processes)")
     micro_batches: int = _setting(1, "gradient-accumulation chunks per process")
     lr: float = _setting(1e-3, "Adam learning rate")
-    lr_schedule: str = _setting("constant", "learning-rate schedule after a linear warm-up (constant or cosine)")
+    lr_schedule: str = _setting(
+        "constant", "learning-rate schedule: constant or cosine after a linear warm-up, or onecycle rising over it"
+    )
     warmup: float = _setting(0.05, "fraction of the run spent warming the learning rate up")
     seed: int = _setting(0, "data order, initialisation and augmentation")
     device: str = _setting("cpu", "where to train (cpu or cuda)")

@@ -37,21 +37,56 @@ class LoopState:
     """Step time so far: a resumed time budget (and its learning-rate schedule) goes on from it."""
 
 
-def lr_factor(schedule: str, warmup: float):
-    """``fraction done -> learning-rate factor``: a linear warm-up over ``warmup``, then constant
-    or a cosine to zero. The warm-up matters most for warm starts: Adam's first steps move every
-    weight by about the learning rate at once, which threw a trained model's Chamfer error from
-    4.8 to 55 ×1e-4 m² in one step (blazerlong, cpu preset)."""
+ONE_CYCLE_DIV, ONE_CYCLE_FINAL_DIV = 25.0, 1e4
+"""One-cycle's start at lr/25 and end at lr/(25·10⁴) (torch's ``OneCycleLR`` defaults)."""
+ONE_CYCLE_BETA1 = (0.85, 0.95)
+"""Adam's β₁ in one-cycle: high while the rate is low, low at its peak (Smith 2018)."""
+
+
+def _cosine_between(start: float, end: float, t: float) -> float:
+    """From ``start`` at t = 0 to ``end`` at t = 1 along half a cosine."""
     import math
 
+    return end + (start - end) * 0.5 * (1 + math.cos(math.pi * min(max(t, 0.0), 1.0)))
+
+
+def lr_factor(schedule: str, warmup: float):
+    """``fraction done -> learning-rate factor``.
+
+    ``constant`` and ``cosine``: a linear warm-up over ``warmup``, then constant or a cosine to
+    zero. The warm-up matters most for warm starts: Adam's first steps move every weight by about
+    the learning rate at once, which threw a trained model's Chamfer error from 4.8 to 55 ×1e-4 m²
+    in one step (blazerlong, cpu preset). ``onecycle``: Smith's one-cycle, a cosine from lr/25
+    up to lr over ``warmup`` (its ``pct_start``), then a cosine down to lr/(25·10⁴), with
+    :func:`beta1_factor` cycling Adam's β₁ against it."""
+
     def factor(done: float) -> float:
+        if schedule == "onecycle":
+            if done < warmup:
+                return _cosine_between(1 / ONE_CYCLE_DIV, 1.0, done / warmup)
+            return _cosine_between(1.0, 1 / (ONE_CYCLE_DIV * ONE_CYCLE_FINAL_DIV), (done - warmup) / (1 - warmup))
         if done < warmup:
             return max(done / warmup, 1e-3)
         if schedule == "constant":
             return 1.0
-        return 0.5 * (1 + math.cos(math.pi * (done - warmup) / (1 - warmup)))
+        return _cosine_between(1.0, 0.0, (done - warmup) / (1 - warmup))
 
     return factor
+
+
+def beta1_factor(schedule: str, warmup: float):
+    """``fraction done -> Adam's β₁`` for ``onecycle`` (0.95 → 0.85 over the rise, back to 0.95
+    over the fall); None for the other schedules, which keep the optimizer's β₁."""
+    if schedule != "onecycle":
+        return None
+    low, high = ONE_CYCLE_BETA1
+
+    def beta1(done: float) -> float:
+        if done < warmup:
+            return _cosine_between(high, low, done / warmup)
+        return _cosine_between(low, high, (done - warmup) / (1 - warmup))
+
+    return beta1
 
 
 def start_run(
@@ -120,6 +155,7 @@ def run_epochs(
     epochs, batch_size, micro_batches, seed = config.epochs, config.batch_size, config.micro_batches, config.seed
     checkpoint_minutes, max_minutes = config.checkpoint_minutes, config.max_minutes
     schedule = lr_factor(config.lr_schedule, config.warmup)
+    momentum = beta1_factor(config.lr_schedule, config.warmup)
 
     out = Path(out)
     log = CSVLog(out / "log.csv")
@@ -155,6 +191,8 @@ def run_epochs(
         factor = schedule(min(1.0, done))
         for group, base in zip(optimizer.param_groups, base_lrs):
             group["lr"] = base * factor
+            if momentum is not None and "betas" in group:
+                group["betas"] = (momentum(min(1.0, done)), group["betas"][1])
 
     def save(final: bool, epoch: int, step_in_epoch: int) -> None:
         """The final weights (no optimizer), else a checkpoint (the one before it kept)."""

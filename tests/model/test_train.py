@@ -124,6 +124,17 @@ def test_cosine_schedule_warms_up_then_decays_to_zero():
     assert lr_factor("constant", 0.1)(0.05) == pytest.approx(0.5) and lr_factor("constant", 0.1)(0.9) == 1.0
 
 
+def test_one_cycle_rises_from_a_25th_to_its_peak_then_falls_far_below_and_cycles_beta1_against_it():
+    from smplpix.runs import lr_factor
+    from smplpix.runs.loop import beta1_factor
+
+    f, beta1 = lr_factor("onecycle", 0.3), beta1_factor("onecycle", 0.3)
+    assert f(0.0) == pytest.approx(1 / 25) and f(0.3) == pytest.approx(1.0) and f(1.0) == pytest.approx(4e-6)
+    assert f(0.15) == pytest.approx((1 + 1 / 25) / 2)  # half-way up the cosine
+    assert beta1(0.0) == pytest.approx(0.95) and beta1(0.3) == pytest.approx(0.85) and beta1(1.0) == pytest.approx(0.95)
+    assert beta1_factor("cosine", 0.1) is None
+
+
 def test_resume_takes_the_runs_own_settings_and_refuses_contradictions(fake_data, tmp_path, capsys):
     from scale_render.cli import main
 
