@@ -22,7 +22,7 @@ from smplpix.errors import RunError
 
 T = TypeVar("T")
 LR_SCHEDULES = ("constant", "cosine", "onecycle")
-"""Learning-rate schedules after the warm-up (:func:`smplpix.runs.loop.lr_factor`)."""
+"""Learning-rate schedules (:func:`smplpix.runs.loop.lr_factor`)."""
 
 
 def _setting(default: Any, help: str) -> Any:
