@@ -109,14 +109,16 @@ def init_weights(
     except (FileNotFoundError, SafetensorError, OSError) as err:
         raise RunError(f"{weights}: cannot read weights ({err})") from None
     own = model.state_dict()
-    taken = {k: v.to(own[k].dtype) for k, v in tensors.items() if k in own and own[k].shape == v.shape}
-    adapted = []
+    taken, adapted = {}, []
     for k, v in tensors.items():
-        if adapt is not None and k in own and k not in taken:
-            changed = adapt(k, v.to(own[k].dtype), own[k].shape)
-            if changed is not None and changed.shape == own[k].shape:
-                taken[k] = changed
-                adapted.append(f"{k} {tuple(v.shape)} → {tuple(changed.shape)}")
+        if k not in own:
+            continue
+        v = v.to(own[k].dtype)
+        if v.shape == own[k].shape:
+            taken[k] = v
+        elif adapt is not None and (changed := adapt(k, v, own[k].shape)) is not None and changed.shape == own[k].shape:
+            taken[k] = changed
+            adapted.append(f"{k} {tuple(v.shape)} → {tuple(changed.shape)}")
     model.load_state_dict(taken, strict=False)
     fresh = sorted({k.split(".")[0] + "." + k.split(".")[1] if "." in k else k for k in own if k not in taken})
     return (

@@ -50,6 +50,13 @@ def _cosine_between(start: float, end: float, t: float) -> float:
     return end + (start - end) * 0.5 * (1 + math.cos(math.pi * min(max(t, 0.0), 1.0)))
 
 
+def _one_cycle(done: float, warmup: float, start: float, peak: float, end: float) -> float:
+    """One-cycle's two cosines: ``start`` → ``peak`` over ``warmup``, then ``peak`` → ``end``."""
+    if done < warmup:
+        return _cosine_between(start, peak, done / warmup)
+    return _cosine_between(peak, end, (done - warmup) / (1 - warmup))
+
+
 def lr_factor(schedule: str, warmup: float):
     """``fraction done -> learning-rate factor``.
 
@@ -62,9 +69,7 @@ def lr_factor(schedule: str, warmup: float):
 
     def factor(done: float) -> float:
         if schedule == "onecycle":
-            if done < warmup:
-                return _cosine_between(1 / ONE_CYCLE_DIV, 1.0, done / warmup)
-            return _cosine_between(1.0, 1 / (ONE_CYCLE_DIV * ONE_CYCLE_FINAL_DIV), (done - warmup) / (1 - warmup))
+            return _one_cycle(done, warmup, 1 / ONE_CYCLE_DIV, 1.0, 1 / (ONE_CYCLE_DIV * ONE_CYCLE_FINAL_DIV))
         if done < warmup:
             return max(done / warmup, 1e-3)
         if schedule == "constant":
@@ -80,13 +85,7 @@ def beta1_factor(schedule: str, warmup: float):
     if schedule != "onecycle":
         return None
     low, high = ONE_CYCLE_BETA1
-
-    def beta1(done: float) -> float:
-        if done < warmup:
-            return _cosine_between(high, low, done / warmup)
-        return _cosine_between(low, high, (done - warmup) / (1 - warmup))
-
-    return beta1
+    return lambda done: _one_cycle(done, warmup, high, low, high)
 
 
 def start_run(
@@ -188,11 +187,13 @@ def run_epochs(
 
     def set_lr() -> None:
         done = trained_seconds / (60 * max_minutes) if max_minutes > 0 else global_step / total_steps
-        factor = schedule(min(1.0, done))
+        done = min(1.0, done)
+        factor = schedule(done)
+        beta1 = momentum(done) if momentum is not None else None
         for group, base in zip(optimizer.param_groups, base_lrs):
             group["lr"] = base * factor
-            if momentum is not None and "betas" in group:
-                group["betas"] = (momentum(min(1.0, done)), group["betas"][1])
+            if beta1 is not None and "betas" in group:
+                group["betas"] = (beta1, group["betas"][1])
 
     def save(final: bool, epoch: int, step_in_epoch: int) -> None:
         """The final weights (no optimizer), else a checkpoint (the one before it kept)."""
