@@ -401,7 +401,9 @@ def held_out_curve(
 ):
     """The ``after_step`` hook that evaluates ``eval_frames`` held-out frames every
     ``eval_minutes`` of training time (and after the last step) into ``eval_log.csv``;
-    ``outfit_weights``: the outfit they are decoded in by a multi-outfit model."""
+    ``outfit_weights``: the outfit they are decoded in by a multi-outfit model. With a weight
+    average the row is of the average (the weights the run ends with) and ``raw_*`` columns
+    hold the trained weights' numbers, so one run measures what the average buys."""
     from scale_render.evaluate import evaluate_model
     from smplpix.runs import CSVLog
 
@@ -418,21 +420,22 @@ def held_out_curve(
     )
     log = CSVLog(out / "eval_log.csv")
     last_at = [-1.0]
+    names = ("chamfer_l2_1e4", "normal_diff_1e1", "color_l1")
 
-    def after_step(summary: dict, trained_seconds: float, last: bool) -> None:
+    def metrics(network) -> dict:
+        network.eval()
+        result = evaluate_model(network, frames, seeds=1, device=config.device, progress=False)
+        return {k: round(result[k], 5) for k in names if k in result}
+
+    def after_step(summary: dict, trained_seconds: float, last: bool, average=None) -> None:
         if not last and last_at[0] >= 0 and trained_seconds - last_at[0] < 60 * config.eval_minutes:
             return
         last_at[0] = trained_seconds
-        model.eval()
-        result = evaluate_model(model, frames, seeds=1, device=config.device, progress=False)
+        row = {"step": summary["step"], "epoch": summary["epoch"], "train_seconds": round(trained_seconds, 1)}
+        row.update(metrics(model if average is None else average))
+        if average is not None:
+            row.update({f"raw_{k}": v for k, v in metrics(model).items()})
         model.train()
-        log.write(
-            {
-                "step": summary["step"],
-                "epoch": summary["epoch"],
-                "train_seconds": round(trained_seconds, 1),
-                **{k: round(result[k], 5) for k in ("chamfer_l2_1e4", "normal_diff_1e1", "color_l1") if k in result},
-            }
-        )
+        log.write(row)
 
     return after_step

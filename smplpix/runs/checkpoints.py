@@ -48,9 +48,14 @@ def restore_optimizer(optimizer: torch.optim.Optimizer, tensors: dict[str, torch
 
 
 def save_checkpoint(
-    path: Path, model: torch.nn.Module, optimizer: torch.optim.Optimizer | None = None, meta: dict | None = None
+    path: Path,
+    model: torch.nn.Module,
+    optimizer: torch.optim.Optimizer | None = None,
+    meta: dict | None = None,
+    average: torch.nn.Module | None = None,
 ) -> None:
-    """Model (+ optimizer) tensors to ``path`` (.safetensors) and metadata to ``path`` with .json."""
+    """Model (+ optimizer, + the weight average's state as ``average.*``) tensors to ``path``
+    (.safetensors) and metadata to ``path`` with .json."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tensors = {f"model.{k}": v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
@@ -59,15 +64,23 @@ def save_checkpoint(
         optim_tensors, optim_meta = optimizer_tensors(optimizer)
         tensors.update(optim_tensors)
         info["optimizer"] = optim_meta
+    if average is not None:
+        tensors.update({f"average.{k}": v.detach().cpu().contiguous() for k, v in average.state_dict().items()})
     atomic_write_text(path.with_suffix(".json"), json.dumps(info, indent=2, sort_keys=True, default=str))
     atomic_write(path, lambda tmp: save_file(tensors, str(tmp), metadata={"format": "scale-render"}))
 
 
 def load_checkpoint(
-    path: Path, model: torch.nn.Module, optimizer: torch.optim.Optimizer | None = None, map_location: str = "cpu"
+    path: Path,
+    model: torch.nn.Module,
+    optimizer: torch.optim.Optimizer | None = None,
+    map_location: str = "cpu",
+    average: torch.nn.Module | None = None,
 ) -> dict:
     """Load what :func:`save_checkpoint` wrote; returns the metadata. A file that is missing,
-    truncated, not safetensors, or whose tensors do not fit ``model`` raises :class:`RunError`."""
+    truncated, not safetensors, or whose tensors do not fit ``model`` raises :class:`RunError`.
+    ``average``: the weight average to restore, where the checkpoint holds one (else it is left
+    as it is, and the metadata's ``has_average`` is False)."""
     from safetensors import SafetensorError
 
     path = Path(path)
@@ -86,6 +99,13 @@ def load_checkpoint(
             restore_optimizer(optimizer, tensors, info["optimizer"])
         except (KeyError, ValueError, RuntimeError) as err:
             raise RunError(f"{path}: its optimizer state does not fit this model ({err})") from None
+    averaged = {k[len("average.") :]: v for k, v in tensors.items() if k.startswith("average.")}
+    info["has_average"] = bool(averaged)
+    if average is not None and averaged:
+        try:
+            average.load_state_dict(averaged)
+        except RuntimeError as err:
+            raise RunError(f"{path}: its weight average does not fit this model ({str(err)[:200]})") from None
     return info
 
 
@@ -128,7 +148,13 @@ def init_weights(
     )
 
 
-def save_run_checkpoint(out: Path, model: torch.nn.Module, optimizer: torch.optim.Optimizer | None, meta: dict) -> None:
+def save_run_checkpoint(
+    out: Path,
+    model: torch.nn.Module,
+    optimizer: torch.optim.Optimizer | None,
+    meta: dict,
+    average: torch.nn.Module | None = None,
+) -> None:
     """:func:`save_checkpoint` to the run's checkpoint, the one it replaces kept as the previous one."""
     out = Path(out)
     newest, previous = out / CHECKPOINT, out / PREVIOUS_CHECKPOINT
@@ -136,21 +162,25 @@ def save_run_checkpoint(out: Path, model: torch.nn.Module, optimizer: torch.opti
         os.replace(newest, previous)
         if newest.with_suffix(".json").exists():
             os.replace(newest.with_suffix(".json"), previous.with_suffix(".json"))
-    save_checkpoint(newest, model, optimizer, meta)
+    save_checkpoint(newest, model, optimizer, meta, average)
 
 
 def load_run_checkpoint(
-    out: Path, model: torch.nn.Module, optimizer: torch.optim.Optimizer | None, device: str = "cpu"
+    out: Path,
+    model: torch.nn.Module,
+    optimizer: torch.optim.Optimizer | None,
+    device: str = "cpu",
+    average: torch.nn.Module | None = None,
 ) -> dict:
     """Load the run's newest checkpoint; if it is unreadable, say so and load the previous one
     (the steps since are taken again, identically); if both are, one :class:`RunError`."""
     out = Path(out)
     try:
-        return load_checkpoint(out / CHECKPOINT, model, optimizer, device)
+        return load_checkpoint(out / CHECKPOINT, model, optimizer, device, average)
     except RunError as newest_error:
         if not (out / PREVIOUS_CHECKPOINT).exists():
             raise
-        info = load_checkpoint(out / PREVIOUS_CHECKPOINT, model, optimizer, device)
+        info = load_checkpoint(out / PREVIOUS_CHECKPOINT, model, optimizer, device, average)
         print(
             f"scale-render: notice: {newest_error}; resuming from the previous checkpoint "
             f"(step {info.get('global_step')})",

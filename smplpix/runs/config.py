@@ -44,6 +44,10 @@ class LoopConfig:
         max_minutes: training-time budget of one call (0: none); the run then ends with its
             final weights and a last row in its log.
         init_from: warm start from this run's weights (tensors of the same name and shape).
+        ema_decay: also keep an exponential moving average of the weights (and BatchNorm
+            statistics) with this decay per step, and write it as the final weights (0: none;
+            0.995 averages over ~200 steps). Averaging the last steps' noisy weights is what
+            annealing the rate also does, without having to bring the rate down first.
     """
 
     epochs: int = _setting(10, "passes over the training set")
@@ -60,6 +64,9 @@ class LoopConfig:
     checkpoint_minutes: float = _setting(5.0, "also checkpoint mid-epoch this often (minutes)")
     max_minutes: float = _setting(0.0, "training-time budget of this call; the run then ends with its final weights")
     init_from: str = _setting("", "warm start from a run's weights")
+    ema_decay: float = _setting(
+        0.0, "keep a moving average of the weights with this decay per step and write it as the final weights (0: none)"
+    )
 
     def __post_init__(self) -> None:
         check_loop_values(self, f"{type(self).__name__}")
@@ -148,3 +155,6 @@ def check_loop_values(config: Any, where: str) -> None:
     warmup = getattr(config, "warmup", None)
     if warmup is not None and not 0 <= warmup < 1:
         raise RunError(f"{where}: warmup: expected a fraction in [0, 1), got {warmup}")
+    decay = getattr(config, "ema_decay", None)
+    if decay is not None and not 0 <= decay < 1:
+        raise RunError(f"{where}: ema_decay: expected 0 (no average) or a decay in (0, 1), got {decay}")

@@ -35,6 +35,22 @@ class LoopState:
     global_step: int = 0
     trained_seconds: float = 0.0
     """Step time so far: a resumed time budget (and its learning-rate schedule) goes on from it."""
+    average: Any = None
+    """The moving average of the weights (:func:`weight_average`), where the run keeps one."""
+
+
+def weight_average(model: torch.nn.Module, decay: float):
+    """torch's ``AveragedModel`` of ``model``, an exponential moving average of its parameters
+    and buffers (BatchNorm statistics too, so the averaged network is one that runs) with
+    ``decay`` per update; None for a decay of 0. It starts as the weights the run starts from
+    (a warm start's are the best it has), so the first step already moves it by 1 − decay only."""
+    if not decay:
+        return None
+    from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
+
+    average = AveragedModel(model, multi_avg_fn=get_ema_multi_avg_fn(decay), use_buffers=True)
+    average.update_parameters(model)  # the first update copies: this one, not the first step's
+    return average
 
 
 ONE_CYCLE_DIV, ONE_CYCLE_FINAL_DIV = 25.0, 1e4
@@ -97,18 +113,22 @@ def start_run(
     dist_info: Distributed,
     device: str = "cpu",
 ) -> LoopState:
-    """Where a run starts: from its checkpoint (weights and optimizer restored) when resuming,
-    else from zero with ``config.json`` written beside it (by the main process)."""
+    """Where a run starts: from its checkpoint (weights, optimizer and weight average restored)
+    when resuming, else from zero with ``config.json`` written beside it (by the main process).
+    A run with ``ema_decay`` starts its average from the weights it starts from."""
+    average = weight_average(model, getattr(config, "ema_decay", 0.0))
     if resume:
-        info = load_run_checkpoint(Path(out), model, optimizer, device)
+        info = load_run_checkpoint(Path(out), model, optimizer, device, average)
+        if average is not None and not info["has_average"]:  # a checkpoint from before the average
+            average = weight_average(model, config.ema_decay)
         seconds = info.get("trained_seconds")
         if seconds is None:  # checkpoints before it was recorded: the log's step times up to the checkpoint
             by_step = {int(r["step"]): float(r["step_seconds"]) for r in CSVLog(Path(out) / "log.csv").rows()}
             seconds = sum(t for step, t in by_step.items() if step <= info["global_step"])
-        return LoopState(info["epoch"], info["step_in_epoch"], info["global_step"], float(seconds))
+        return LoopState(info["epoch"], info["step_in_epoch"], info["global_step"], float(seconds), average)
     if dist_info.is_main:
         save_config(Path(out), config)
-    return LoopState()
+    return LoopState(average=average)
 
 
 def run_epochs(
@@ -143,9 +163,12 @@ def run_epochs(
         is spent the run ends as if its epochs were done (final weights written). The
         learning-rate factor (:func:`lr_factor` of the schedule and warm-up) is of the fraction
         of the budget spent when there is one, else of the steps of all epochs.
-        after_step: ``(summary row, trained seconds, last) -> None`` on the main process after
-            each step (``last``: the run ends after it), e.g. a held-out evaluation; it must
-            leave the model in training mode.
+        after_step: ``(summary row, trained seconds, last, average) -> None`` on the main
+            process after each step (``last``: the run ends after it; ``average``: the weight
+            average's network, or None), e.g. a held-out evaluation; it must leave the model in
+            training mode.
+        With ``config.ema_decay`` the moving average of the weights (``state.average``) is
+        updated after every step, kept in the checkpoints, and written as the final weights.
     Returns:
         the last step's summary row.
     """
@@ -195,8 +218,12 @@ def run_epochs(
             if beta1 is not None and "betas" in group:
                 group["betas"] = (beta1, group["betas"][1])
 
+    average = state.average
+    averaged = None if average is None else average.module  # the network the average runs
+
     def save(final: bool, epoch: int, step_in_epoch: int) -> None:
-        """The final weights (no optimizer), else a checkpoint (the one before it kept)."""
+        """The final weights (no optimizer; the average, where there is one), else a checkpoint
+        (the one before it kept)."""
         meta = {
             "epoch": epoch,
             "step_in_epoch": step_in_epoch,
@@ -205,9 +232,11 @@ def run_epochs(
             "config": dataclasses.asdict(config),
         }
         if final:
-            save_checkpoint(out / "model.safetensors", model, None, meta)
+            if averaged is not None:
+                meta["weights"] = f"moving average of the weights, decay {config.ema_decay} per step"
+            save_checkpoint(out / "model.safetensors", averaged if averaged is not None else model, None, meta)
         else:
-            save_run_checkpoint(out, model, optimizer, meta)
+            save_run_checkpoint(out, model, optimizer, meta, average)
 
     def positions():
         """(epoch, step in epoch) of every step still to take."""
@@ -234,6 +263,8 @@ def run_epochs(
                 for k, v in {"total": total, **terms}.items():
                     totals[k] = totals.get(k, 0.0) + float(v.detach()) / micro_batches
             optimizer.step()
+            if average is not None:
+                average.update_parameters(model)
             global_step += 1
             steps_done += 1
             summary = {
@@ -253,7 +284,7 @@ def run_epochs(
             out_of_time = max_minutes > 0 and trained_seconds > 60 * max_minutes
             last = out_of_time or (epoch + 1 == epochs and finished_epoch)
             if dist_info.is_main and after_step is not None:
-                after_step(summary, trained_seconds, last)
+                after_step(summary, trained_seconds, last, averaged)
             if dist_info.is_main and (finished_epoch or due or stopping or out_of_time):
                 save(False, *((epoch + 1, 0) if finished_epoch else (epoch, step + 1)))
                 last_save = time.monotonic()

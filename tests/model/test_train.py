@@ -52,6 +52,30 @@ def test_resume_continues_exactly_where_it_stopped(anny_body, fake_data, tmp_pat
         assert torch.allclose(wa[key].float(), wb[key].float(), atol=1e-5), key
 
 
+def test_a_weight_average_is_the_final_weights_and_survives_a_resume(fake_data, tmp_path):
+    from safetensors.torch import load_file
+
+    overrides = {"data": str(fake_data), "epochs": 3, "batch_size": 2, "lr": 3e-3, "ema_decay": 0.5}
+    straight = make_config("tiny", {**overrides, "out": str(tmp_path / "a")})
+    train(straight, progress=False)
+    interrupted = make_config("tiny", {**overrides, "out": str(tmp_path / "b")})
+    train(interrupted, progress=False, stop_after_steps=4)
+    train(interrupted, resume=True, progress=False)
+    final = load_file(str(tmp_path / "a" / "model.safetensors"))
+    checkpoint = load_file(str(tmp_path / "a" / "checkpoint.safetensors"))  # the last epoch's end
+    resumed = load_file(str(tmp_path / "b" / "model.safetensors"))
+    names = [k[len("model.") :] for k in final]
+    for name in names:  # the average, also after a resume
+        weights = final[f"model.{name}"].float()
+        assert torch.allclose(weights, checkpoint[f"average.module.{name}"].float()), name
+        assert torch.allclose(weights, resumed[f"model.{name}"].float(), atol=1e-5), name
+    # not the trained weights: half of each step's weights is the step before's
+    assert any(not torch.allclose(final[f"model.{n}"], checkpoint[f"model.{n}"]) for n in names if n.endswith("weight"))
+    steps = len(CSVLog(tmp_path / "a" / "log.csv").rows())
+    assert int(checkpoint["average.n_averaged"]) == 1 + steps  # the start, then each step
+    load_scale_run(tmp_path / "a")
+
+
 def test_a_second_run_into_the_same_folder_is_refused(fake_data, tmp_path, capsys):
     from scale_render.cli import main
     from smplpix.runs import RunError
@@ -112,7 +136,33 @@ def test_a_budgeted_run_ends_with_weights_and_a_held_out_curve(fake_data, tmp_pa
     assert (run / "model.safetensors").exists() and 1 <= len(rows) < 1000 * 3
     assert len(curve) >= 2 and curve[-1]["step"] == rows[-1]["step"]
     assert all(float(r["chamfer_l2_1e4"]) > 0 for r in curve)
+    assert not any(k.startswith("raw_") for k in curve[0])  # no average: one set of numbers
     load_scale_run(run)
+
+
+def test_a_held_out_curve_with_a_weight_average_measures_both_weights(fake_data, tmp_path):
+    config = make_config(
+        "tiny",
+        {
+            "data": str(fake_data),
+            "out": str(tmp_path / "run"),
+            "epochs": 2,
+            "batch_size": 2,
+            "lr": 3e-3,
+            "ema_decay": 0.9,
+            "eval_data": str(fake_data),
+            "eval_minutes": 0.0,
+            "eval_frames": 2,
+        },
+    )
+    train(config, progress=False)
+    curve = CSVLog(tmp_path / "run" / "eval_log.csv").rows()
+    assert [int(r["step"]) for r in curve] == list(range(1, len(curve) + 1))  # every step (eval_minutes 0)
+    first, last = curve[0], curve[-1]
+    # after one step the average is still nine tenths the weights it started from
+    assert first["chamfer_l2_1e4"] != first["raw_chamfer_l2_1e4"]
+    assert all(float(r["raw_chamfer_l2_1e4"]) > 0 and float(r["chamfer_l2_1e4"]) > 0 for r in curve)
+    assert last["chamfer_l2_1e4"] != last["raw_chamfer_l2_1e4"]
 
 
 def test_cosine_schedule_warms_up_then_decays_to_zero():
