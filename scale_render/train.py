@@ -219,6 +219,24 @@ def with_outfits(config: TrainConfig, metas: list[dict]) -> tuple[TrainConfig, l
 # ---------------------------------------------------------------------------------------------
 
 
+def batch_losses(
+    network, data: FrameTensors, indices: torch.Tensor, config: TrainConfig, epoch: int, step: int, part: int = 0
+) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """SCALE's losses on the training frames ``indices`` of ``data``: (total, {term: value}).
+
+    With ``jitter_grid`` the positions p are drawn per (seed, ``step``, ``part``), ``part``
+    being the micro-batch's place in the global batch: a resumed run, and N processes or N
+    micro-batches, draw the same positions. ``epoch`` decides which terms are on."""
+    inputs, gt_p, gt_n, gt_c = data.batch(indices, config.device)
+    grid = None
+    if config.jitter_grid:
+        generator = torch.Generator().manual_seed(config.seed * 1000003 + step * 31 + part)
+        grid = jittered_grid(config.model.patch_points, generator).to(config.device)
+    out = network(inputs, grid).flat()
+    terms = scale_losses(out.points, out.normals, out.colors, out.residuals, gt_p, gt_n, gt_c, config.weights(epoch))
+    return terms.pop("total"), terms
+
+
 def train(
     config: TrainConfig, resume: bool = False, progress: bool = True, stop_after_steps: int | None = None
 ) -> dict:
@@ -304,19 +322,8 @@ def train(
     )
 
     def step_losses(indices, epoch, micro_index, global_step):
-        inputs, gt_p, gt_n, gt_c = data.batch(indices, config.device)
-        grid = None
-        if config.jitter_grid:
-            # seeded by the step and the micro-batch's place in the global batch: a resumed run,
-            # and N processes or N micro-batches, draw the same positions
-            part = dist_info.rank * config.micro_batches + micro_index
-            generator = torch.Generator().manual_seed(config.seed * 1000003 + global_step * 31 + part)
-            grid = jittered_grid(config.model.patch_points, generator).to(config.device)
-        out_ = trainable(inputs, grid).flat()
-        terms = scale_losses(
-            out_.points, out_.normals, out_.colors, out_.residuals, gt_p, gt_n, gt_c, config.weights(epoch)
-        )
-        return terms.pop("total"), terms
+        part = dist_info.rank * config.micro_batches + micro_index
+        return batch_losses(trainable, data, indices, config, epoch, global_step, part)
 
     def postfix(totals):
         return {
