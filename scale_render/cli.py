@@ -199,12 +199,12 @@ def cmd_train(args) -> int:
         overrides["model"] = {**overrides.get("model", {}), "color": args.color}
     if args.outfit_codes and not args.resume:  # one dataset, yet codes: a base for fit-outfit
         from scale_render.data.packed import read_meta
-        from scale_render.train import dataset_outfits
+        from scale_render.train import run_outfits
 
         datas = data_folders(overrides.get("data", []))
         overrides["model"] = {
             **overrides.get("model", {}),
-            "outfits": dataset_outfits(datas, [read_meta(d) for d in datas]),
+            "outfits": run_outfits(datas, [read_meta(d) for d in datas]),
         }
     if args.resume:  # the run's config.json, not the preset: only what a resume may change is applied
         from scale_render.config import config_from_dict, upgrade_config_dict
@@ -740,7 +740,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--data",
         nargs="+",
         metavar="DATA",
-        help="packed dataset folder(s) (train/ is used); several: one model for their outfits (outfit codes)",
+        help="packed dataset folder(s) (train/ is used); several of one outfit add up to its frames, "
+        "of several outfits make one model for them (outfit codes)",
     )
     p.add_argument("--out", required=True, help="run folder")
     p.add_argument("--config", help="JSON file of config values (see below)")

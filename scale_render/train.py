@@ -170,32 +170,40 @@ def concat_frames(parts: list[FrameTensors]) -> FrameTensors:
 
 
 def dataset_outfits(datas: list[str], metas: list[dict]) -> list[str]:
-    """The outfit of each dataset of a multi-outfit run (its meta.json ``outfit``): each named,
-    each once."""
+    """The outfit of each dataset of a run given several (its meta.json ``outfit``): each named;
+    several datasets may hold one outfit (more captures of it), no dataset may come twice."""
     from scale_render.model.config import check_outfit_name
 
-    names = []
+    names, folders = [], []
     for data, meta in zip(datas, metas):
+        folder = Path(data).resolve()
+        if folder in folders:
+            raise InputError("--data", f"{data} is given twice: give each dataset once")
+        folders.append(folder)
         name = meta.get("outfit") or ""
         if not name:
             raise InputError(
-                Path(data) / "meta.json", "no 'outfit' name: each dataset of a multi-outfit run names its outfit there"
+                Path(data) / "meta.json", "no 'outfit' name: each dataset of a run on several names its outfit there"
             )
         check_outfit_name(name, Path(data) / "meta.json")
-        if name in names:
-            first = datas[names.index(name)]
-            raise InputError("--data", f"{first} and {data} both hold the outfit '{name}': give each outfit once")
         names.append(name)
     return names
+
+
+def run_outfits(datas: list[str], metas: list[dict]) -> list[str]:
+    """The outfits of a run on ``datas``, each once, in the order they first come."""
+    return list(dict.fromkeys(dataset_outfits(datas, metas)))
 
 
 def with_outfits(config: TrainConfig, metas: list[dict]) -> tuple[TrainConfig, list[list[float] | None]]:
     """The run's config with its outfits, and the outfit weights of each dataset's frames.
 
-    Several datasets make a multi-outfit model, one outfit each (one-hot weights), named by
-    their meta.json (``model.outfits``, when the config already lists them, must be those
-    names: a resume, or a single dataset given codes). A fit run (``fit_outfit``) gives its one
-    dataset the outfit it fits. One dataset and no outfits: a single-outfit model, as ever.
+    Datasets of several outfits make a multi-outfit model, one outfit each (one-hot weights),
+    named by their meta.json (``model.outfits``, when the config already lists them, must be
+    those names: a resume, or a single dataset given codes); datasets that hold the same outfit
+    add up to its frames. A fit run (``fit_outfit``) gives its one dataset the outfit it fits.
+    One outfit and no outfits in the config: a single-outfit model, as ever, on the frames of
+    every dataset given.
     """
     outfits = config.model.outfits
     if config.fit_outfit:
@@ -205,13 +213,16 @@ def with_outfits(config: TrainConfig, metas: list[dict]) -> tuple[TrainConfig, l
     if len(config.data) == 1 and not outfits:
         return config, [None]
     names = dataset_outfits(config.data, metas)
-    if outfits and outfits != names:
+    unique = list(dict.fromkeys(names))
+    if len(unique) == 1 and not outfits:
+        return config, [None] * len(names)
+    if outfits and outfits != unique:
         raise InputError(
             "--data",
-            f"the datasets hold the outfits {', '.join(names)}; the config's model.outfits are {', '.join(outfits)}",
+            f"the datasets hold the outfits {', '.join(unique)}; the config's model.outfits are {', '.join(outfits)}",
         )
-    config = dataclasses.replace(config, model=dataclasses.replace(config.model, outfits=names))
-    return config, [outfit_weights(name, names) for name in names]
+    config = dataclasses.replace(config, model=dataclasses.replace(config.model, outfits=unique))
+    return config, [outfit_weights(name, unique) for name in names]
 
 
 # ---------------------------------------------------------------------------------------------

@@ -237,6 +237,19 @@ def test_a_run_saved_before_outfits_resumes_with_its_data_as_a_string(outfit_dat
     assert load_scale_run(run).config.data == [data] and load_scale_run(run).outfits == []
 
 
+def test_two_captures_of_one_outfit_train_one_single_outfit_model_on_both(anny_body, outfit_data, tmp_path):
+    more = write_fake_dataset(tmp_path / "tight_more", anny_body, **{**SMALL, "seed": 1}, **TIGHT)  # other poses
+    steps = {}
+    for name, datas in {"one": [outfit_data["tight"]], "both": [outfit_data["tight"], more]}.items():
+        config = make_config(
+            "tiny", {"data": [str(d) for d in datas], "out": str(tmp_path / name), "epochs": 1, "batch_size": 2}
+        )
+        train(config, progress=False)
+        steps[name] = len(CSVLog(tmp_path / name / "log.csv").rows())
+        assert load_scale_run(tmp_path / name).outfits == []  # no codes: one outfit
+    assert steps["both"] == 2 * steps["one"] > 0  # an epoch visits the frames of both
+
+
 def test_outfit_choices_parse_and_normalise():
     assert parse_outfit_choice("blazerlong") == {"blazerlong": 1.0}
     assert parse_outfit_choice("a:1, b:3") == {"a": 0.25, "b": 0.75}
@@ -254,9 +267,9 @@ def bad_outfit_calls(run, data, tmp) -> dict[str, tuple[list[str], str]]:
         "weights sum to 0": ([*render, "--scale-run", str(run), "--outfit", "tight:0,loose:0"], "sum to 0"),
         "blend, no run": ([*render, "--outfit", "tight:0.5,loose:0.5"], "no shipped model holds"),
         "blend, single run": ([*render, "--scale-run", "blazerlong", "--outfit", "a:0.5,b:0.5"], "single-outfit"),
-        "two sets, one outfit": (
+        "one set twice": (
             ["train", "--data", str(data["tight"]), str(data["tight"]), "--out", str(tmp / "t"), "--preset", "tiny"],
-            "give each outfit once",
+            "given twice",
         ),
         "fit a single-outfit run": (
             ["fit-outfit", "--run", "blazerlong", "--data", str(data["snug"]), "--name", "m", "--out", str(tmp / "f")],
@@ -275,7 +288,7 @@ def test_bad_outfit_choices_are_one_line(name, two_outfit_run, outfit_data, tmp_
     assert main(argv) == 2, name
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("scale-render: error: ") and expected in err[0], err
-    flag = {"two sets, one outfit": "--data", "fit a single-outfit run": "--run", "fit an existing name": "--name"}
+    flag = {"one set twice": "--data", "fit a single-outfit run": "--run", "fit an existing name": "--name"}
     assert flag.get(name, "--outfit") in err[0], err
 
 
