@@ -7,7 +7,8 @@
 Training on a 2-core CPU goes on in stretches (a machine may be gone between sessions). For each
 outfit this script
 1. makes the synthetic data set when ``WORK/data/OUTFIT`` is missing (the command of
-   ``docs/scale_models.md``);
+   ``docs/scale_models.md``); ``--extra-data DIR...`` adds the training frames of ``DIR/OUTFIT``
+   (more motions of the outfit; held-out numbers stay those of ``WORK/data/OUTFIT``);
 2. trains ``WORK/stretch/OUTFIT`` warm-started from the shipped model (``train --init-from``)
    for ``--minutes`` of step time, with its held-out curve (``eval_log.csv``); the outfits run
    side by side (``--jobs``, one torch thread each);
@@ -55,8 +56,11 @@ STRETCH = {
 """The stretch's settings over the ``cpu`` preset (see docs/learning_curves.md for why)."""
 
 
-def train_command(outfit: str, data: Path, run: Path, minutes: float, config: Path) -> list[str]:
-    """The stretch's command (warm-started from the shipped model)."""
+def train_command(
+    outfit: str, data: Path, run: Path, minutes: float, config: Path, extra: list[Path] | None = None
+) -> list[str]:
+    """The stretch's command (warm-started from the shipped model); ``extra``: more training
+    sets of the outfit (their train/ frames add to ``data``'s, which alone is evaluated)."""
     return [
         *CLI,
         "train",
@@ -66,6 +70,7 @@ def train_command(outfit: str, data: Path, run: Path, minutes: float, config: Pa
         str(config),
         "--data",
         str(data),
+        *(str(d) for d in extra or []),
         "--out",
         str(run),
         "--eval-data",
@@ -265,6 +270,15 @@ def renderer_stage(args, outfits: list[str]) -> None:
         print(f"shipped renderer {best}", flush=True)
 
 
+def extra_sets(args, outfit: str) -> list[Path]:
+    """The ``--extra-data`` training sets of an outfit (complete ones: a set still being made is refused)."""
+    sets = [folder / outfit for folder in args.extra_data if (folder / outfit / "meta.json").exists()]
+    for data in sets:
+        if not json.loads((data / "meta.json").read_text()).get("complete"):
+            sys.exit(f"train_stretch: error: {data}/meta.json: not complete (run its synth command to the end)")
+    return sets
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--work", default="/work", type=Path, help="data and run folders (not committed)")
@@ -281,6 +295,13 @@ def main() -> None:
         "--renderer-frame-step", type=int, default=1, help="pairs from every N-th training frame (3N at 512²)"
     )
     parser.add_argument("--skip-scale", action="store_true", help="only the renderer stage")
+    parser.add_argument(
+        "--extra-data",
+        type=Path,
+        nargs="*",
+        default=[],
+        help="folders of more training sets: DIR/OUTFIT, where it exists, adds its train/ frames to the outfit's",
+    )
     args = parser.parse_args()
     outfits = args.outfits.split(",")
     if args.skip_scale:
@@ -301,7 +322,7 @@ def main() -> None:
         command = (
             resume_command(run)
             if (run / "checkpoint.safetensors").exists()
-            else train_command(outfit, data, run, args.minutes, config)
+            else train_command(outfit, data, run, args.minutes, config, extra_sets(args, outfit))
         )
         print(" ".join(command), flush=True)
         log = open(args.work / "stretch" / f"{outfit}.log", "a")
@@ -323,7 +344,10 @@ def main() -> None:
             flush=True,
         )
         if args.ship and verdict:
-            ship(outfit, run, train_command(outfit, args.work / "data" / outfit, run, args.minutes, config))
+            command = train_command(
+                outfit, args.work / "data" / outfit, run, args.minutes, config, extra_sets(args, outfit)
+            )
+            ship(outfit, run, command)
             print(f"shipped {MODELS / outfit}", flush=True)
     if args.renderer_minutes:
         renderer_stage(args, outfits)
