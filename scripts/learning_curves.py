@@ -6,8 +6,9 @@
 
 A run records its curve when trained with ``--eval-data DATA`` (``eval_minutes``, ``eval_frames``
 in its config): Chamfer-L2, normal difference and colour L1 on evenly spaced held-out frames
-against the minutes of step time trained so far. The markdown table (first row, best row, last
-row of each run) goes to standard output.
+against the minutes of step time trained so far. A run with a weight average (``--ema-decay``)
+logs both weights: it is drawn twice, the average solid and the trained weights dashed. The
+markdown table (first and last row of each run) goes to standard output.
 """
 
 from __future__ import annotations
@@ -32,6 +33,18 @@ def read_curve(run: Path) -> list[dict[str, float]]:
         return [{k: float(v) for k, v in row.items() if v != ""} for row in csv.DictReader(f)]
 
 
+def split_average(name: str, rows: list[dict[str, float]]) -> dict[str, list[dict[str, float]]]:
+    """A run's curves by name: one, or with a weight average's ``raw_*`` columns, the average's
+    and the trained weights'."""
+    if not any(k.startswith("raw_") for row in rows for k in row):
+        return {name: rows}
+    average = [{k: v for k, v in row.items() if not k.startswith("raw_")} for row in rows]
+    trained = [{**{k: v for k, v in row.items() if k in ("step", "train_seconds")}} for row in rows]
+    for row, out in zip(rows, trained):
+        out.update({k[len("raw_") :]: v for k, v in row.items() if k.startswith("raw_")})
+    return {f"{name} (average)": average, f"{name} (trained weights)": trained}
+
+
 def plot(curves: dict[str, list[dict[str, float]]], out: Path, title: str) -> None:
     import matplotlib
 
@@ -43,7 +56,8 @@ def plot(curves: dict[str, list[dict[str, float]]], out: Path, title: str) -> No
         for name, rows in curves.items():
             points = [(r["train_seconds"] / 60, r[key]) for r in rows if key in r]
             if points:
-                ax.plot(*zip(*points), marker="o", markersize=3, label=name)
+                style = "--" if name.endswith("(trained weights)") else "-"
+                ax.plot(*zip(*points), style, marker="o", markersize=3, label=name)
         ax.set_xlabel("training minutes (step time)")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
@@ -75,7 +89,7 @@ def main() -> None:
     curves = {}
     for item in args.runs:
         name, _, run = item.partition("=")
-        curves[name] = read_curve(Path(run or name))
+        curves.update(split_average(name, read_curve(Path(run or name))))
     plot(curves, args.out, args.title)
     print(table(curves))
 
