@@ -52,12 +52,14 @@ def plot(curves: dict[str, list[dict[str, float]]], out: Path, title: str) -> No
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, len(METRICS), figsize=(5 * len(METRICS), 3.6), constrained_layout=True)
+    runs = list(dict.fromkeys(name.split(" (")[0] for name in curves))  # a run's two curves share its colour
     for ax, (key, label) in zip(axes, METRICS):
         for name, rows in curves.items():
             points = [(r["train_seconds"] / 60, r[key]) for r in rows if key in r]
             if points:
                 style = "--" if name.endswith("(trained weights)") else "-"
-                ax.plot(*zip(*points), style, marker="o", markersize=3, label=name)
+                colour = f"C{runs.index(name.split(' (')[0]) % 10}"
+                ax.plot(*zip(*points), style, color=colour, marker="o", markersize=3, label=name)
         ax.set_xlabel("training minutes (step time)")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
