@@ -46,7 +46,9 @@ STRETCH = {
     "model": {"color": "texture"},
     "lr_schedule": "cosine",
     "lr": 1e-4,  # a warm restart at the preset's 3e-4 undoes its first 15-20 minutes (fourth stretch: 1e-4)
-    "warmup": 0.1,
+    "color_lr": 0.05,  # the texture's rate scaled down with the network's (the preset's 0.1 bumps colour)
+    "warmup": 0.05,
+    "ema_decay": 0.995,  # the final weights are a moving average: no restart bump (learning_curves.md, section 8)
     "normal_color_from": 0,
     "epochs": 100000,
     "threads": 1,
