@@ -183,7 +183,8 @@ def dataset_outfits(datas: list[str], metas: list[dict]) -> list[str]:
         name = meta.get("outfit") or ""
         if not name:
             raise InputError(
-                Path(data) / "meta.json", "no 'outfit' name: each dataset of a run on several names its outfit there"
+                Path(data) / "meta.json",
+                "no 'outfit' name: each dataset of a run on several datasets names its outfit there",
             )
         check_outfit_name(name, Path(data) / "meta.json")
         names.append(name)
