@@ -39,9 +39,11 @@ def split_average(name: str, rows: list[dict[str, float]]) -> dict[str, list[dic
     if not any(k.startswith("raw_") for row in rows for k in row):
         return {name: rows}
     average = [{k: v for k, v in row.items() if not k.startswith("raw_")} for row in rows]
-    trained = [{**{k: v for k, v in row.items() if k in ("step", "train_seconds")}} for row in rows]
-    for row, out in zip(rows, trained):
-        out.update({k[len("raw_") :]: v for k, v in row.items() if k.startswith("raw_")})
+    trained = [
+        {"step": row["step"], "train_seconds": row["train_seconds"]}
+        | {k[len("raw_") :]: v for k, v in row.items() if k.startswith("raw_")}
+        for row in rows
+    ]
     return {f"{name} (average)": average, f"{name} (trained weights)": trained}
 
 

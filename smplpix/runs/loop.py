@@ -120,7 +120,7 @@ def start_run(
     if resume:
         info = load_run_checkpoint(Path(out), model, optimizer, device, average)
         if average is not None and not info["has_average"]:  # a checkpoint from before the average
-            average = weight_average(model, config.ema_decay)
+            average.module.load_state_dict(model.state_dict())  # it starts from the resumed weights
         seconds = info.get("trained_seconds")
         if seconds is None:  # checkpoints before it was recorded: the log's step times up to the checkpoint
             by_step = {int(r["step"]): float(r["step_seconds"]) for r in CSVLog(Path(out) / "log.csv").rows()}
