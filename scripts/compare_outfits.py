@@ -34,7 +34,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "scripts"))
 
-from train_shipped import OUTFITS, PRESET  # noqa: E402
+from train_shipped import OUTFITS, PRESET, write_between_markers  # noqa: E402
 from train_stretch import (  # noqa: E402
     RENDERER_EVAL_FRAMES,
     STRETCH,
@@ -45,7 +45,6 @@ from train_stretch import training_minutes as stretch_training_minutes  # noqa: 
 
 CLI = [sys.executable, "-m", "scale_render"]
 DOC = REPO / "docs" / "scale_models.md"
-BEGIN, END = "<!-- compare-outfits: begin -->", "<!-- compare-outfits: end -->"
 METRICS = (
     ("chamfer_l2_1e4", "Chamfer ×1e-4 m²", 3),
     ("normal_diff_1e1", "normal ×1e-1", 3),
@@ -276,12 +275,7 @@ def main() -> None:
     (root / "compare_outfits.md").write_text(text)
     print(text)
     if args.doc:
-        doc = DOC.read_text()
-        if BEGIN in doc and END in doc:
-            doc = doc[: doc.index(BEGIN) + len(BEGIN)] + "\n" + text + doc[doc.index(END) :]
-        else:
-            doc = doc.rstrip("\n") + f"\n\n### Several outfits against one each, measured\n\n{BEGIN}\n{text}{END}\n"
-        DOC.write_text(doc)
+        write_between_markers(DOC, "compare-outfits", text, "Several outfits against one each, measured", "###")
 
 
 if __name__ == "__main__":

@@ -24,7 +24,6 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "scripts"))
 
-from ablate import LABELS, run_variant  # noqa: E402
 
 OUTFITS = ("blazerlong", "shortlong", "skirt")
 COMPARED = ("full", "no_articulation", "global_pcn")
@@ -79,6 +78,8 @@ def copy_run(run: Path, target: Path) -> None:
 
 
 def table(results: dict[str, dict[str, dict]], epochs: int) -> str:
+    from ablate import LABELS  # ablate imports this module's helpers
+
     lines = [
         "| outfit | variant | Chamfer-L2 (×1e-4 m²) ↓ | normal diff. (×1e-1) ↓ | colour L1 ↓ | full model's Chamfer gain |",
         "|---|---|---|---|---|---|",
@@ -99,7 +100,20 @@ def table(results: dict[str, dict[str, dict]], epochs: int) -> str:
 
 
 DOC = REPO / "docs" / "scale_models.md"
-BEGIN, END = "<!-- first-models: begin -->", "<!-- first-models: end -->"
+
+
+def write_between_markers(doc_path: Path, name: str, text: str, heading: str, level: str = "##") -> None:
+    """Put ``text`` between the ``<!-- NAME: begin -->`` and ``<!-- NAME: end -->`` markers of a
+    markdown file (a new section titled ``heading`` at the end when they are missing), atomically."""
+    from smplpix.runs import atomic_write_text
+
+    begin, end = f"<!-- {name}: begin -->", f"<!-- {name}: end -->"
+    doc = Path(doc_path).read_text() if Path(doc_path).exists() else ""
+    if begin in doc and end in doc:
+        doc = doc[: doc.index(begin) + len(begin)] + "\n" + text + doc[doc.index(end) :]
+    else:
+        doc = doc.rstrip("\n") + f"\n\n{level} {heading}\n\n{begin}\n{text}{end}\n"
+    atomic_write_text(Path(doc_path), doc.lstrip("\n"))
 
 
 def write_docs(results: dict[str, dict[str, dict]], epochs: int, work: Path) -> None:
@@ -122,15 +136,14 @@ The gain column is how much lower the full model's Chamfer distance is than the 
 These are small CPU models trained for minutes on short synthetic sets (see `docs/synth.md`),
 not the paper's 800-epoch runs; the comparison is between equal budgets.
 """
-    doc = DOC.read_text() if DOC.exists() else "# Shipped SCALE models\n"
-    if BEGIN in doc and END in doc:
-        doc = doc[: doc.index(BEGIN) + len(BEGIN)] + "\n" + text + doc[doc.index(END) :]
-    else:
-        doc = doc.rstrip("\n") + f"\n\n## The first models and their ablations\n\n{BEGIN}\n{text}{END}\n"
-    atomic_write_text(DOC, doc)
+    if not DOC.exists():
+        atomic_write_text(DOC, "# Shipped SCALE models\n")
+    write_between_markers(DOC, "first-models", text, "The first models and their ablations")
 
 
 def main() -> None:
+    from ablate import run_variant  # ablate imports this module's helpers
+
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--work", default="/work/shipped", help="data and run folders (not committed)")
     parser.add_argument("--outfits", default=",".join(OUTFITS))
@@ -146,7 +159,7 @@ def main() -> None:
             data = make_data(outfit, work)
             for variant in variants:
                 results[outfit][variant] = run_variant(
-                    variant, str(data), work / "runs" / outfit, PRESET, args.epochs, {"threads": args.threads}
+                    variant, data, work / "runs" / outfit, None, args.epochs, threads=args.threads
                 )
                 print(json.dumps({outfit: {variant: results[outfit][variant]}}), flush=True)
             if variants[0] == "full":
