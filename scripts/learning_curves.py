@@ -2,7 +2,7 @@
 
     .venv/bin/pip install matplotlib
     .venv/bin/python scripts/learning_curves.py --runs mlp=/work/runs/curves/mlp texture=/work/runs/curves/texture \
-        --out docs/learning_curves.png [--title "blazerlong, cpu preset"]
+        --out docs/learning_curves.png [--title "blazerlong, cpu preset"] [--log] [--from-minutes 5]
 
 A run records its curve when trained with ``--eval-data DATA`` (``eval_minutes``, ``eval_frames``
 in its config): Chamfer-L2, normal difference and colour L1 on evenly spaced held-out frames
@@ -47,7 +47,9 @@ def split_average(name: str, rows: list[dict[str, float]]) -> dict[str, list[dic
     return {f"{name} (average)": average, f"{name} (trained weights)": trained}
 
 
-def plot(curves: dict[str, list[dict[str, float]]], out: Path, title: str) -> None:
+def plot(
+    curves: dict[str, list[dict[str, float]]], out: Path, title: str, log: bool = False, from_minutes: float = 0.0
+) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -57,14 +59,18 @@ def plot(curves: dict[str, list[dict[str, float]]], out: Path, title: str) -> No
     runs = list(dict.fromkeys(name.split(" (")[0] for name in curves))  # a run's two curves share its colour
     for ax, (key, label) in zip(axes, METRICS):
         for name, rows in curves.items():
-            points = [(r["train_seconds"] / 60, r[key]) for r in rows if key in r]
+            points = [
+                (r["train_seconds"] / 60, r[key]) for r in rows if key in r and r["train_seconds"] >= 60 * from_minutes
+            ]
             if points:
                 style = "--" if name.endswith("(trained weights)") else "-"
                 colour = f"C{runs.index(name.split(' (')[0]) % 10}"
                 ax.plot(*zip(*points), style, color=colour, marker="o", markersize=3, label=name)
         ax.set_xlabel("training minutes (step time)")
         ax.set_ylabel(label)
-        ax.grid(alpha=0.3)
+        if log:
+            ax.set_yscale("log")
+        ax.grid(alpha=0.3, which="both")
     axes[0].legend()
     fig.suptitle(title)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -89,12 +95,14 @@ def main() -> None:
     parser.add_argument("--runs", nargs="+", required=True, metavar="NAME=RUN")
     parser.add_argument("--out", type=Path, required=True, help="the PNG to write")
     parser.add_argument("--title", default="held-out learning curves")
+    parser.add_argument("--log", action="store_true", help="logarithmic y axes (runs from scratch start far above)")
+    parser.add_argument("--from-minutes", type=float, default=0.0, help="draw the curves from this training minute on")
     args = parser.parse_args()
     curves = {}
     for item in args.runs:
         name, _, run = item.partition("=")
         curves.update(split_average(name, read_curve(Path(run or name))))
-    plot(curves, args.out, args.title)
+    plot(curves, args.out, args.title, args.log, args.from_minutes)
     print(table(curves))
 
 
