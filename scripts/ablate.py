@@ -134,7 +134,11 @@ def curve_ratios(out: Path, names: list[str]) -> list[str]:
     training curve (same step time, 40 frames, one seed): how each gap moves with the budget."""
     from smplpix.runs import CSVLog
 
-    curves = {n: CSVLog(out / n / "eval_log.csv").rows() for n in names if (out / n / "eval_log.csv").exists()}
+    curves = {
+        n: [r for r in CSVLog(out / n / "eval_log.csv").rows() if int(r["step"]) > 1]  # not the untrained start
+        for n in names
+        if (out / n / "eval_log.csv").exists()
+    }
     if "full" not in curves:
         return []
     full = curves.pop("full")
