@@ -7,7 +7,8 @@ normal difference of the run
 1. as evaluated (``eval`` mode: the running statistics training left);
 2. with precise statistics: the running statistics recomputed as the plain mean over one pass
    of the training split (Wu and Johnson, "Rethinking BatchNorm", 2021);
-3. on batch statistics (``train`` mode, no gradient): each batch of ``--batch`` held-out frames
+3. on batch statistics (``train`` mode, no gradient) in the UNet only, in the decoder (its
+   BatchNorm over all points) only, and everywhere: each batch of ``--batch`` held-out frames
    normalised by its own statistics, which is how the network saw every training step.
 
 A network that scores well only in 3 relies on the statistics of the batch it is in, which no
@@ -78,9 +79,12 @@ def main() -> None:
         return f"{result['chamfer_l2_1e4']:.3f} | {result.get('normal_diff_1e1', float('nan')):.3f}"
 
     rows = [("as evaluated (running statistics)", scores())]
-    model.train()
-    with torch.no_grad():
-        rows.append((f"batch statistics ({args.batch} held-out frames a batch)", scores()))
+    for part in ("encoder", "decoder", "model"):  # which BatchNorms take the batch's statistics
+        model.eval()
+        (model if part == "model" else getattr(model, part)).train()
+        with torch.no_grad():
+            where = "everywhere" if part == "model" else f"in the {part} only"
+            rows.append((f"batch statistics {where} ({args.batch} held-out frames a batch)", scores()))
     precise_statistics(model, split("train", 16))
     rows.append(("precise statistics (one pass of the training split)", scores()))
     print(f"{args.run} on {len(held_out)} held-out frames of {args.data}\n")
