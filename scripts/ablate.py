@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import subprocess
 import sys
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -30,7 +29,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "scripts"))
 
-from train_shipped import write_between_markers  # noqa: E402
+from train_shipped import run_logged, write_between_markers  # noqa: E402
 from train_stretch import evaluate, training_minutes  # noqa: E402
 
 CLI = [sys.executable, "-m", "scale_render"]
@@ -108,8 +107,8 @@ def run_variant(
     eval_minutes: float = 10.0,
     threads: int = 1,
 ) -> dict:
-    """Train (or resume, or keep) one variant and evaluate it; returns its result with the step
-    time and steps it had."""
+    """Train (or resume, or keep) one variant and evaluate it; returns its result with the steps
+    it had."""
     run = out / name
     if not (run / "model.safetensors").exists():
         if (run / "checkpoint.safetensors").exists():
@@ -121,12 +120,9 @@ def run_variant(
             command = [*CLI, "train", "--preset", PRESET, "--config", str(config), "--data", str(data)]
             command += ["--out", str(run)]
             command += ["--max-minutes", str(minutes), "--eval-data", str(data)] if minutes else []
-        print(" ".join(command).replace(str(REPO) + "/", ""), flush=True)
-        with open(out / f"{name}.log", "a") as log:
-            subprocess.run(command, cwd=REPO, check=True, stdout=log, stderr=subprocess.STDOUT)
-    result = evaluate(run, data, run / "eval_test.json")
-    step_minutes, steps = training_minutes(run)
-    return {**result, "train_minutes": step_minutes, "steps": steps}
+        run_logged(run, command)
+    _, steps = training_minutes(run)
+    return {**evaluate(run, data, run / "eval_test.json"), "steps": steps}
 
 
 def curve_ratios(out: Path, names: list[str]) -> list[str]:

@@ -34,7 +34,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "scripts"))
 
-from train_shipped import OUTFITS, PRESET, write_between_markers  # noqa: E402
+from train_shipped import OUTFITS, PRESET, run_logged, write_between_markers  # noqa: E402
 from train_stretch import (  # noqa: E402
     RENDERER_EVAL_FRAMES,
     STRETCH,
@@ -71,7 +71,7 @@ def train(run: Path, datas: list[Path], minutes: float, settings: Path) -> Path:
         else:
             command = [*CLI, "train", "--preset", PRESET, "--config", str(settings), "--data", *map(str, datas)]
             command += ["--out", str(run), "--max-minutes", str(minutes)]
-        log(run, command)
+        run_logged(run, command)
     return run
 
 
@@ -83,15 +83,8 @@ def fit(run: Path, base: Path, data: Path, name: str, minutes: float) -> Path:
         else:
             command = [*CLI, "fit-outfit", "--run", str(base), "--data", str(data), "--name", name]
             command += ["--out", str(run), "--max-minutes", str(minutes), "--threads", "1"]
-        log(run, command)
+        run_logged(run, command)
     return run
-
-
-def log(run: Path, command: list[str]) -> None:
-    run.parent.mkdir(parents=True, exist_ok=True)
-    print(" ".join(command).replace(str(REPO) + "/", ""), flush=True)
-    with open(run.parent / f"{run.name}.log", "a") as out:
-        subprocess.run(command, cwd=REPO, check=True, stdout=out, stderr=subprocess.STDOUT)
 
 
 def evaluate(run: Path, data: Path, outfit: str | None = None) -> dict:

@@ -102,6 +102,17 @@ def table(results: dict[str, dict[str, dict]], epochs: int) -> str:
 DOC = REPO / "docs" / "scale_models.md"
 
 
+def run_logged(run: Path, command: list[str]) -> None:
+    """Run the command that makes ``run`` (from the repository), its output appended to
+    ``RUN.log`` beside the run folder; the command itself is printed."""
+    import subprocess
+
+    run.parent.mkdir(parents=True, exist_ok=True)
+    print(" ".join(command).replace(str(REPO) + "/", ""), flush=True)
+    with open(run.parent / f"{run.name}.log", "a") as out:
+        subprocess.run(command, cwd=REPO, check=True, stdout=out, stderr=subprocess.STDOUT)
+
+
 def write_between_markers(doc_path: Path, name: str, text: str, heading: str, level: str = "##") -> None:
     """Put ``text`` between the ``<!-- NAME: begin -->`` and ``<!-- NAME: end -->`` markers of a
     markdown file (a new section titled ``heading`` at the end when they are missing), atomically."""
