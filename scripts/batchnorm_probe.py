@@ -22,19 +22,6 @@ import argparse
 import torch
 
 
-class FrameSubset:
-    """Frames ``index`` of loaded frames (``train.FrameTensors``), with the same ``batch``."""
-
-    def __init__(self, frames, index: torch.Tensor):
-        self.frames, self.index = frames, index
-
-    def __len__(self) -> int:
-        return len(self.index)
-
-    def batch(self, index: torch.Tensor, device: str):
-        return self.frames.batch(self.index[index], device)
-
-
 def precise_statistics(model, frames, batch_size: int = 8) -> None:
     """Recompute every BatchNorm's running statistics as the mean over one pass of ``frames``."""
     from scale_render.evaluate import random_patch_grid
@@ -66,13 +53,12 @@ def main() -> None:
     scale_run = load_scale_run(args.run)
     model = scale_run.model
 
-    def split(name: str, gt_points: int):
-        return load_split(
-            args.data, name, scale_run.body, scale_run.layout, scale_run.config.model.frame_mode, gt_points, 0, False
-        )
+    def split(name: str, gt_points: int, max_frames: int | None = None):
+        mode = scale_run.config.model.frame_mode
+        return load_split(args.data, name, scale_run.body, scale_run.layout, mode, gt_points, 0, False, max_frames)
 
-    test = split("test", 10**9)
-    held_out = FrameSubset(test, torch.linspace(0, len(test) - 1, min(args.frames, len(test))).long())
+    held_out = split("test", 10**9, args.frames)
+    trained = {k: v.clone() for k, v in model.state_dict().items()}
 
     def scores() -> str:
         result = evaluate_model(model, held_out, 1, args.batch, progress=False)
@@ -80,6 +66,7 @@ def main() -> None:
 
     rows = [("as evaluated (running statistics)", scores())]
     for part in ("encoder", "decoder", "model"):  # which BatchNorms take the batch's statistics
+        model.load_state_dict(trained)  # train mode moves the running statistics: each row starts from the run's
         model.eval()
         (model if part == "model" else getattr(model, part)).train()
         with torch.no_grad():
