@@ -9,6 +9,7 @@ second. Posing is the project's own LBS (``lbs.py``), driven through ``retarget.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -18,6 +19,11 @@ import tempfile
 from pathlib import Path
 
 import torch
+
+try:
+    import fcntl
+except ImportError:  # Windows: no advisory locks; builds are not serialised there
+    fcntl = None
 
 from scale_render.body.base import BODY_PARTS, BodyModel, PosedBody
 from scale_render.body.lbs import pose_skeleton
@@ -92,14 +98,17 @@ def build_anny_model_data(out_dir: Path) -> None:
         model = anny.Anny(skinning_method="lbs")
         data = model.to_model_data()
         internal = get_face_segmentation_mask(model, INTERNAL_SEGMENTS)
-    data32 = dataclasses.replace(
-        data,
-        **{
-            f.name: getattr(data, f.name).float()
-            for f in dataclasses.fields(data)
-            if isinstance(getattr(data, f.name), torch.Tensor) and getattr(data, f.name).is_floating_point()
-        },
-    )
+        data32 = dataclasses.replace(
+            data,
+            **{
+                f.name: getattr(data, f.name).float()
+                for f in dataclasses.fields(data)
+                if isinstance(getattr(data, f.name), torch.Tensor) and getattr(data, f.name).is_floating_point()
+            },
+        )
+        # inside the temporary cache: anny's model builders make their cache folder on every call,
+        # so once it is deleted they would make it again and leave it behind
+        neutral_rest = _rest_shape(data32, parse_phenotype(None))
     rig = {
         "faces": data32.faces.long(),
         "uvs": data32.texture_coordinates,
@@ -117,7 +126,7 @@ def build_anny_model_data(out_dir: Path) -> None:
     atomic_write(
         paths["rig"], lambda tmp: save_file({k: v.contiguous() for k, v in rig.items()}, tmp, metadata=rig_meta)
     )
-    _save_rest(_rest_shape(data32, parse_phenotype(None)), rest_cache_path(parse_phenotype(None)))
+    _save_rest(neutral_rest, rest_cache_path(parse_phenotype(None)))
 
 
 def _cache_files(root: Path) -> dict[str, Path]:
@@ -162,20 +171,51 @@ def ensure_anny_model_data(quiet: bool = False) -> dict[str, Path]:
     if all(p.exists() for p in paths.values()):
         return paths
     root.mkdir(parents=True, exist_ok=True)
-    if not quiet:
-        print(
-            f"scale-render: building the Anny body model once into {root} (about a minute, 1.5 GB RAM; no network)...",
-            file=sys.stderr,
-            flush=True,
+    with anny_build_lock():
+        if all(p.exists() for p in paths.values()):  # another process built it while this one waited
+            return paths
+        remove_partial_builds()
+        if not quiet:
+            print(
+                f"scale-render: building the Anny body model once into {root} "
+                "(about a minute, 1.5 GB RAM; no network)...",
+                file=sys.stderr,
+                flush=True,
+            )
+        code = (
+            "import sys, pathlib; from scale_render.body.anny_body import build_anny_model_data; "
+            "build_anny_model_data(pathlib.Path(sys.argv[1]))"
         )
-    code = (
-        "import sys, pathlib; from scale_render.body.anny_body import build_anny_model_data; "
-        "build_anny_model_data(pathlib.Path(sys.argv[1]))"
-    )
-    result = subprocess.run([sys.executable, "-c", code, str(root)], capture_output=True, text=True)
+        result = subprocess.run([sys.executable, "-c", code, str(root)], capture_output=True, text=True)
+        # again once the child has exited: whatever of anny's it left (a folder its builders made
+        # again after the temporary one was deleted) goes now, not at some later build
+        remove_partial_builds()
     if result.returncode != 0 or not all(p.exists() for p in paths.values()):
         raise RuntimeError(f"building the Anny model data failed:\n{result.stderr[-4000:]}")
     return paths
+
+
+@contextlib.contextmanager
+def anny_build_lock():
+    """Hold the cache's build lock: one build at a time per cache, across processes (two test
+    workers, a demo beside a test run); the others wait for it and then find the data built."""
+    root = anny_cache_dir()
+    root.mkdir(parents=True, exist_ok=True)
+    with open(root / "build.lock", "a") as lock:
+        if fcntl is not None:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            if fcntl is not None:
+                fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+def remove_partial_builds() -> None:
+    """Delete the anny caches of builds that were killed before they could delete their own (call
+    with :func:`anny_build_lock` held, so no build in progress loses its folder)."""
+    for stale in anny_cache_dir().glob("anny_cache_*"):
+        shutil.rmtree(stale, ignore_errors=True)
 
 
 def load_anny_rig() -> dict:

@@ -114,12 +114,15 @@ def test_anny_joints_agree_with_smpl_lbs_on_the_same_skeleton(anny_body, tmp_pat
 
 def test_the_cache_holds_only_the_compact_data(anny_body):
     """The one-time build leaves its compact files and nothing of anny's own 790 MB cache."""
-    from scale_render.body.anny_body import anny_cache_dir
+    from scale_render.body.anny_body import anny_build_lock, anny_cache_dir
 
-    names = sorted(p.name for p in anny_cache_dir().iterdir())
+    with anny_build_lock():  # a build by another process in progress keeps its anny cache until done
+        files = sorted(anny_cache_dir().iterdir())
+    names = [p.name for p in files]
     assert "anny_model_data_v1.safetensors" in names and "anny_rig_v1.safetensors" in names
-    assert not [n for n in names if n.startswith("anny_cache_") or n.endswith(".tmp")]
-    total = sum(p.stat().st_size for p in anny_cache_dir().iterdir())
+    # (rest shapes of other phenotypes may be written beside this test, temporaries included)
+    assert not [n for n in names if n.startswith(("anny_cache_", ".anny_model_data", ".anny_rig"))]
+    total = sum(p.stat().st_size for p in files if not p.name.startswith(".") and p.is_file())
     assert total < 60e6
 
 
@@ -153,3 +156,37 @@ def test_root_rotation_without_posing_matches_the_posed_root(anny_body, tmp_path
     for body in (anny_body, smpl):
         posed = body.pose(poses, torch.zeros(4, 3))
         assert torch.allclose(body.root_rotation(poses), posed.root_rotation, atol=1e-6)
+
+
+def test_a_killed_build_leaves_nothing_for_the_next_to_trip_on(tmp_path, monkeypatch):
+    """The anny cache of a build that was killed is removed by the next build, under the lock
+    that keeps a second process from building (and deleting) beside a running one."""
+    import fcntl
+    import subprocess
+    import sys
+
+    from scale_render.body.anny_body import anny_build_lock, anny_cache_dir, remove_partial_builds
+
+    monkeypatch.setenv("SCALE_RENDER_CACHE", str(tmp_path))
+    stale = anny_cache_dir() / "anny_cache_killed" / "sub"
+    stale.mkdir(parents=True)
+    (stale / "big.bin").write_bytes(b"x" * 1000)
+    kept = anny_cache_dir() / "rest_v1_kept.safetensors"
+    kept.write_bytes(b"y")
+    with anny_build_lock():
+        remove_partial_builds()
+        holder = subprocess.run(
+            [
+                sys.executable,
+                "-c",
+                "import fcntl, sys; fcntl.flock(open(sys.argv[1], 'a'), fcntl.LOCK_EX | fcntl.LOCK_NB)",
+                str(anny_cache_dir() / "build.lock"),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+    assert sorted(p.name for p in anny_cache_dir().iterdir()) == ["build.lock", "rest_v1_kept.safetensors"]
+    assert holder.returncode != 0 and "BlockingIOError" in holder.stderr  # the lock held off the other process
+    with open(anny_cache_dir() / "build.lock", "a") as lock:  # and it is free again afterwards
+        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
