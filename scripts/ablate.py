@@ -45,7 +45,11 @@ VARIANTS: dict[str, dict] = {
     # The paper's Vert-Offset: 16× the patches (a 128² map instead of 32²), one point each, so
     # the same number of points; the texture keeps its 512² (4 texels per patch side).
     "vert_offset": {"vert_offset": True, "uv_res": 128, "color_texels": 4},
+    # the same with the decoder normalised per frame: with one point per patch its BatchNorm
+    # leans on the statistics of the frame it decodes (scripts/batchnorm_probe.py)
+    "vert_offset_frame": {"vert_offset": True, "uv_res": 128, "color_texels": 4, "decoder_norm": "frame"},
 }
+PAPER_ROW = {"vert_offset_frame": "vert_offset"}  # the paper's row a variant is compared with
 LABELS = {
     "full": "SCALE (full model)",
     "no_articulation": "no articulation (world offsets)",
@@ -54,6 +58,7 @@ LABELS = {
     "no_normal": "no normal prediction",
     "global_pcn": "global pose code + PCN-style decoder",
     "vert_offset": "Vert-Offset (K = valid pixels of 128², M = 1)",
+    "vert_offset_frame": "Vert-Offset, decoder normalised per frame",
 }
 # Chamfer-L2 (×1e-4 m²) and normal difference (×1e-1) in the paper: Table 1 rows (SCALE, e, f,
 # g, i, c) and the supplementary Vert-Offset table. None: the variant predicts no normals.
@@ -159,8 +164,8 @@ def table(results: dict[str, dict], outfit: str) -> str:
         color = f"{r['color_l1']:.4f}" if "color_l1" in r else "–"
         ratio = f"{r['chamfer_l2_1e4'] / full:.2f}×" if full else "–"
         paper_cells = "– | –"
-        if name in paper:
-            chamfer, paper_normal = paper[name]
+        if PAPER_ROW.get(name, name) in paper:
+            chamfer, paper_normal = paper[PAPER_ROW.get(name, name)]
             paper_cells = f"{chamfer:.2f} ({chamfer / paper['full'][0]:.2f}×) | "
             paper_cells += f"{paper_normal:.2f}" if paper_normal is not None else "–"
         lines.append(

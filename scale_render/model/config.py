@@ -52,6 +52,8 @@ class ScaleModelConfig:
         color_octaves: Fourier octaves of the ``fourier`` colour.
         frame_mode: local frames as in the paper (unit edges) or the official code.
         vert_offset: ablation "Vert-Offset": M = 1, one point per pixel (use a large uv_res).
+        decoder_norm: ``batch`` (the paper's BatchNorm over all points of a batch) or ``frame``
+            (each frame's points normalised with their own statistics, in inference too).
         outfits: the outfit names of a multi-outfit model, in code order; empty: a single-outfit
             model (no codes, the state dict of every model before outfit codes).
         outfit_code: ``vector`` (one learned vector per outfit, for the whole body) or ``uvmap``
@@ -76,6 +78,7 @@ class ScaleModelConfig:
     color_octaves: int = 10
     frame_mode: str = "paper"
     vert_offset: bool = False
+    decoder_norm: str = "batch"
     outfits: list[str] = field(default_factory=list)
     outfit_code: str = "vector"
     code_dim: int = 0
@@ -85,6 +88,8 @@ class ScaleModelConfig:
             raise InputError("model config", f"encoder: expected one of {', '.join(ENCODERS)}, got '{self.encoder}'")
         if self.color not in COLOR_MODELS:
             raise InputError("model config", f"color: expected one of {', '.join(COLOR_MODELS)}, got '{self.color}'")
+        if self.decoder_norm not in ("batch", "frame"):
+            raise InputError("model config", f"decoder_norm: expected batch or frame, got '{self.decoder_norm}'")
         if not 1 <= self.color_texels <= 64:
             raise InputError(
                 "model config", f"color_texels: expected 1 to 64 texels per patch side, got {self.color_texels}"

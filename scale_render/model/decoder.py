@@ -82,14 +82,25 @@ def _grid_index(patches: int, points_per_patch: int, device: str) -> torch.Tenso
 
 
 class NormAct(nn.Module):
-    """BatchNorm over all points, then Softplus(β=1)."""
+    """BatchNorm over all points, then Softplus(β=1).
 
-    def __init__(self, features: int):
+    ``per_frame``: normalise each frame's points with that frame's own statistics (an instance
+    norm over the points, the same affine parameters), in training and inference alike; nothing
+    is folded, and the running statistics stay unused. (Vert-Offset, one point per patch, leans
+    on the statistics of the frame it decodes: with running ones it falls apart.)
+    """
+
+    def __init__(self, features: int, per_frame: bool = False):
         super().__init__()
         self.norm = nn.BatchNorm1d(features)
+        self.per_frame = per_frame
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """x: B×P×C (or B×C on the global decoder's path, where per-frame has no points to pool)."""
         shape = x.shape
+        if self.per_frame and x.dim() == 3:
+            n = self.norm
+            return softplus(F.instance_norm(x.transpose(1, 2), weight=n.weight, bias=n.bias, eps=n.eps).transpose(1, 2))
         return softplus(self.norm(x.reshape(-1, shape[-1]))).reshape(shape)
 
     def after_linear(self, layer, x: torch.Tensor, *args) -> torch.Tensor:
@@ -99,7 +110,7 @@ class NormAct(nn.Module):
         linear = layer.point if isinstance(layer, PatchLinear) else layer
         z = layer(*args, x, with_bias=False) if args else F.linear(x, linear.weight)
         shape = z.shape
-        if not fused_norm_softplus_ready(self.norm, z.reshape(-1, shape[-1])):
+        if self.per_frame or not fused_norm_softplus_ready(self.norm, z.reshape(-1, shape[-1])):
             return self(z + linear.bias if linear.bias is not None else z)
         return norm_softplus(z.reshape(-1, shape[-1]), self.norm, linear.bias).reshape(shape)
 
@@ -107,10 +118,10 @@ class NormAct(nn.Module):
 class Head(nn.Module):
     """Layers 6–8 of one output branch: two [Linear, BN, Softplus] and a final Linear to 3."""
 
-    def __init__(self, width: int):
+    def __init__(self, width: int, per_frame: bool = False):
         super().__init__()
-        self.l6, self.n6 = nn.Linear(width, width), NormAct(width)
-        self.l7, self.n7 = nn.Linear(width, width), NormAct(width)
+        self.l6, self.n6 = nn.Linear(width, width), NormAct(width, per_frame)
+        self.l7, self.n7 = nn.Linear(width, width), NormAct(width, per_frame)
         self.l8 = nn.Linear(width, 3)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -123,6 +134,8 @@ class PatchDecoder(nn.Module):
     Args:
         feature_dim: size of z_k. width: MLP width. use_uv_coords: include u_k.
         predict_normals, predict_colors: build those heads.
+        norm: ``batch`` (BatchNorm over all points of a batch; folded at inference) or ``frame``
+            (each frame's points with their own statistics, see :class:`NormAct`).
     """
 
     def __init__(
@@ -132,18 +145,21 @@ class PatchDecoder(nn.Module):
         use_uv_coords: bool = True,
         predict_normals: bool = True,
         predict_colors: bool = True,
+        norm: str = "batch",
     ):
         super().__init__()
         self.use_uv_coords = use_uv_coords
+        self.per_frame = norm == "frame"
         patch_in = feature_dim + (2 if use_uv_coords else 0)
-        self.l1, self.n1 = PatchLinear(patch_in, 2, width), NormAct(width)
-        self.l2, self.n2 = nn.Linear(width, width), NormAct(width)
-        self.l3, self.n3 = nn.Linear(width, width), NormAct(width)
-        self.l4, self.n4 = PatchLinear(patch_in, width + 2, width), NormAct(width)  # the input skip
-        self.l5, self.n5 = nn.Linear(width, width), NormAct(width)
-        self.residual = Head(width)
-        self.normal = Head(width) if predict_normals else None
-        self.color = Head(width) if predict_colors else None
+        f = self.per_frame
+        self.l1, self.n1 = PatchLinear(patch_in, 2, width), NormAct(width, f)
+        self.l2, self.n2 = nn.Linear(width, width), NormAct(width, f)
+        self.l3, self.n3 = nn.Linear(width, width), NormAct(width, f)
+        self.l4, self.n4 = PatchLinear(patch_in, width + 2, width), NormAct(width, f)  # the input skip
+        self.l5, self.n5 = nn.Linear(width, width), NormAct(width, f)
+        self.residual = Head(width, f)
+        self.normal = Head(width, f) if predict_normals else None
+        self.color = Head(width, f) if predict_colors else None
 
     def forward(
         self, features: torch.Tensor, uv: torch.Tensor, patch_index: torch.Tensor, positions: torch.Tensor
@@ -160,7 +176,7 @@ class PatchDecoder(nn.Module):
         patch_input = features
         if self.use_uv_coords:
             patch_input = torch.cat([features, uv[None].expand(batch, -1, -1).to(features)], dim=-1)
-        if not self.training and not torch.is_grad_enabled():
+        if not self.training and not torch.is_grad_enabled() and not self.per_frame:
             return self._forward_folded(patch_input, patch_index, positions.to(features))
         p = positions.to(features)[None].expand(batch, -1, -1)
         h = self.n1.after_linear(self.l1, p, patch_input, patch_index)

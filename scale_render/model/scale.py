@@ -116,7 +116,9 @@ class ScaleModel(nn.Module):
         else:
             self.encoder = GlobalPoseEncoder(c.feature_dim, c.unet_width, c.uv_res)
         head_colors = c.predict_colors and c.color == "mlp"
-        self.decoder = PatchDecoder(c.feature_dim, c.mlp_width, c.use_uv_coords, c.predict_normals, head_colors)
+        self.decoder = PatchDecoder(
+            c.feature_dim, c.mlp_width, c.use_uv_coords, c.predict_normals, head_colors, c.decoder_norm
+        )
         num_outfits = len(c.outfits)
         self.color = (
             build_color_model(c.color, c.uv_res, c.color_texels, c.color_octaves, num_outfits)

@@ -52,6 +52,33 @@ def test_factorised_decoder_equals_the_plain_mlp_on_concatenated_inputs():
     assert torch.allclose(out, decoder.residual(h), atol=1e-5)
 
 
+def test_a_per_frame_decoder_decodes_each_frame_on_its_own_statistics():
+    """decoder_norm 'frame': a frame's output is the same alone or in any batch, in training
+    and in inference (no running statistics), and equals instance norm over its points."""
+    torch.manual_seed(0)
+    decoder = PatchDecoder(feature_dim=8, width=32, norm="frame")
+    features, uv, grid = torch.randn(3, 6, 8), torch.rand(6, 2), patch_grid(4)
+    pairs = grid_pairs(6, grid)
+    batch = decoder(features, uv, *pairs)["residuals"]
+    alone = decoder(features[1:2], uv, *pairs)["residuals"]
+    assert torch.allclose(batch[1:2], alone, atol=1e-5)
+    assert torch.equal(decoder.n1.norm.running_mean, torch.zeros(32))  # nothing accumulated
+    with torch.no_grad():
+        inference = decoder.eval()(features, uv, *pairs)["residuals"]
+    assert torch.allclose(inference, batch, atol=1e-5)
+    # against a batch-norm decoder with the same weights, on one frame in training mode: the same
+    batch_norm = PatchDecoder(feature_dim=8, width=32, norm="batch")
+    batch_norm.load_state_dict(decoder.state_dict())
+    assert torch.allclose(batch_norm.train()(features[1:2], uv, *pairs)["residuals"], alone, atol=1e-4)
+
+
+def test_an_unknown_decoder_norm_is_refused():
+    from scale_render.errors import InputError
+
+    with pytest.raises(InputError, match="decoder_norm"):
+        ScaleModelConfig(decoder_norm="layer")
+
+
 def test_points_follow_the_body_rigidly_in_world(anny_body, layout16):
     """With root-normalised inputs the prediction moves rigidly with the global orientation."""
     torch.manual_seed(0)
@@ -86,6 +113,7 @@ def test_articulation_puts_zero_residuals_on_the_body_points(anny_body, layout16
         {"encoder": "global"},
         {"predict_normals": False},
         {"vert_offset": True},
+        {"vert_offset": True, "decoder_norm": "frame"},
     ],
 )
 def test_every_ablation_builds_and_trains_a_step(anny_body, layout16, flags):
