@@ -205,7 +205,9 @@ def test_an_old_single_outfit_run_loads_and_decodes_unchanged():
     from scale_render.model.scale import body_inputs
 
     run = load_scale_run("blazerlong")
-    assert run.outfits == [] and isinstance(run.config.data, list) and len(run.config.data) == 1
+    # (its data: one set, or more since a stretch added frames of other motions)
+    assert run.outfits == [] and isinstance(run.config.data, list) and run.config.data
+    assert all(isinstance(d, str) for d in run.config.data)
     assert set(run.model.state_dict()) == {
         k[len("model.") :] for k in load_file(str(run.path / "model.safetensors")) if k.startswith("model.")
     }
