@@ -164,8 +164,9 @@ def table(results: dict[str, dict], outfit: str) -> str:
         color = f"{r['color_l1']:.4f}" if "color_l1" in r else "–"
         ratio = f"{r['chamfer_l2_1e4'] / full:.2f}×" if full else "–"
         paper_cells = "– | –"
-        if PAPER_ROW.get(name, name) in paper:
-            chamfer, paper_normal = paper[PAPER_ROW.get(name, name)]
+        paper_row = paper.get(PAPER_ROW.get(name, name))
+        if paper_row:
+            chamfer, paper_normal = paper_row
             paper_cells = f"{chamfer:.2f} ({chamfer / paper['full'][0]:.2f}×) | "
             paper_cells += f"{paper_normal:.2f}" if paper_normal is not None else "–"
         lines.append(

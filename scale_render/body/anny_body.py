@@ -170,8 +170,7 @@ def ensure_anny_model_data(quiet: bool = False) -> dict[str, Path]:
     paths = _cache_files(root)
     if all(p.exists() for p in paths.values()):
         return paths
-    root.mkdir(parents=True, exist_ok=True)
-    with anny_build_lock():
+    with anny_build_lock():  # (makes the cache folder)
         if all(p.exists() for p in paths.values()):  # another process built it while this one waited
             return paths
         remove_partial_builds()
