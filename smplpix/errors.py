@@ -10,7 +10,17 @@ from __future__ import annotations
 
 
 class UserError(Exception):
-    """Something the user gave or asked for that cannot be used; the message says what and why."""
+    """Something the user gave or asked for that cannot be used; the message says what and why.
+
+    The message is one line whatever it quotes: a control character from the user's input (a
+    JSON key or a flag value holding a newline) is shown escaped, as ``repr`` writes it.
+    """
+
+    def __str__(self) -> str:
+        text = super().__str__()
+        if text.isprintable():
+            return text
+        return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
 
 
 class RunError(UserError, ValueError):

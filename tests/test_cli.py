@@ -42,6 +42,12 @@ def test_bad_phenotype_and_missing_smpl_file_are_user_errors(capsys):
     assert len(err) == 1 and "SMPL.pkl" in err[0]
 
 
+def test_a_value_holding_a_newline_is_quoted_on_one_line(capsys):
+    assert main(["body-info", "--phenotype", "height\nweight"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--phenotype" in err[0] and "height\\nweight" in err[0]
+
+
 def test_preview_writes_a_contact_sheet(anny_body, cmu_clips, tmp_path):
     out = tmp_path / "sheet.png"
     assert main(["preview", "--motion", str(cmu_clips["02_04"]), "--out", str(out), "--frames", "4"]) == 0

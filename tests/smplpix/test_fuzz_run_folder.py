@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from smplpix.config import renderer_config_from_dict
@@ -79,6 +79,7 @@ def load_or_refuse(run: Path) -> None:
     ),
     value=JSON_VALUES,
 )
+@example(path=["network"], value={"\n0": None})  # an unknown key holding a newline (found by this test)
 def test_a_mutated_config_is_loaded_or_refused_in_one_line(renderer_run, path, value):
     with tempfile.TemporaryDirectory() as folder:
         run = Path(folder) / "r"
