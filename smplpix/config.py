@@ -6,6 +6,8 @@ without torch (the command line shows it in ``--help``): the architecture
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from dataclasses import dataclass, field
 
 from smplpix.errors import RunError
@@ -33,6 +35,13 @@ class RendererConfig:
     prefill: bool = True
     unshuffle: int = 2
 
+    def __post_init__(self) -> None:
+        bounds = {"width": (1, 4096), "levels": (1, 8), "max_width": (1, 4096), "unshuffle": (1, 8)}
+        for name, (low, high) in bounds.items():
+            value = getattr(self, name)
+            if not low <= value <= high:
+                raise ConfigError(f"renderer config: network.{name}: expected {low} to {high}, got {value}")
+
     @property
     def in_channels(self) -> int:
         return 4 + int(self.use_mask) + 3 * int(self.prefill)
@@ -56,6 +65,11 @@ class ImageLossWeights:
     ms_ssim: float = 0.5
     gradient: float = 0.5
     laplacian: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name, value in dataclasses.asdict(self).items():
+            if not (math.isfinite(value) and value >= 0):
+                raise ConfigError(f"renderer config: loss.{name}: expected a weight of at least 0, got {value}")
 
 
 class ConfigError(RunError):

@@ -80,6 +80,7 @@ def load_or_refuse(run: Path) -> None:
     value=JSON_VALUES,
 )
 @example(path=["network"], value={"\n0": None})  # an unknown key holding a newline (found by this test)
+@example(path=["network", "width"], value=-1)  # a negative width reached torch (found by this test)
 def test_a_mutated_config_is_loaded_or_refused_in_one_line(renderer_run, path, value):
     with tempfile.TemporaryDirectory() as folder:
         run = Path(folder) / "r"
