@@ -8,9 +8,15 @@ bug and keeps its traceback.
 
 from __future__ import annotations
 
+import zipfile
 from pathlib import Path
 
 from smplpix.errors import UserError
+
+NPZ_ERRORS = (ValueError, OSError, EOFError, zipfile.BadZipFile, NotImplementedError)
+"""What ``np.load`` of a damaged or foreign ``.npz`` raises (``NotImplementedError``: a zip
+feature or version the zipfile module does not read); every reader turns them into one
+:class:`InputError`."""
 
 
 class InputError(UserError):

@@ -13,13 +13,12 @@ Nothing here unpickles: strings are stored as numpy unicode scalars and read wit
 from __future__ import annotations
 
 import json
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from scale_render.errors import InputError
+from scale_render.errors import NPZ_ERRORS, InputError
 from smplpix.runs import atomic_write, atomic_write_text
 
 FORMAT_VERSION = 1
@@ -121,7 +120,7 @@ def read_sample(path: str | Path) -> Sample:
             data = {k: npz[k] for k in npz.files}
     except FileNotFoundError:
         raise InputError(path, "file not found") from None
-    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as err:
+    except NPZ_ERRORS as err:
         raise InputError(path, f"not a readable packed .npz ({err})") from None
     posmaps = [k for k in data if k.startswith("posmap")]
     missing = [k for k in ("body_verts", "scan_pc", "scan_n") if k not in data]

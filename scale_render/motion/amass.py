@@ -19,13 +19,12 @@ at identity for them.
 
 from __future__ import annotations
 
-import zipfile
 from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
 
-from scale_render.errors import InputError
+from scale_render.errors import NPZ_ERRORS, InputError
 from scale_render.motion.motion import Motion
 from scale_render.motion.skeleton import NUM_JOINTS
 
@@ -50,7 +49,7 @@ def open_npz(path: str | Path) -> "np.lib.npyio.NpzFile":
         data = np.load(path, allow_pickle=False)
     except FileNotFoundError:
         raise InputError(path, "no such file") from None
-    except (zipfile.BadZipFile, ValueError, OSError, EOFError) as exc:
+    except NPZ_ERRORS as exc:
         raise InputError(path, f"not a valid .npz archive ({type(exc).__name__}: {exc})") from None
     if not isinstance(data, np.lib.npyio.NpzFile):
         raise InputError(path, "holds a single .npy array, expected a .npz archive of named arrays")

@@ -30,7 +30,6 @@ triangle and the result does not depend on anything but the inputs.
 from __future__ import annotations
 
 import math
-import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -38,7 +37,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from scale_render.errors import InputError
+from scale_render.errors import NPZ_ERRORS, InputError
 
 LAYOUT_FORMAT_VERSION = 1
 """Bumped when the ``.npz`` layout of :meth:`UVLayout.save` changes."""
@@ -143,7 +142,7 @@ class UVLayout:
                 if missing:
                     raise InputError(path, f"not a UV layout file: missing key(s) {', '.join(missing)}")
                 arrays = {k: data[k] for k in keys}
-        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+        except NPZ_ERRORS as exc:
             raise InputError(path, f"cannot read UV layout: {exc}") from exc
         version = int(arrays.pop("format_version"))
         if version != LAYOUT_FORMAT_VERSION:

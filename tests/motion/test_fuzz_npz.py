@@ -116,3 +116,20 @@ def test_mutated_archive_bytes_are_refused_in_one_line_or_read(data):
             raw = raw[: data.draw(st.integers(0, len(raw)))]
         path.write_bytes(bytes(raw))
         check(path)
+
+
+def test_an_archive_of_a_zip_version_python_cannot_read_is_refused_in_one_line(tmp_path):
+    """Found by the test above (seed 235): zipfile raises NotImplementedError for a member whose
+    "version needed to extract" it does not support."""
+    path = tmp_path / "future.npz"
+    write_npz(path, {k: npy_bytes(v) for k, v in amass_members().items()})
+    raw = bytearray(path.read_bytes())
+    directory = raw.index(b"PK\x01\x02")  # the first central-directory entry
+    raw[directory + 6] = 64  # version needed to extract: 6.4
+    path.write_bytes(bytes(raw))
+    try:
+        load_motion(path)
+    except InputError as err:
+        assert str(path) in str(err) and "\n" not in str(err) and "version" in str(err)
+    else:
+        raise AssertionError("a zip version Python cannot read was loaded")
