@@ -16,6 +16,7 @@
 # Rehearse it on the CPU with a tiny budget (data sets already made may be linked in as OUT/data):
 #   DEVICE=cpu FRAME_STEP=20 scripts/train_shipped_gpu.sh /tmp/rehearsal 0.2 0.2 0.2
 # FRAME_STEP N makes the renderer's pairs from every N-th training frame (3N at 512²; default 1).
+# RENDERER_DATA=dense trains the renderer on dense sets made for it (docs/renderer.md, "Dense targets").
 # PYTHON (default: .venv/bin/python, else python3) must have torch with CUDA and the project installed.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -32,7 +33,7 @@ started=$(date +%s)
 "$PYTHON" scripts/train_stretch.py --work "$OUT" --minutes "$SCALE_MINUTES" --device "$DEVICE" --jobs 3 \
     --config "$OUT/gpu_settings.json" --renderer-minutes "$RENDERER_MINUTES" \
     --renderer-512-minutes "$RENDERER_512_MINUTES" --renderer-threads "$(nproc)" \
-    --renderer-frame-step "${FRAME_STEP:-1}" 2>&1 | tee "$OUT/train_shipped_gpu.log"
+    --renderer-frame-step "${FRAME_STEP:-1}" --renderer-data "${RENDERER_DATA:-scale}" 2>&1 | tee "$OUT/train_shipped_gpu.log"
 if [ "${MULTI_MINUTES:-0}" != 0 ]; then
     "$PYTHON" scripts/compare_outfits.py --work "$OUT" --minutes "$MULTI_MINUTES" \
         --fit-minutes "$(awk "BEGIN {print $MULTI_MINUTES / 10}")" --device "$DEVICE" --jobs 3 \

@@ -158,13 +158,43 @@ def better_scale_model(work: Path, outfit: str) -> Path:
 RENDERER_EVAL_FRAMES = "12"  # held-out frames per outfit (evenly spread), × 4 held-out views
 
 
+RENDERER_SETS = (("21", "renderer_data"), ("22", "renderer_data2"))
+"""The renderer's dense training sets: seed and folder under WORK (the evaluation's is seed 11)."""
+
+
+def renderer_datas(args, outfit: str) -> list[Path]:
+    """The data sets an outfit's renderer pairs come from, made where missing.
+
+    ``--renderer-data scale`` (default): the SCALE training set ``WORK/data/OUTFIT`` (20,000
+    points a frame). ``dense``: two sets of 6 procedural motions × 16 frames with 160,000
+    ground-truth points per frame, so the targets are as dense as the evaluation's reference
+    (``docs/renderer.md``, "Dense targets": SSIM in the mask +0.05 to +0.09, PSNR in the mask
+    flat on SCALE's points, +0.2 to +0.5 dB on ground-truth points).
+    """
+    if args.renderer_data == "scale":
+        return [args.work / "data" / outfit]
+    sets = []
+    for seed, folder in RENDERER_SETS:
+        data = args.work / folder / outfit
+        if not (data / "meta.json").exists() or not json.loads((data / "meta.json").read_text()).get("complete"):
+            subprocess.run(
+                [*CLI, "synth", "--outfit", outfit, "--procedural", "6", "--seed", seed, "--frames-per-seq", "16"]
+                + ["--points", "160000", "--out", str(data)],
+                cwd=REPO,
+                check=True,
+            )
+        sets.append(data)
+    return sets
+
+
 def renderer_stage(args, outfits: list[str]) -> None:
     """Step 5: the renderer on the shipped SCALE models' pairs (see the module docstring)."""
     from smplpix.runs import atomic_write_text
 
     work = args.work / "stretch" / "renderer"
-    scale_runs = [str(better_scale_model(args.work, o)) for o in outfits]
-    datas = [str(args.work / "data" / o) for o in outfits]
+    per_outfit = [(str(better_scale_model(args.work, o)), str(d)) for o in outfits for d in renderer_datas(args, o)]
+    scale_runs = [run for run, _ in per_outfit]
+    datas = [data for _, data in per_outfit]
     common = [
         "--scale-run",
         *scale_runs,
@@ -213,8 +243,8 @@ def renderer_stage(args, outfits: list[str]) -> None:
                     "1",
                     "--crop",
                     "256",
-                    "--frame-step",  # a 512² pair costs 4× a 256² one to make
-                    str(3 * args.renderer_frame_step),
+                    "--frame-step",  # a 512² pair costs 4× a 256² one to make (the dense sets are smaller)
+                    str((2 if args.renderer_data == "dense" else 3) * args.renderer_frame_step),
                     "--init-from",
                     str(work / "r256"),
                     "--max-minutes",
@@ -295,6 +325,12 @@ def main() -> None:
     parser.add_argument("--renderer-threads", type=int, default=2)
     parser.add_argument(
         "--renderer-frame-step", type=int, default=1, help="pairs from every N-th training frame (3N at 512²)"
+    )
+    parser.add_argument(
+        "--renderer-data",
+        choices=("scale", "dense"),
+        default="scale",
+        help="renderer pairs from the SCALE training sets or from dense sets made for it (160,000 points a frame)",
     )
     parser.add_argument("--skip-scale", action="store_true", help="only the renderer stage")
     parser.add_argument(
