@@ -79,6 +79,17 @@ def test_an_unknown_decoder_norm_is_refused():
         ScaleModelConfig(decoder_norm="layer")
 
 
+@pytest.mark.parametrize(
+    "field, value",
+    [("unet_width", -1), ("feature_dim", 0), ("mlp_width", -5), ("patch_points", 0), ("color_octaves", -1)],
+)
+def test_an_impossible_network_size_is_refused_naming_the_field(field, value):
+    from scale_render.errors import InputError
+
+    with pytest.raises(InputError, match=f"model config: {field}: expected"):
+        ScaleModelConfig(**{field: value})
+
+
 def test_points_follow_the_body_rigidly_in_world(anny_body, layout16):
     """With root-normalised inputs the prediction moves rigidly with the global orientation."""
     torch.manual_seed(0)
