@@ -6,6 +6,13 @@ import os
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
+
+# The fuzz tests draw new examples on every run, so a developer's `make test` keeps finding bugs
+# (three so far); CI runs them derandomised (HYPOTHESIS_PROFILE=ci in .ci/run), so a commit that
+# passed passes again there.
+settings.register_profile("ci", derandomize=True)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
 
 
 def pytest_configure(config):
