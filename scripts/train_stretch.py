@@ -192,9 +192,11 @@ def renderer_stage(args, outfits: list[str]) -> None:
     from smplpix.runs import atomic_write_text
 
     work = args.work / "stretch" / "renderer"
-    per_outfit = [(str(better_scale_model(args.work, o)), str(d)) for o in outfits for d in renderer_datas(args, o)]
-    scale_runs = [run for run, _ in per_outfit]
-    datas = [data for _, data in per_outfit]
+    scale_runs, datas = [], []
+    for outfit in outfits:
+        sets = renderer_datas(args, outfit)
+        scale_runs += [str(better_scale_model(args.work, outfit))] * len(sets)  # paired with each set
+        datas += [str(data) for data in sets]
     common = [
         "--scale-run",
         *scale_runs,

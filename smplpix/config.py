@@ -36,11 +36,13 @@ class RendererConfig:
     unshuffle: int = 2
 
     def __post_init__(self) -> None:
-        bounds = {"width": (1, 4096), "levels": (1, 8), "max_width": (1, 4096), "unshuffle": (1, 8)}
-        for name, (low, high) in bounds.items():
-            value = getattr(self, name)
-            if not low <= value <= high:
-                raise ConfigError(f"renderer config: network.{name}: expected {low} to {high}, got {value}")
+        from smplpix.runs.config import check_ranges
+
+        limits = {"width": (1, 4096), "levels": (1, 8), "max_width": (1, 4096), "unshuffle": (1, 8)}
+        try:
+            check_ranges(self, limits, "renderer config", "network.")
+        except RunError as err:
+            raise ConfigError(str(err)) from None
 
     @property
     def in_channels(self) -> int:

@@ -6,6 +6,8 @@ import math
 from dataclasses import dataclass, field
 
 from scale_render.errors import InputError
+from smplpix.errors import RunError
+from smplpix.runs.config import check_ranges
 
 ENCODERS = ("unet", "pointnet", "global")
 COLOR_MODELS = ("mlp", "fourier", "texture")
@@ -94,12 +96,17 @@ class ScaleModelConfig:
             raise InputError(
                 "model config", f"color_texels: expected 1 to 64 texels per patch side, got {self.color_texels}"
             )
-        sizes = {"unet_width": 4096, "feature_dim": 4096, "mlp_width": 8192, "patch_points": 4096}
-        for name, high in sizes.items():
-            if not 1 <= getattr(self, name) <= high:
-                raise InputError("model config", f"{name}: expected 1 to {high}, got {getattr(self, name)}")
-        if not 0 <= self.color_octaves <= 24:
-            raise InputError("model config", f"color_octaves: expected 0 to 24, got {self.color_octaves}")
+        limits = {
+            "unet_width": (1, 4096),
+            "feature_dim": (1, 4096),
+            "mlp_width": (1, 8192),
+            "patch_points": (1, 4096),
+            "color_octaves": (0, 24),
+        }
+        try:
+            check_ranges(self, limits, "model config")
+        except RunError as err:
+            raise InputError(None, str(err)) from None
         if self.vert_offset:
             self.patch_points = 1
         side = math.isqrt(self.patch_points)

@@ -136,15 +136,22 @@ LOOP_LIMITS: dict[str, tuple[float, float | None]] = {
 config file and, through scale-render's command line, for its flags."""
 
 
+def check_ranges(config: Any, limits: dict[str, tuple[float, float | None]], where: str, prefix: str = "") -> None:
+    """Each named setting of ``config`` (those it has) within its ``(low, high)`` of ``limits``
+    (None: no upper bound), else a :class:`RunError` naming ``where``, ``prefix`` + the field
+    and the range."""
+    for name, (low, high) in limits.items():
+        value = getattr(config, name, None)
+        if value is not None and (value < low or (high is not None and value > high)):
+            bound = f"at least {low}" if high is None else f"{low} to {high}"
+            raise RunError(f"{where}: {prefix}{name}: expected {bound}, got {value}")
+
+
 def check_loop_values(config: Any, where: str) -> None:
     """The training-loop settings both trainers share, in range (a zero batch size, a negative
     budget, a non-positive learning rate, an unknown schedule or a warm-up outside [0, 1) is
     refused naming the field)."""
-    for name, (low, high) in LOOP_LIMITS.items():
-        value = getattr(config, name, None)
-        if value is not None and (value < low or (high is not None and value > high)):
-            bound = f"at least {low}" if high is None else f"{low} to {high}"
-            raise RunError(f"{where}: {name}: expected {bound}, got {value}")
+    check_ranges(config, LOOP_LIMITS, where)
     lr = getattr(config, "lr", None)
     if lr is not None and not (isinstance(lr, (int, float)) and math.isfinite(lr) and lr > 0):
         raise RunError(f"{where}: lr: expected a positive learning rate, got {lr}")
