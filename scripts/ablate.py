@@ -48,8 +48,16 @@ VARIANTS: dict[str, dict] = {
     # the same with the decoder normalised per frame: with one point per patch its BatchNorm
     # leans on the statistics of the frame it decodes (scripts/batchnorm_probe.py)
     "vert_offset_frame": {"vert_offset": True, "uv_res": 128, "color_texels": 4, "decoder_norm": "frame"},
+    # the official code's UNet width (32 against the cpu preset's 16): is u_k's cost a matter of
+    # the encoder's capacity?
+    "full_unet32": {"unet_width": 32},
+    "no_uv_unet32": {"use_uv_coords": False, "unet_width": 32},
 }
-PAPER_ROW = {"vert_offset_frame": "vert_offset"}  # the paper's row a variant is compared with
+PAPER_ROW = {
+    "vert_offset_frame": "vert_offset",
+    "full_unet32": "full",
+    "no_uv_unet32": "no_uv",
+}  # the paper's row a variant is compared with
 LABELS = {
     "full": "SCALE (full model)",
     "no_articulation": "no articulation (world offsets)",
@@ -59,6 +67,8 @@ LABELS = {
     "global_pcn": "global pose code + PCN-style decoder",
     "vert_offset": "Vert-Offset (K = valid pixels of 128², M = 1)",
     "vert_offset_frame": "Vert-Offset, decoder normalised per frame",
+    "full_unet32": "SCALE, UNet width 32",
+    "no_uv_unet32": "no u_k, UNet width 32",
 }
 # Chamfer-L2 (×1e-4 m²) and normal difference (×1e-1) in the paper: Table 1 rows (SCALE, e, f,
 # g, i, c) and the supplementary Vert-Offset table. None: the variant predicts no normals.
