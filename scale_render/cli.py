@@ -225,9 +225,18 @@ def cmd_eval(args) -> int:
     from scale_render.evaluate import evaluate_run
 
     result = evaluate_run(
-        args.run, args.data, args.split, args.seeds, device=args.device, bf16=args.bf16, outfit=args.outfit
+        args.run,
+        args.data,
+        args.split,
+        args.seeds,
+        device=args.device,
+        bf16=args.bf16,
+        outfit=args.outfit,
+        adaptive=args.adaptive,
     )
-    print(f"{result['frames']} {args.split} frames × {result['seeds']} seeds, {result['points_per_frame']} points each")
+    spread = ", spread by patch area" if args.adaptive else ""
+    frames = f"{result['frames']} {args.split} frames × {result['seeds']} seeds"
+    print(f"{frames}, {result['points_per_frame']} points each{spread}")
     print(f"Chamfer-L2   {result['chamfer_l2_1e4']:.3f} ×1e-4 m²")
     if "normal_diff_1e1" in result:
         print(f"normal diff  {result['normal_diff_1e1']:.3f} ×1e-1")
@@ -786,6 +795,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="a multi-outfit run's outfit (or blend A:0.5,B:0.5) to evaluate (default: the dataset's meta.json outfit)",
     )
     p.add_argument("--bf16", action="store_true", help="run the network in bfloat16 (the fast inference path)")
+    p.add_argument(
+        "--adaptive",
+        action="store_true",
+        help="spread the K×M points over the patches in proportion to their area "
+        "(default: M on every patch, as the paper)",
+    )
     p.add_argument("--json", help="also write the numbers here")
     p.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
     p.set_defaults(func=cmd_eval)

@@ -36,6 +36,11 @@ class TrainConfig(LoopConfig):
         jitter_grid: draw each step's M positions p at random, one in each cell of the √M×√M
             grid (False: the fixed cell centres, as the official code). Evaluation and adaptive
             upsampling decode at any p, so training sees them all.
+        area_density: spread each step's K×M points over the patches in proportion to their
+            decoded areas (``infer --adaptive``, ``eval --adaptive``), uniformly at random inside
+            each patch; False: M points on every patch, as the paper. Anny's UV map gives the
+            head a third of the patches and the shins a twentieth, so M per patch samples the
+            legs sparsely.
         eval_data: packed dataset whose test split is evaluated during training (the learning
             curve, ``eval_log.csv``); "" for none.
         eval_minutes: evaluate every this many minutes of training time (and at the end).
@@ -61,6 +66,7 @@ class TrainConfig(LoopConfig):
     gt_points: int = 40000
     color_lr: float = 0.0
     jitter_grid: bool = True
+    area_density: bool = False
     eval_data: str = ""
     eval_minutes: float = 5.0
     eval_frames: int = 40

@@ -4,7 +4,9 @@ Chamfer-L2 (m², reported ×1e-4), normal difference (L1 between the predicted u
 nearest ground-truth normal, reported ×1e-1) and colour L1 (mean absolute RGB error per channel,
 in [0, 1]) on the points the model generates at its training density (K × M). Each of
 ``seeds`` rounds draws the M positions inside every patch uniformly at random with its own seed;
-the metrics are averaged over the rounds and over the frames.
+the metrics are averaged over the rounds and over the frames. ``adaptive``: the same K × M
+points spread over each frame's patches in proportion to their areas (``infer --adaptive``),
+instead of M on every patch.
 """
 
 from __future__ import annotations
@@ -49,6 +51,7 @@ def evaluate_run(
     device: str = "cpu",
     bf16: bool = False,
     outfit: str | None = None,
+    adaptive: bool = False,
 ) -> dict:
     """Evaluate a trained run on a split. Returns the paper-scaled numbers (and raw means).
 
@@ -79,20 +82,31 @@ def evaluate_run(
         progress=progress,
         outfit_weights=weights,
     )
-    result = evaluate_model(scale_run.model, frames, seeds, batch_size, progress, device, bf16)
+    result = evaluate_model(scale_run.model, frames, seeds, batch_size, progress, device, bf16, adaptive)
     return {**result, "run": str(run), "split": split, **({"outfit_weights": weights} if weights else {})}
 
 
 def evaluate_model(
-    model, frames, seeds: int = 3, batch_size: int = 4, progress: bool = True, device: str = "cpu", bf16: bool = False
+    model,
+    frames,
+    seeds: int = 3,
+    batch_size: int = 4,
+    progress: bool = True,
+    device: str = "cpu",
+    bf16: bool = False,
+    adaptive: bool = False,
 ) -> dict:
     """The metrics of an eval-mode model on loaded frames (``train.FrameTensors``), averaged
-    over ``seeds`` rounds of random positions p and over the frames."""
+    over ``seeds`` rounds of random positions p and over the frames; ``adaptive``: the points
+    spread by patch area, frame by frame (:func:`scale_render.infer.area_pairs`)."""
+    from scale_render.infer import area_pairs
     from smplpix.runs import progress_bar
 
     sums: dict[str, float] = {}
     count = 0
     points_per_patch = model.config.patch_points
+    total = model.num_patches * points_per_patch
+    batch_size = 1 if adaptive else batch_size  # each frame its own spread
     with torch.no_grad():
         for seed in range(seeds):
             grid = random_patch_grid(points_per_patch, seed).to(device)
@@ -102,7 +116,8 @@ def evaluate_model(
                 index = torch.arange(start, min(start + batch_size, len(frames)))
                 inputs, gt_p, gt_n, gt_c = frames.batch(index, device)
                 with torch.autocast(device.split(":")[0], dtype=torch.bfloat16, enabled=bf16):
-                    out = model(inputs, grid).flat().float()
+                    pairs = area_pairs(model, inputs, total, seed) if adaptive else None
+                    out = model(inputs, grid, pairs).flat().float()
                 for b in range(index.shape[0]):
                     m = frame_metrics(
                         out.points[b],
@@ -122,6 +137,7 @@ def evaluate_model(
         "seeds": seeds,
         "points_per_frame": model.num_patches * points_per_patch,
         "precision": "bf16" if bf16 else "fp32",
+        "density": "area" if adaptive else "patch",
     }
     if "normal_diff" in means:
         result["normal_diff_1e1"] = means["normal_diff"] * 10

@@ -63,6 +63,23 @@ def ragged_pairs(counts: torch.Tensor, seed: int = 0) -> tuple[torch.Tensor, tor
     return index, torch.rand(index.shape[0], 2, generator=generator)
 
 
+def area_pairs(model: ScaleModel, inputs, total: int, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+    """(patch index, positions) of ``total`` points spread over the patches in proportion to their
+    areas, decoded on the regular grid (M a square ≥ 4, else 16), averaged over the batch's
+    bodies; positions seeded uniform in each patch. The areas come from the model in eval mode
+    and without gradient, so a training step's BatchNorm statistics are not touched."""
+    grid = model.grid if model.grid.shape[0] >= 4 else patch_grid(16)
+    was_training = model.training
+    model.eval()
+    try:
+        with torch.no_grad():
+            areas = grid_patch_areas(model(inputs, grid.to(inputs.posmap.device)).points.float()).mean(0)
+    finally:
+        model.train(was_training)
+    index, positions = ragged_pairs(adaptive_counts(areas.cpu(), total), seed)
+    return index.to(inputs.posmap.device), positions.to(inputs.posmap.device)
+
+
 def patch_palette(num_patches: int) -> torch.Tensor:
     """A fixed, distinct-looking colour per patch (golden-ratio hues), K×3 in [0, 1]."""
     hue = (torch.arange(num_patches, dtype=torch.float64) * 0.6180339887) % 1.0
@@ -109,9 +126,7 @@ def decode_frame(
     if adaptive:
         if points is None:
             raise InputError("--adaptive", "needs --points N (the total to spread over the patches)")
-        grid = model.grid if model.grid.shape[0] >= 4 else patch_grid(16)
-        areas = grid_patch_areas(model(inputs, grid).points)[0]
-        index, positions = ragged_pairs(adaptive_counts(areas, points), seed)
+        index, positions = area_pairs(model, inputs, points, seed)
     elif points is not None:
         per = max(1, math.ceil(points / k))
         index, positions = ragged_pairs(torch.full((k,), per), seed)

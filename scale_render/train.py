@@ -22,6 +22,7 @@ import torch
 
 from scale_render.config import COLOR_LRS, TrainConfig, config_from_dict
 from scale_render.errors import InputError, check_output
+from scale_render.infer import area_pairs
 from scale_render.model.color import resample_texture
 from scale_render.model.losses import scale_losses
 from scale_render.model.scale import BodyInputs, ScaleModel, body_inputs
@@ -236,15 +237,20 @@ def batch_losses(
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """SCALE's losses on the training frames ``indices`` of ``data``: (total, {term: value}).
 
-    With ``jitter_grid`` the positions p are drawn per (seed, ``step``, ``part``), ``part``
+    With ``jitter_grid`` (or ``area_density``) the positions p are drawn per (seed, ``step``, ``part``), ``part``
     being the micro-batch's place in the global batch: a resumed run, and N processes or N
     micro-batches, draw the same positions. ``epoch`` decides which terms are on."""
     inputs, gt_p, gt_n, gt_c = data.batch(indices, config.device)
-    grid = None
-    if config.jitter_grid:
-        generator = torch.Generator().manual_seed(config.seed * 1000003 + step * 31 + part)
-        grid = jittered_grid(config.model.patch_points, generator).to(config.device)
-    out = network(inputs, grid).flat()
+    seed = config.seed * 1000003 + step * 31 + part
+    if config.area_density:
+        model = network.module if hasattr(network, "module") else network  # DistributedDataParallel
+        total = model.num_patches * config.model.patch_points
+        out = network(inputs, pairs=area_pairs(model, inputs, total, seed))
+    else:
+        grid = None
+        if config.jitter_grid:
+            grid = jittered_grid(config.model.patch_points, torch.Generator().manual_seed(seed)).to(config.device)
+        out = network(inputs, grid).flat()
     terms = scale_losses(out.points, out.normals, out.colors, out.residuals, gt_p, gt_n, gt_c, config.weights(epoch))
     return terms.pop("total"), terms
 
@@ -443,7 +449,9 @@ def held_out_curve(
 
     def metrics(network) -> dict:
         network.eval()
-        result = evaluate_model(network, frames, seeds=1, device=config.device, progress=False)
+        result = evaluate_model(
+            network, frames, seeds=1, device=config.device, progress=False, adaptive=config.area_density
+        )
         return {k: round(result[k], 5) for k in names if k in result}
 
     def after_step(summary: dict, trained_seconds: float, last: bool, average=None) -> None:

@@ -214,9 +214,18 @@ class ScaleModel(nn.Module):
             self.decoder.eval()
         return self
 
-    def forward(self, inputs: BodyInputs, grid: torch.Tensor | None = None) -> ScaleOutput:
-        """Decode every patch at the points ``grid`` (M×2 in [0, 1]²; default the training grid).
-        Returns B×K×M×3 fields."""
+    def forward(
+        self,
+        inputs: BodyInputs,
+        grid: torch.Tensor | None = None,
+        pairs: tuple[torch.Tensor, torch.Tensor] | None = None,
+    ) -> ScaleOutput:
+        """Decode every patch at the points ``grid`` (M×2 in [0, 1]²; default the training grid):
+        B×K×M×3 fields. With ``pairs`` (patch index P, positions P×2; any number of points per
+        patch) instead: :meth:`decode_points`, B×P×3 fields (a training step that is not a grid
+        still runs through ``forward``, as DistributedDataParallel requires)."""
+        if pairs is not None:
+            return self.decode_points(inputs, *pairs)
         grid = self.grid if grid is None else grid
         patch_index, positions = grid_pairs(self.num_patches, grid.to(inputs.posmap.device))
         out = self.decode_points(inputs, patch_index, positions)

@@ -234,3 +234,46 @@ def test_resume_refuses_a_nested_setting_that_contradicts_the_run(fake_data, tmp
     )
     assert main(["train", "--resume", "--out", str(run), "--color", "texture"]) == 2
     assert "model is" in capsys.readouterr().err
+
+
+def test_training_on_points_spread_by_area_lowers_the_chamfer_distance(fake_data, tmp_path):
+    from scale_render.evaluate import evaluate_run
+
+    overrides = {"data": str(fake_data), "epochs": 12, "batch_size": 2, "lr": 3e-3, "normal_color_from": 6}
+    config = make_config("tiny", {**overrides, "out": str(tmp_path / "run"), "area_density": True})
+    train(config, progress=False)
+    rows = CSVLog(tmp_path / "run" / "log.csv").rows()
+    first = sum(float(r["chamfer"]) for r in rows[:4]) / 4
+    last = sum(float(r["chamfer"]) for r in rows[-4:]) / 4
+    assert last < 0.5 * first, (first, last)
+    patch = evaluate_run(tmp_path / "run", fake_data, "test", seeds=1, progress=False)
+    area = evaluate_run(tmp_path / "run", fake_data, "test", seeds=1, progress=False, adaptive=True)
+    assert patch["density"] == "patch" and area["density"] == "area"
+    assert area["points_per_frame"] == patch["points_per_frame"]
+    assert area["chamfer_l2_1e4"] != patch["chamfer_l2_1e4"]  # the same points, spread otherwise
+
+
+def test_area_pairs_spread_the_points_by_area_and_leave_the_training_state_alone(fake_data, tmp_path):
+    from scale_render.infer import adaptive_counts, area_pairs, grid_patch_areas
+    from scale_render.model.decoder import patch_grid
+    from scale_render.train import load_split
+
+    config = make_config("tiny", {"data": str(fake_data), "out": str(tmp_path / "run"), "epochs": 1, "batch_size": 2})
+    train(config, progress=False)
+    run = load_scale_run(tmp_path / "run")
+    model = run.model.train()
+    frames = load_split(fake_data, "train", run.body, run.layout, run.config.model.frame_mode, 512, 0, progress=False)
+    inputs = frames.batch(torch.arange(2))[0]
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    total = 4 * model.num_patches
+    index, positions = area_pairs(model, inputs, total, seed=3)
+    assert model.training
+    assert all(torch.equal(before[k], v) for k, v in model.state_dict().items())  # BatchNorm's statistics too
+    counts = torch.bincount(index, minlength=model.num_patches)
+    assert int(counts.sum()) == total and int(counts.min()) >= 1 and positions.shape == (total, 2)
+    model.eval()
+    with torch.no_grad():
+        areas = grid_patch_areas(model(inputs, patch_grid(16)).points).mean(0)
+    assert torch.equal(counts, adaptive_counts(areas, total))  # the batch's mean areas, in eval mode
+    again = area_pairs(model, inputs, total, seed=3)
+    assert torch.equal(again[0], index) and torch.equal(again[1], positions)
