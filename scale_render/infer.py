@@ -63,12 +63,18 @@ def ragged_pairs(counts: torch.Tensor, seed: int = 0) -> tuple[torch.Tensor, tor
     return index, torch.rand(index.shape[0], 2, generator=generator)
 
 
-def area_pairs(model: ScaleModel, inputs, total: int, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+def area_pairs(
+    model: ScaleModel, inputs, total: int, seed: int = 0, area_grid: int = 0
+) -> tuple[torch.Tensor, torch.Tensor]:
     """(patch index, positions) of ``total`` points spread over the patches in proportion to their
-    areas, decoded on the regular grid (M a square ≥ 4, else 16), averaged over the batch's
-    bodies; positions seeded uniform in each patch. The areas come from the model in eval mode
-    and without gradient, so a training step's BatchNorm statistics are not touched."""
-    grid = model.grid if model.grid.shape[0] >= 4 else patch_grid(16)
+    areas, decoded on the regular grid (``area_grid`` points, a square ≥ 4; 0: the model's M if
+    a square ≥ 4, else 16), averaged over the batch's bodies; positions seeded uniform in each
+    patch. The areas come from the model in eval mode and without gradient, so a training
+    step's BatchNorm statistics are not touched."""
+    if area_grid:
+        grid = patch_grid(area_grid)
+    else:
+        grid = model.grid if model.grid.shape[0] >= 4 else patch_grid(16)
     was_training = model.training
     model.eval()
     try:

@@ -245,7 +245,8 @@ def batch_losses(
     if config.area_density:
         model = network.module if hasattr(network, "module") else network  # DistributedDataParallel
         total = model.num_patches * config.model.patch_points
-        out = network(inputs, pairs=area_pairs(model, inputs, total, seed))
+        # a 2×2 grid's areas are a quarter of a patch's, in the same proportions, at a quarter of the cost
+        out = network(inputs, pairs=area_pairs(model, inputs, total, seed, area_grid=4))
     else:
         grid = None
         if config.jitter_grid:
