@@ -1,5 +1,7 @@
 """SCALE training for real on a tiny dataset: the loss falls, checkpoints resume exactly."""
 
+import json
+
 import pytest
 import torch
 
@@ -251,6 +253,12 @@ def test_training_on_points_spread_by_area_lowers_the_chamfer_distance(fake_data
     assert patch["density"] == "patch" and area["density"] == "area"
     assert area["points_per_frame"] == patch["points_per_frame"]
     assert area["chamfer_l2_1e4"] != patch["chamfer_l2_1e4"]  # the same points, spread otherwise
+    from scale_render.cli import main
+
+    result = tmp_path / "area.json"
+    command = ["eval", "--run", str(tmp_path / "run"), "--data", str(fake_data), "--seeds", "1", "--adaptive"]
+    assert main([*command, "--json", str(result)]) == 0
+    assert json.loads(result.read_text())["chamfer_l2_1e4"] == pytest.approx(area["chamfer_l2_1e4"])
 
 
 def test_area_pairs_spread_the_points_by_area_and_leave_the_training_state_alone(fake_data, tmp_path):
