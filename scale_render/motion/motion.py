@@ -43,8 +43,9 @@ class Motion:
     unmapped_joints: list[str] = field(default_factory=list)
 
     def __post_init__(self) -> None:
-        self.poses = np.asarray(self.poses, dtype=np.float32)
-        self.trans = np.asarray(self.trans, dtype=np.float32)
+        with np.errstate(over="ignore"):  # a value beyond float32's range becomes inf, which the check refuses
+            self.poses = np.asarray(self.poses, dtype=np.float32)
+            self.trans = np.asarray(self.trans, dtype=np.float32)
         check_motion_arrays(self.poses, self.trans, self.fps, self.source)
 
     @property
