@@ -52,11 +52,18 @@ VARIANTS: dict[str, dict] = {
     # the encoder's capacity?
     "full_unet32": {"unet_width": 32},
     "no_uv_unet32": {"use_uv_coords": False, "unet_width": 32},
+    # patches where the surface is: Anny's own UV map gives the head a third of the patches; the
+    # area-balanced atlas (docs/uv_atlas.md) at 64², against the native one at 64², M = 4 each
+    # (6,656 and 9,816 points; 8 texels per patch side keep the 512² texture)
+    "balanced64": {"atlas": "balanced", "uv_res": 64, "patch_points": 4, "color_texels": 8},
+    "native64": {"uv_res": 64, "patch_points": 4, "color_texels": 8},
 }
 PAPER_ROW = {
     "vert_offset_frame": "vert_offset",
     "full_unet32": "full",
     "no_uv_unet32": "no_uv",
+    "balanced64": "full",
+    "native64": "full",
 }  # the paper's row a variant is compared with
 LABELS = {
     "full": "SCALE (full model)",
@@ -69,6 +76,8 @@ LABELS = {
     "vert_offset_frame": "Vert-Offset, decoder normalised per frame",
     "full_unet32": "SCALE, UNet width 32",
     "no_uv_unet32": "no u_k, UNet width 32",
+    "balanced64": "area-balanced atlas, 64², M = 4",
+    "native64": "native atlas, 64², M = 4",
 }
 # Chamfer-L2 (×1e-4 m²) and normal difference (×1e-1) in the paper: Table 1 rows (SCALE, e, f,
 # g, i, c) and the supplementary Vert-Offset table. None: the variant predicts no normals.
