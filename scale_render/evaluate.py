@@ -135,7 +135,7 @@ def evaluate_model(
         "chamfer_l2_1e4": means["chamfer_l2"] * 1e4,
         "frames": len(frames),
         "seeds": seeds,
-        "points_per_frame": model.num_patches * points_per_patch,
+        "points_per_frame": total,
         "precision": "bf16" if bf16 else "fp32",
         "density": "area" if adaptive else "patch",
     }

@@ -27,7 +27,7 @@ sys.path.insert(0, str(REPO))
 
 from scale_render.body.base import BODY_PARTS  # noqa: E402
 from scale_render.evaluate import random_patch_grid  # noqa: E402
-from scale_render.model.losses import nearest_indices  # noqa: E402
+from scale_render.model.losses import point_errors  # noqa: E402
 from scale_render.scale_run import load_scale_run  # noqa: E402
 from scale_render.train import load_split  # noqa: E402
 
@@ -49,22 +49,20 @@ def part_errors(run: Path, data: Path, max_frames: int, seed: int) -> dict:
         for f in chosen:
             inputs, gt_p, gt_n, gt_c = frames.batch(torch.tensor([f]))
             out = model(inputs, grid).flat()
-            pred, gt = out.points[0], gt_p[0]
-            to_gt = nearest_indices(pred, gt)
-            to_pred = nearest_indices(gt, pred)
-            d_pred = (pred - gt[to_gt]).pow(2).sum(-1).numpy()
-            d_gt = (gt - pred[to_pred]).pow(2).sum(-1).numpy()
-            gt_part = point_part[to_pred.numpy()]
-            sums["pred_points"] += np.bincount(point_part, minlength=parts) / len(pred)
-            sums["gt_points"] += np.bincount(gt_part, minlength=parts) / len(gt)
-            sums["to_gt"] += np.bincount(point_part, weights=d_pred, minlength=parts) / len(pred)
-            sums["to_pred"] += np.bincount(gt_part, weights=d_gt, minlength=parts) / len(gt)
-            if out.normals is not None:
-                n = (out.normals[0] - gt_n[0][to_gt]).abs().sum(-1).numpy()
-                sums["normal"] += np.bincount(point_part, weights=n, minlength=parts) / len(pred)
-            if out.colors is not None:
-                c = (out.colors[0] - gt_c[0][to_gt]).abs().mean(-1).numpy()
-                sums["color"] += np.bincount(point_part, weights=c, minlength=parts) / len(pred)
+            normals, colors = (None if x is None else x[0] for x in (out.normals, out.colors))
+            errors = {
+                k: v.numpy() for k, v in point_errors(out.points[0], normals, colors, gt_p[0], gt_n[0], gt_c[0]).items()
+            }
+            gt_part = point_part[errors["to_pred_index"]]
+            pred_count, gt_count = len(point_part), len(gt_part)
+            sums["pred_points"] += np.bincount(point_part, minlength=parts) / pred_count
+            sums["gt_points"] += np.bincount(gt_part, minlength=parts) / gt_count
+            sums["to_gt"] += np.bincount(point_part, weights=errors["to_gt"], minlength=parts) / pred_count
+            sums["to_pred"] += np.bincount(gt_part, weights=errors["to_pred"], minlength=parts) / gt_count
+            for key, per_channel in (("normal", 1), ("color", 3)):  # colour L1 per channel, as eval reports it
+                if key in errors:
+                    weights = errors[key] / per_channel
+                    sums[key] += np.bincount(point_part, weights=weights, minlength=parts) / pred_count
     count = len(chosen)
     return {k: v / count for k, v in sums.items()} | {"frames": count}
 

@@ -37,6 +37,38 @@ def nearest_indices(queries: torch.Tensor, targets: torch.Tensor, chunk: int = 4
         return torch.cat(out)
 
 
+def point_errors(
+    pred_points: torch.Tensor,
+    pred_normals: torch.Tensor | None,
+    pred_colors: torch.Tensor | None,
+    gt_points: torch.Tensor,
+    gt_normals: torch.Tensor,
+    gt_colors: torch.Tensor,
+) -> dict[str, torch.Tensor]:
+    """The per-point terms of one frame's errors, before their means (:func:`frame_errors`).
+
+    Args:
+        pred_points: P×3. pred_normals, pred_colors: P×3 or None. gt_*: N×3.
+    Returns:
+        ``to_gt`` P (squared distance of each predicted point to its nearest ground truth),
+        ``to_pred`` N (of each ground-truth point to its nearest prediction), ``to_pred_index``
+        N (that prediction), and when predicted ``normal`` P (L1 of unit normals to the nearest
+        ground truth's) and ``color`` P (L1 over RGB, summed over channels).
+    """
+    to_gt = nearest_indices(pred_points, gt_points)  # P
+    to_pred = nearest_indices(gt_points, pred_points)  # N
+    errors = {
+        "to_gt": (pred_points - gt_points[to_gt]).pow(2).sum(-1),
+        "to_pred": (gt_points - pred_points[to_pred]).pow(2).sum(-1),
+        "to_pred_index": to_pred,
+    }
+    if pred_normals is not None:
+        errors["normal"] = (pred_normals - gt_normals[to_gt]).abs().sum(-1)
+    if pred_colors is not None:
+        errors["color"] = (pred_colors - gt_colors[to_gt]).abs().sum(-1)
+    return errors
+
+
 def frame_errors(
     pred_points: torch.Tensor,
     pred_normals: torch.Tensor | None,
@@ -53,16 +85,11 @@ def frame_errors(
         ``chamfer`` (m², both directions summed), and when predicted ``normal`` (L1 of unit
         normals to the nearest ground truth's) and ``color`` (L1 over RGB, summed over channels).
     """
-    to_gt = nearest_indices(pred_points, gt_points)  # P
-    to_pred = nearest_indices(gt_points, pred_points)  # N
-    errors = {
-        "chamfer": (pred_points - gt_points[to_gt]).pow(2).sum(-1).mean()
-        + (gt_points - pred_points[to_pred]).pow(2).sum(-1).mean()
-    }
-    if pred_normals is not None:
-        errors["normal"] = (pred_normals - gt_normals[to_gt]).abs().sum(-1).mean()
-    if pred_colors is not None:
-        errors["color"] = (pred_colors - gt_colors[to_gt]).abs().sum(-1).mean()
+    terms = point_errors(pred_points, pred_normals, pred_colors, gt_points, gt_normals, gt_colors)
+    errors = {"chamfer": terms["to_gt"].mean() + terms["to_pred"].mean()}
+    for key in ("normal", "color"):
+        if key in terms:
+            errors[key] = terms[key].mean()
     return errors
 
 
