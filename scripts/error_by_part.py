@@ -2,6 +2,8 @@
 
     .venv/bin/python scripts/error_by_part.py --run scale_render/assets/models/shortlong \
         --data /work/data2/shortlong [--max-frames 40] [--seed 0] [--json out.json]
+    .venv/bin/python scripts/error_by_part.py --run scale_render/assets/models/{blazerlong,shortlong,skirt} \
+        --data /work/data2/{blazerlong,shortlong,skirt} --figure docs/error_on_body.png
 
 The evaluation's Chamfer is a mean over the model's points (each to its nearest ground-truth
 point) plus a mean over the ground-truth points (each to its nearest model point). This script
@@ -10,6 +12,11 @@ the patch's UV pixel), a ground-truth point to the part of its nearest model poi
 share of the Chamfer is what the total would lose if that part's error were zero; "per point"
 is its mean error, to compare with the whole body's. The normal and colour errors are split as
 the model points are. One sampling seed (``eval`` averages three), test split.
+
+``--figure`` draws the same distances on the body instead, one row per run, for the middle
+held-out frame: the ground-truth points coloured by their distance to the nearest model point
+(where the model leaves the surface uncovered), then the model's points coloured by their
+distance to the nearest ground-truth point (where they leave the surface), front and back.
 """
 
 from __future__ import annotations
@@ -67,6 +74,89 @@ def part_errors(run: Path, data: Path, max_frames: int, seed: int) -> dict:
     return {k: v / count for k, v in sums.items()} | {"frames": count}
 
 
+def local_rms(points: torch.Tensor, squared: torch.Tensor, neighbours: int = 32) -> torch.Tensor:
+    """Root mean of ``squared`` (N) over each point's ``neighbours`` nearest in ``points`` (N×3): N.
+
+    One point's distance to the other cloud is mostly the sampling's luck; its neighbourhood's
+    mean is the local Chamfer term, which is what the picture should show.
+    """
+    from scipy.spatial import cKDTree
+
+    _, index = cKDTree(points.numpy()).query(points.numpy(), k=neighbours)
+    return squared[torch.from_numpy(index)].mean(-1).sqrt()
+
+
+def frame_distances(run: Path, data: Path, seed: int) -> dict:
+    """The middle held-out frame's points and their local RMS distances in metres: {gt_points, to_pred, pred_points, to_gt}."""
+    scale_run = load_scale_run(run)
+    model, layout = scale_run.model, scale_run.layout
+    frames = load_split(
+        data, "test", scale_run.body, layout, scale_run.config.model.frame_mode, gt_points=10**9, seed=0, progress=False
+    )
+    with torch.no_grad():
+        inputs, gt_p, gt_n, gt_c = frames.batch(torch.tensor([len(frames) // 2]))
+        out = model(inputs, random_patch_grid(model.config.patch_points, seed)).flat()
+        errors = point_errors(out.points[0], None, None, gt_p[0], gt_n[0], gt_c[0])
+    pred_points = out.points[0].float()
+    return {
+        "gt_points": gt_p[0],
+        "to_pred": local_rms(gt_p[0], errors["to_pred"]),
+        "pred_points": pred_points,
+        "to_gt": local_rms(pred_points, errors["to_gt"]),
+    }
+
+
+def error_figure(runs: list[Path], datas: list[Path], seed: int, out: Path, max_mm: float = 20.0) -> None:
+    """One row per run: ground truth by distance to the model, the model by distance to the ground truth, front and back."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from smplpix.camera import frame_bounds
+    from smplpix.raster_select import make_rasteriser
+
+    colormap = matplotlib.colormaps["magma"]
+    width, height = 224, 384  # a standing body: tall panels
+    titles = [f"{what}, {side}" for what in ("truth → model", "model → truth") for side in ("front", "back")]
+    figure, axes = plt.subplots(len(runs), 4, figsize=(7, 3.2 * len(runs) + 0.8), squeeze=False)
+    with make_rasteriser("auto") as rasteriser:
+        for row, (run, data) in enumerate(zip(runs, datas)):
+            frame = frame_distances(run, data, seed)
+            points = frame["gt_points"]
+            low, high = points.min(0).values, points.max(0).values
+            cells = []
+            # splats about the points' spacing (20,000 and 9,840 points over ~1.8 m²), so the surface reads as one
+            for key_points, key_distance, radius in (("gt_points", "to_pred", 0.007), ("pred_points", "to_gt", 0.012)):
+                scaled = (frame[key_distance] * 1000 / max_mm).clamp(0, 1).numpy()
+                colors = torch.from_numpy(colormap(scaled)[:, :3]).float()
+                for azimuth in (0.0, 180.0):
+                    camera = frame_bounds(low, high, width, height, azimuth_degrees=azimuth, margin=0.5)
+                    image = rasteriser.rasterise(
+                        frame[key_points], colors, camera, background=(0.85, 0.85, 0.85), radius_m=radius
+                    ).rgb
+                    cells.append(image.clamp(0, 1).numpy())
+            for column, image in enumerate(cells):
+                axis = axes[row][column]
+                axis.imshow(image)
+                axis.set_xticks([])
+                axis.set_yticks([])
+                if row == 0:
+                    axis.set_title(titles[column], fontsize=9)
+            axes[row][0].set_ylabel(run.name, fontsize=11)
+    figure.subplots_adjust(wspace=0.03, hspace=0.03)
+    scale = plt.cm.ScalarMappable(norm=matplotlib.colors.Normalize(0, max_mm), cmap=colormap)
+    bar = figure.colorbar(scale, ax=axes.ravel().tolist(), orientation="horizontal", fraction=0.03, pad=0.02)
+    bar.set_label(
+        f"distance to the nearest point of the other cloud, RMS over 32 neighbours (mm; {max_mm:.0f} and above: brightest)"
+    )
+    out.parent.mkdir(parents=True, exist_ok=True)
+    temporary = out.with_name(out.stem + ".tmp" + out.suffix)
+    figure.savefig(temporary, dpi=90, bbox_inches="tight")
+    temporary.replace(out)
+    print(f"wrote {out}")
+
+
 def table(sums: dict) -> str:
     """Markdown rows by descending share of the Chamfer."""
     chamfer = sums["to_gt"] + sums["to_pred"]
@@ -96,18 +186,29 @@ def table(sums: dict) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--run", required=True, type=Path)
-    parser.add_argument("--data", required=True, type=Path)
+    parser.add_argument("--run", required=True, type=Path, nargs="+", help="SCALE runs or shipped model folders")
+    parser.add_argument("--data", required=True, type=Path, nargs="+", help="one data set per run, in the same order")
     parser.add_argument("--max-frames", type=int, default=40)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--json", type=Path)
+    parser.add_argument("--json", type=Path, help="the per-part sums (with one run)")
+    parser.add_argument("--figure", type=Path, help="draw the distances on the body instead of the table")
     args = parser.parse_args()
+    if len(args.run) != len(args.data):
+        parser.error(f"--run has {len(args.run)} folders and --data {len(args.data)}: give one data set per run")
+    if args.json and len(args.run) > 1:
+        parser.error("--json takes one --run")
     torch.set_num_threads(1)
-    sums = part_errors(args.run, args.data, args.max_frames, args.seed)
-    print(f"{args.run} on {args.data} (test split, {sums['frames']} frames, seed {args.seed}):\n")
-    print(table(sums))
-    if args.json:
-        args.json.write_text(json.dumps({k: v.tolist() if isinstance(v, np.ndarray) else v for k, v in sums.items()}))
+    if args.figure:
+        error_figure(args.run, args.data, args.seed, args.figure)
+        return
+    for run, data in zip(args.run, args.data):
+        sums = part_errors(run, data, args.max_frames, args.seed)
+        print(f"{run} on {data} (test split, {sums['frames']} frames, seed {args.seed}):\n")
+        print(table(sums))
+        if args.json:
+            args.json.write_text(
+                json.dumps({k: v.tolist() if isinstance(v, np.ndarray) else v for k, v in sums.items()})
+            )
 
 
 if __name__ == "__main__":
