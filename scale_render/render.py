@@ -285,11 +285,15 @@ def side_by_side(images: dict[str, torch.Tensor]) -> np.ndarray:
 
 
 def label(image: np.ndarray, text: str) -> np.ndarray:
-    """Write ``text`` in the top-left corner (for --grid)."""
-    from PIL import Image, ImageDraw
+    """Write ``text`` in the top-left corner (for --grid), in letters that grow with the image.
+
+    Pillow's built-in font has no superscripts: write "256 px", not "256²".
+    """
+    from PIL import Image, ImageDraw, ImageFont
 
     picture = Image.fromarray(image)
-    ImageDraw.Draw(picture).text((6, 4), text, fill=(235, 235, 235))
+    font = ImageFont.load_default(size=max(10, image.shape[0] // 32))
+    ImageDraw.Draw(picture).text((6, 4), text, fill=(235, 235, 235), font=font)
     return np.asarray(picture)
 
 

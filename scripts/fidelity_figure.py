@@ -74,10 +74,10 @@ def main() -> None:
                     cells = (
                         [("ground truth", view["target"].rgb), ("SCALE points", splat)]
                         + cells
-                        + [("network, native 512²", out)]
+                        + [("network, native 512 px", out)]
                     )
                 else:
-                    cells.append(("network 256² (enlarged)", out.repeat_interleave(2, 0).repeat_interleave(2, 1)))
+                    cells.append(("network 256 px (enlarged)", out.repeat_interleave(2, 0).repeat_interleave(2, 1)))
             rows.append(
                 np.concatenate(
                     [
