@@ -109,7 +109,7 @@ def evaluate_model(
     batch_size = 1 if adaptive else batch_size  # each frame its own spread
     with torch.no_grad():
         for seed in range(seeds):
-            grid = random_patch_grid(points_per_patch, seed).to(device)
+            grid = None if adaptive else random_patch_grid(points_per_patch, seed).to(device)  # adaptive: pairs
             for start in progress_bar(
                 range(0, len(frames), batch_size), desc=f"eval seed {seed}", disable=not progress
             ):
