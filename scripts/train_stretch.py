@@ -15,7 +15,8 @@ outfit this script
 3. evaluates it as the docs do (``eval --split test --seeds 3``);
 4. with ``--ship``, replaces the shipped model where the new one beats it: lower colour L1 and
    normal difference, and a Chamfer distance no more than 2 % above the old one (the spread of
-   the evaluation between seeds). ``training.json`` beside the weights adds up the stretches;
+   the evaluation between seeds). ``training.json`` beside the weights adds up the stretches,
+   ``eval_test.json`` is the evaluation of the weights as shipped (float16);
 5. with ``--renderer-minutes``, trains the renderer on pairs from the better SCALE model of each outfit (the stretch's or the shipped one),
    warm-started from the shipped renderer: 256² pairs, then (``--renderer-512-minutes``) 512²
    pairs at native density in random 256² crops, so the network also paints 512² natively;
@@ -104,8 +105,10 @@ def beats(new: dict, old: dict) -> bool:
     )
 
 
-def ship(outfit: str, run: Path, command: list[str]) -> None:
-    """Copy the run into the package (float16 weights) and add its stretch to ``training.json``."""
+def ship(outfit: str, run: Path, data: Path, command: list[str]) -> None:
+    """Copy the run into the package (float16 weights) and add its stretch to ``training.json``;
+    ``eval_test.json`` is of the weights as shipped (on ``data``), so ``eval`` on the shipped
+    folder gives its numbers (float16 moves them in the third decimal)."""
     from smplpix.runs import atomic_write_text
 
     target = MODELS / outfit
@@ -127,6 +130,8 @@ def ship(outfit: str, run: Path, command: list[str]) -> None:
     )
     copy_run(run, target)
     atomic_write_text(history_path, json.dumps(history, indent=2))
+    as_shipped = evaluate(target, data, run.parent / f"{outfit}_as_shipped_eval.json")
+    atomic_write_text(target / "eval_test.json", json.dumps(as_shipped, indent=2))
 
 
 def evaluate(run: Path, data: Path, result_path: Path, outfit: str | None = None) -> dict:
@@ -387,7 +392,7 @@ def main() -> None:
             command = train_command(
                 outfit, args.work / "data" / outfit, run, args.minutes, config, extra_sets(args, outfit)
             )
-            ship(outfit, run, command)
+            ship(outfit, run, args.work / "data" / outfit, command)
             print(f"shipped {MODELS / outfit}", flush=True)
     if args.renderer_minutes:
         renderer_stage(args, outfits)
