@@ -38,14 +38,30 @@ from scale_render.model.losses import point_errors  # noqa: E402
 from scale_render.scale_run import load_scale_run  # noqa: E402
 from scale_render.train import load_split  # noqa: E402
 
+NEIGHBOURS = 32
+"""The figure colours each point by the RMS distance over this many of its nearest neighbours."""
+
+
+def held_out_frames(run: Path, data: Path):
+    """The run (a ``ScaleRun``) and the test split of ``data`` with all of each frame's ground-truth points."""
+    scale_run = load_scale_run(run)
+    frames = load_split(
+        data,
+        "test",
+        scale_run.body,
+        scale_run.layout,
+        scale_run.config.model.frame_mode,
+        gt_points=10**9,
+        seed=0,
+        progress=False,
+    )
+    return scale_run, frames
+
 
 def part_errors(run: Path, data: Path, max_frames: int, seed: int) -> dict:
     """Per-part sums over the frames: {part: {pred_points, gt_points, to_gt, to_pred, normal, color}}."""
-    scale_run = load_scale_run(run)
+    scale_run, frames = held_out_frames(run, data)
     model, layout = scale_run.model, scale_run.layout
-    frames = load_split(
-        data, "test", scale_run.body, layout, scale_run.config.model.frame_mode, gt_points=10**9, seed=0, progress=False
-    )
     patch_part = scale_run.body.face_parts.numpy()[layout.face_ids]  # K
     grid = random_patch_grid(model.config.patch_points, seed)
     point_part = np.repeat(patch_part, grid.shape[0])  # K·M, patch by patch as ScaleOutput.flat
@@ -74,7 +90,7 @@ def part_errors(run: Path, data: Path, max_frames: int, seed: int) -> dict:
     return {k: v / count for k, v in sums.items()} | {"frames": count}
 
 
-def local_rms(points: torch.Tensor, squared: torch.Tensor, neighbours: int = 32) -> torch.Tensor:
+def local_rms(points: torch.Tensor, squared: torch.Tensor, neighbours: int = NEIGHBOURS) -> torch.Tensor:
     """Root mean of ``squared`` (N) over each point's ``neighbours`` nearest in ``points`` (N×3): N.
 
     One point's distance to the other cloud is mostly the sampling's luck; its neighbourhood's
@@ -88,11 +104,8 @@ def local_rms(points: torch.Tensor, squared: torch.Tensor, neighbours: int = 32)
 
 def frame_distances(run: Path, data: Path, seed: int) -> dict:
     """The middle held-out frame's points and their local RMS distances in metres: {gt_points, to_pred, pred_points, to_gt}."""
-    scale_run = load_scale_run(run)
-    model, layout = scale_run.model, scale_run.layout
-    frames = load_split(
-        data, "test", scale_run.body, layout, scale_run.config.model.frame_mode, gt_points=10**9, seed=0, progress=False
-    )
+    scale_run, frames = held_out_frames(run, data)
+    model = scale_run.model
     with torch.no_grad():
         inputs, gt_p, gt_n, gt_c = frames.batch(torch.tensor([len(frames) // 2]))
         out = model(inputs, random_patch_grid(model.config.patch_points, seed)).flat()
@@ -115,6 +128,7 @@ def error_figure(runs: list[Path], datas: list[Path], seed: int, out: Path, max_
 
     from smplpix.camera import frame_bounds
     from smplpix.raster_select import make_rasteriser
+    from smplpix.runs import atomic_write
 
     colormap = matplotlib.colormaps["magma"]
     width, height = 224, 384  # a standing body: tall panels
@@ -148,12 +162,10 @@ def error_figure(runs: list[Path], datas: list[Path], seed: int, out: Path, max_
     scale = plt.cm.ScalarMappable(norm=matplotlib.colors.Normalize(0, max_mm), cmap=colormap)
     bar = figure.colorbar(scale, ax=axes.ravel().tolist(), orientation="horizontal", fraction=0.03, pad=0.02)
     bar.set_label(
-        f"distance to the nearest point of the other cloud, RMS over 32 neighbours (mm; {max_mm:.0f} and above: brightest)"
+        f"distance to the nearest point of the other cloud, RMS over {NEIGHBOURS} neighbours "
+        f"(mm; {max_mm:.0f} and above: brightest)"
     )
-    out.parent.mkdir(parents=True, exist_ok=True)
-    temporary = out.with_name(out.stem + ".tmp" + out.suffix)
-    figure.savefig(temporary, dpi=90, bbox_inches="tight")
-    temporary.replace(out)
+    atomic_write(out, lambda tmp: figure.savefig(tmp, format="png", dpi=90, bbox_inches="tight"))
     print(f"wrote {out}")
 
 

@@ -1,11 +1,14 @@
 """torchrun with 2 CPU processes (gloo) computes the same training as 1 process with the same
-global batch split into 2 micro-batches."""
+global batch split into 2 micro-batches: with M points on every patch, and with the points
+spread by the patches' areas (each micro-batch, or process, spreads its own)."""
 
+import json
 import os
 import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 import torch
 
 from scale_render.config import make_config
@@ -13,10 +16,13 @@ from scale_render.train import train
 from tests.model.fake_data import write_fake_dataset
 
 
-def test_two_processes_equal_one_process_with_the_same_global_batch(anny_body, tmp_path):
+@pytest.mark.parametrize("area_density", [False, True], ids=["per_patch", "area_density"])
+def test_two_processes_equal_one_process_with_the_same_global_batch(anny_body, tmp_path, area_density):
     data = write_fake_dataset(tmp_path / "data", anny_body, num_sequences=3, frames=4, points=1500)
-    common = {"data": str(data), "epochs": 2, "batch_size": 4}
+    common = {"data": str(data), "epochs": 2, "batch_size": 4, "area_density": area_density}
     single = make_config("tiny", {**common, "out": str(tmp_path / "one"), "micro_batches": 2})
+    settings = tmp_path / "settings.json"
+    settings.write_text(json.dumps({"area_density": area_density}))
     train(single, progress=False)
     torchrun = Path(sys.executable).with_name("torchrun")
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
@@ -26,7 +32,7 @@ def test_two_processes_equal_one_process_with_the_same_global_batch(anny_body, t
             "--nproc_per_node",
             "2",
             "--master_port",
-            "29533",
+            str(29533 + area_density),  # a port per case: they may run side by side
             "-m",
             "scale_render",
             "train",
@@ -42,6 +48,8 @@ def test_two_processes_equal_one_process_with_the_same_global_batch(anny_body, t
             "4",
             "--threads",
             "1",
+            "--config",
+            str(settings),
         ],
         capture_output=True,
         text=True,
@@ -69,4 +77,7 @@ def test_two_processes_equal_one_process_with_the_same_global_batch(anny_body, t
     moved = (a.points - c.points).abs().max()
     assert moved > 1e-3  # training changed the model...
     print(f"moved {float(moved):.4g}, difference {float((a.points - b.points).abs().max()):.4g}")
-    assert (a.points - b.points).abs().max() < 0.02 * moved  # ...and both jobs changed it the same way
+    # ...and both jobs changed it the same way (spread by area, not to round-off: the second
+    # micro-batch measures its areas after the first one's BatchNorm update, the second process
+    # with rank 0's statistics from before it; 0.2 % of the move here, against 1e-5 per patch)
+    assert (a.points - b.points).abs().max() < 0.02 * moved
