@@ -62,6 +62,16 @@ def evaluate_run(
     from smplpix.hardware import use_bf16
 
     bf16 = use_bf16(bf16, device)
+    scale_run, frames, weights = load_evaluation(run, data, split, outfit, device, progress)
+    result = evaluate_model(scale_run.model, frames, seeds, batch_size, progress, device, bf16, adaptive)
+    return {**result, "run": str(run), "split": split, **({"outfit_weights": weights} if weights else {})}
+
+
+def load_evaluation(
+    run: str | Path, data: str | Path, split: str, outfit: str | None = None, device: str = "cpu", progress: bool = True
+):
+    """A run and a split of ``data`` as the evaluation reads them: (ScaleRun, frames with all of
+    each frame's ground-truth points, the outfit weights or None). The data must be of the run's body."""
     from scale_render.body.spec import check_same_body, dataset_body
     from scale_render.data.packed import read_meta
     from scale_render.scale_run import data_outfit_weights, load_scale_run
@@ -82,8 +92,7 @@ def evaluate_run(
         progress=progress,
         outfit_weights=weights,
     )
-    result = evaluate_model(scale_run.model, frames, seeds, batch_size, progress, device, bf16, adaptive)
-    return {**result, "run": str(run), "split": split, **({"outfit_weights": weights} if weights else {})}
+    return scale_run, frames, weights
 
 
 def evaluate_model(

@@ -33,34 +33,16 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from scale_render.body.base import BODY_PARTS  # noqa: E402
-from scale_render.evaluate import random_patch_grid  # noqa: E402
+from scale_render.evaluate import load_evaluation, random_patch_grid  # noqa: E402
 from scale_render.model.losses import point_errors  # noqa: E402
-from scale_render.scale_run import load_scale_run  # noqa: E402
-from scale_render.train import load_split  # noqa: E402
 
 NEIGHBOURS = 32
 """The figure colours each point by the RMS distance over this many of its nearest neighbours."""
 
 
-def held_out_frames(run: Path, data: Path):
-    """The run (a ``ScaleRun``) and the test split of ``data`` with all of each frame's ground-truth points."""
-    scale_run = load_scale_run(run)
-    frames = load_split(
-        data,
-        "test",
-        scale_run.body,
-        scale_run.layout,
-        scale_run.config.model.frame_mode,
-        gt_points=10**9,
-        seed=0,
-        progress=False,
-    )
-    return scale_run, frames
-
-
 def part_errors(run: Path, data: Path, max_frames: int, seed: int) -> dict:
     """Per-part sums over the frames: {part: {pred_points, gt_points, to_gt, to_pred, normal, color}}."""
-    scale_run, frames = held_out_frames(run, data)
+    scale_run, frames = load_evaluation(run, data, "test", progress=False)[:2]
     model, layout = scale_run.model, scale_run.layout
     patch_part = scale_run.body.face_parts.numpy()[layout.face_ids]  # K
     grid = random_patch_grid(model.config.patch_points, seed)
@@ -104,7 +86,7 @@ def local_rms(points: torch.Tensor, squared: torch.Tensor, neighbours: int = NEI
 
 def frame_distances(run: Path, data: Path, seed: int) -> dict:
     """The middle held-out frame's points and their local RMS distances in metres: {gt_points, to_pred, pred_points, to_gt}."""
-    scale_run, frames = held_out_frames(run, data)
+    scale_run, frames = load_evaluation(run, data, "test", progress=False)[:2]
     model = scale_run.model
     with torch.no_grad():
         inputs, gt_p, gt_n, gt_c = frames.batch(torch.tensor([len(frames) // 2]))
