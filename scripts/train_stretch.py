@@ -130,7 +130,8 @@ def ship(outfit: str, run: Path, data: Path, command: list[str]) -> None:
     )
     copy_run(run, target)
     atomic_write_text(history_path, json.dumps(history, indent=2))
-    as_shipped = evaluate(target, data, run.parent / f"{outfit}_as_shipped_eval.json")
+    # kept in the run, so a run trained again in its place is evaluated again
+    as_shipped = evaluate(target, data, run / "eval_as_shipped.json")
     atomic_write_text(target / "eval_test.json", json.dumps(as_shipped, indent=2))
 
 
