@@ -232,6 +232,26 @@ def with_outfits(config: TrainConfig, metas: list[dict]) -> tuple[TrainConfig, l
 # ---------------------------------------------------------------------------------------------
 
 
+def warm_start(model: ScaleModel, source: Path, body) -> str:
+    """Copy a trained run's weights into ``model`` (``init_weights``; a texture of another
+    resolution resampled) and say what was taken. Where the run's posmap UNet is narrower than
+    the model's, it is embedded channel for channel (:func:`~scale_render.model.unet.widen_state`),
+    so a wider model starts out computing exactly what the run computes."""
+    from scale_render.model.unet import PosmapUNet, widen_state
+    from scale_render.scale_run import load_scale_run
+    from smplpix.runs import load_config_dict
+
+    report = init_weights(model, source, adapt=resample_texture)
+    ours = model.encoder
+    theirs = config_from_dict(load_config_dict(source)).model
+    if isinstance(ours, PosmapUNet) and theirs.encoder == "unet" and theirs.unet_width < ours.width:
+        narrow = load_scale_run(source, body).model.encoder
+        if narrow.shape_key == ours.shape_key:
+            ours.load_state_dict(widen_state(narrow, ours))
+            report += f"; the posmap UNet widened from {narrow.width} to {ours.width} channels (the same function)"
+    return report
+
+
 def batch_losses(
     network, data: FrameTensors, indices: torch.Tensor, config: TrainConfig, epoch: int, step: int, part: int = 0
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
@@ -305,7 +325,7 @@ def train(
         check_same_body(run_body(resolve_scale_run(config.init_from, "--run")), body, config.data[0])
     model, layout = build_model(config, body)
     if config.init_from and not resume:
-        report = init_weights(model, resolve_scale_run(config.init_from, "--init-from"), adapt=resample_texture)
+        report = warm_start(model, resolve_scale_run(config.init_from, "--init-from"), body)
         if config.fit_outfit:
             model.start_outfit_as_mean(config.model.outfits.index(config.fit_outfit))
         if dist_info.is_main and progress:

@@ -173,3 +173,33 @@ def test_chamfer_is_zero_on_identical_sets_and_grows_with_an_offset():
         LossWeights(),
     )
     assert 0 < float(shifted["chamfer"]) <= 2 * 1e-4 + 1e-9
+
+
+@pytest.mark.parametrize("training", [False, True])
+def test_a_widened_unet_computes_what_the_narrow_one_does_and_its_new_channels_learn(training):
+    from scale_render.model.unet import PosmapUNet, widen_state
+
+    torch.manual_seed(0)
+    narrow, wide = PosmapUNet(3, 24, 8, 32), PosmapUNet(3, 24, 16, 32)
+    for module in narrow.modules():  # trained-looking statistics, so that a misplaced channel shows
+        if isinstance(module, torch.nn.BatchNorm2d):
+            module.running_mean.normal_()
+            module.running_var.uniform_(0.5, 2.0)
+            module.weight.data.normal_()
+            module.bias.data.normal_()
+    wide.load_state_dict(widen_state(narrow, wide))
+    narrow.train(training)
+    wide.train(training)
+    posmap = torch.randn(3, 3, 32, 32)
+    expected = narrow(posmap)
+    assert torch.allclose(wide(posmap), expected, atol=1e-5)
+    wide(posmap).square().mean().backward()
+    bottleneck = wide.up[0][1].weight.grad  # ConvTranspose: in × out; the extra inputs are rows 64:
+    assert bottleneck[64:].abs().sum() > 0
+
+
+def test_widening_refuses_unets_of_other_levels():
+    from scale_render.model.unet import PosmapUNet, widen_state
+
+    with pytest.raises(ValueError, match="levels"):
+        widen_state(PosmapUNet(3, 24, 8, 16), PosmapUNet(3, 24, 16, 32))

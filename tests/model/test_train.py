@@ -117,6 +117,30 @@ def test_warm_start_takes_every_matching_tensor_and_says_what_is_new(fake_data, 
         assert torch.equal(value, trained.decoder.l5.state_dict()[key])
 
 
+def test_a_wider_unet_warm_started_from_a_narrower_run_decodes_the_same_points(fake_data, tmp_path):
+    from scale_render.body import load_body
+    from scale_render.train import load_split, warm_start
+
+    source = make_config("tiny", {"data": str(fake_data), "out": str(tmp_path / "narrow"), "epochs": 1})
+    train(source, progress=False)
+    trained = load_scale_run(tmp_path / "narrow")
+    wide_config = make_config("tiny", {"data": str(fake_data), "model": {"unet_width": 16}})
+    body = load_body("anny")
+    model, _ = build_model(wide_config, body)
+    report = warm_start(model, tmp_path / "narrow", body)
+    assert "widened from 8 to 16 channels" in report
+    model.eval()
+    frames = load_split(fake_data, "train", body, trained.layout, "paper", gt_points=64, seed=0, progress=False)
+    batch, *_ = frames.batch(torch.arange(2), "cpu")
+    with torch.no_grad():
+        narrow_out, wide_out = trained.model(batch), model(batch)
+    assert torch.allclose(narrow_out.points, wide_out.points, atol=1e-5)
+    assert torch.allclose(narrow_out.normals, wide_out.normals, atol=1e-4)
+    assert sum(p.numel() for p in model.encoder.parameters()) > 3 * sum(
+        p.numel() for p in trained.model.encoder.parameters()
+    )
+
+
 def test_a_budgeted_run_ends_with_weights_and_a_held_out_curve(fake_data, tmp_path):
     config = make_config(
         "tiny",
