@@ -29,8 +29,8 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "scripts"))
 
-from train_shipped import run_logged, write_between_markers  # noqa: E402
-from train_stretch import evaluate, training_minutes  # noqa: E402
+from train_shipped import evaluate, run_logged, write_between_markers  # noqa: E402
+from train_stretch import training_minutes  # noqa: E402
 
 CLI = [sys.executable, "-m", "scale_render"]
 PRESET = "cpu"

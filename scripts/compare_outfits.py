@@ -35,12 +35,12 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "scripts"))
 
 from train_shipped import OUTFITS, PRESET, run_logged, write_between_markers  # noqa: E402
+from train_shipped import evaluate as stretch_evaluate  # noqa: E402
 from train_stretch import (  # noqa: E402
     RENDERER_EVAL_FRAMES,
     STRETCH,
     ship,  # noqa: E402
 )
-from train_stretch import evaluate as stretch_evaluate  # noqa: E402
 from train_stretch import training_minutes as stretch_training_minutes  # noqa: E402
 
 CLI = [sys.executable, "-m", "scale_render"]

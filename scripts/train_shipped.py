@@ -30,6 +30,7 @@ COMPARED = ("full", "no_articulation", "global_pcn")
 MOTIONS = ("scale_render/assets/motion/131_01.bvh", "scale_render/assets/motion/02_04.bvh")
 SYNTH_ARGS = ("--procedural", "6", "--frames-per-seq", "40", "--points", "20000")
 PRESET = "cpu"
+CLI = [sys.executable, "-m", "scale_render"]  # this checkout's package (cwd=REPO), whatever the venv points at
 
 
 def synth_command(outfit: str, data: Path) -> list[str]:
@@ -52,20 +53,21 @@ def make_data(outfit: str, work: Path) -> Path:
     return data
 
 
-def ship(outfit: str, run: Path) -> Path:
+def ship(outfit: str, run: Path, data: Path) -> Path:
     """Copy a finished run into the package assets as outfit ``outfit`` (:func:`copy_run`)."""
     target = REPO / "scale_render" / "assets" / "models" / outfit
     target.mkdir(parents=True, exist_ok=True)
-    copy_run(run, target)
+    copy_run(run, target, data)
     return target
 
 
-def copy_run(run: Path, target: Path) -> None:
-    """A finished run's weights (as float16: half the size; loading casts them back), config
-    and evaluation into ``target``."""
+def copy_run(run: Path, target: Path, data: Path) -> None:
+    """A finished run's weights (as float16: half the size; loading casts them back) and config
+    into ``target``, and as its ``eval_test.json`` the evaluation of those float16 weights on
+    ``data`` (float16 moves the numbers in the third decimal), so ``eval`` on ``target`` gives them."""
     from safetensors.torch import load_file, save_file
 
-    from smplpix.runs import atomic_write
+    from smplpix.runs import atomic_write, atomic_write_text
 
     tensors = {
         k: v.half() if v.is_floating_point() else v for k, v in load_file(str(run / "model.safetensors")).items()
@@ -73,8 +75,21 @@ def copy_run(run: Path, target: Path) -> None:
     atomic_write(
         target / "model.safetensors", lambda tmp: save_file(tensors, str(tmp), metadata={"format": "scale-render"})
     )
-    for name in ("model.json", "config.json", "eval_test.json"):
+    for name in ("model.json", "config.json"):
         shutil.copy2(run / name, target / name)
+    # kept in the run, so a run trained again in its place is evaluated again
+    as_shipped = evaluate(target, data, run / "eval_as_shipped.json")
+    atomic_write_text(target / "eval_test.json", json.dumps(as_shipped, indent=2))
+
+
+def evaluate(run: Path, data: Path, result_path: Path, outfit: str | None = None) -> dict:
+    """``eval --split test --seeds 3`` of a run on a data set (a multi-outfit run: in ``outfit``),
+    kept in ``result_path``."""
+    if not result_path.exists():
+        command = [*CLI, "eval", "--run", str(run), "--data", str(data), "--split", "test", "--seeds", "3"]
+        command += ["--outfit", outfit] if outfit else []
+        subprocess.run([*command, "--json", str(result_path)], cwd=REPO, check=True)
+    return json.loads(result_path.read_text())
 
 
 def table(results: dict[str, dict[str, dict]], epochs: int) -> str:
@@ -174,7 +189,7 @@ def main() -> None:
                 )
                 print(json.dumps({outfit: {variant: results[outfit][variant]}}), flush=True)
             if variants[0] == "full":
-                print("shipped", ship(outfit, work / "runs" / outfit / "full"), flush=True)
+                print("shipped", ship(outfit, work / "runs" / outfit / "full", data), flush=True)
             else:
                 write_docs(results, args.epochs, work)
     print(table(results, args.epochs))

@@ -39,9 +39,8 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "scripts"))
 
-from train_shipped import OUTFITS, PRESET, copy_run, make_data  # noqa: E402
+from train_shipped import CLI, OUTFITS, PRESET, copy_run, evaluate, make_data  # noqa: E402
 
-CLI = [sys.executable, "-m", "scale_render"]  # this checkout's package (cwd=REPO), whatever the venv points at
 MODELS = REPO / "scale_render" / "assets" / "models"
 STRETCH = {
     "model": {"color": "texture"},
@@ -128,21 +127,8 @@ def ship(outfit: str, run: Path, data: Path, command: list[str]) -> None:
             "steps": steps,
         }
     )
-    copy_run(run, target)
+    copy_run(run, target, data)
     atomic_write_text(history_path, json.dumps(history, indent=2))
-    # kept in the run, so a run trained again in its place is evaluated again
-    as_shipped = evaluate(target, data, run / "eval_as_shipped.json")
-    atomic_write_text(target / "eval_test.json", json.dumps(as_shipped, indent=2))
-
-
-def evaluate(run: Path, data: Path, result_path: Path, outfit: str | None = None) -> dict:
-    """``eval --split test --seeds 3`` of a run on a data set (a multi-outfit run: in ``outfit``),
-    kept in ``result_path``."""
-    if not result_path.exists():
-        command = [*CLI, "eval", "--run", str(run), "--data", str(data), "--split", "test", "--seeds", "3"]
-        command += ["--outfit", outfit] if outfit else []
-        subprocess.run([*command, "--json", str(result_path)], cwd=REPO, check=True)
-    return json.loads(result_path.read_text())
 
 
 def shipped_result(work: Path, outfit: str) -> dict:
