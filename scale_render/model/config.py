@@ -38,7 +38,8 @@ class ScaleModelConfig:
         uv_res: resolution R of the UV positional map (K patches = its valid pixels).
         atlas: ``native`` or ``balanced`` UV layout.
         patch_points: M points per patch on a regular √M×√M grid (paper: 16).
-        unet_width: base channel count of the UNet (official code: 32).
+        unet_width: base channel count of the UNet (official code: 32); ``--init-from`` a run
+            with a narrower UNet embeds it, so the wider model starts as the same function.
         feature_dim: size of the local pose feature z_k (paper: 64).
         mlp_width: width of the shared decoder MLP (paper: 256).
         articulation: residuals live in the local frames T_k (False: world offsets, ablation).
