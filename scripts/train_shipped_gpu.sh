@@ -18,6 +18,8 @@
 # FRAME_STEP N makes the renderer's pairs from every N-th training frame (3N at 512²; default 1).
 # RENDERER_DATA=dense trains the renderer on dense sets made for it (docs/renderer.md, "Dense targets").
 # PYTHON (default: .venv/bin/python, else python3) must have torch with CUDA and the project installed.
+# SETTINGS (a JSON object) goes over the stretch's settings, for example a wider posmap UNet, warm-started
+# from the shipped one as the same function: SETTINGS='{"model": {"unet_width": 32}}'.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${1:?usage: scripts/train_shipped_gpu.sh OUT [SCALE_MINUTES] [RENDERER_MINUTES] [RENDERER_512_MINUTES]}
@@ -28,7 +30,8 @@ DEVICE=${DEVICE:-cuda}
 PYTHON=${PYTHON:-$( [ -x .venv/bin/python ] && echo .venv/bin/python || echo python3 )}
 THREADS=$(( $(nproc) / 3 > 0 ? $(nproc) / 3 : 1 ))
 mkdir -p "$OUT"
-echo "{\"threads\": $THREADS, \"eval_minutes\": 1.0}" > "$OUT/gpu_settings.json"
+"$PYTHON" -c 'import json, sys; print(json.dumps({"threads": int(sys.argv[1]), "eval_minutes": 1.0, **json.loads(sys.argv[2])}))' \
+    "$THREADS" "${SETTINGS:-{\}}" > "$OUT/gpu_settings.json"
 started=$(date +%s)
 "$PYTHON" scripts/train_stretch.py --work "$OUT" --minutes "$SCALE_MINUTES" --device "$DEVICE" --jobs 3 \
     --config "$OUT/gpu_settings.json" --renderer-minutes "$RENDERER_MINUTES" \
