@@ -86,7 +86,7 @@ def evaluate(run: Path, data: Path, result_path: Path, outfit: str | None = None
     """``eval --split test --seeds 3`` of a run on a data set (a multi-outfit run: in ``outfit``),
     kept in ``result_path``."""
     if not result_path.exists():
-        run = run.relative_to(REPO) if run.is_absolute() and run.is_relative_to(REPO) else run  # as recorded
+        run = run.relative_to(REPO) if run.is_relative_to(REPO) else run  # recorded as the repository names it
         command = [*CLI, "eval", "--run", str(run), "--data", str(data), "--split", "test", "--seeds", "3"]
         command += ["--outfit", outfit] if outfit else []
         subprocess.run([*command, "--json", str(result_path)], cwd=REPO, check=True)
